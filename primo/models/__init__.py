@@ -1,0 +1,1 @@
+"""Built-in characters, model input (OBJ/PLY/OFF, TGF, DMAT) and automatic skinning weights."""

@@ -1,0 +1,1 @@
+"""The paper's reproductions, one module per table or figure."""

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Creates .venv and installs the project into it, with the system library
+# that open3d's wheel needs at import (libusb-1.0).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+
+if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
+        echo "setup: installing libusb-1.0-0 (needed by open3d)"
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null
+    else
+        echo "setup: open3d needs the system library libusb-1.0; run: sudo apt-get install libusb-1.0-0" >&2
+        exit 1
+    fi
+fi
+
+if [ ! -x .venv/bin/python ]; then
+    echo "setup: creating .venv with $($PY --version)"
+    "$PY" -m venv .venv
+fi
+stamp=.venv/.primo-installed
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    echo "setup: installing primo and its dependencies into .venv"
+    .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
+    .venv/bin/python -m pip install -q -e '.[fast,geodesic,test]' 2>&1 | grep -v '^WARNING: Location' || true
+    .venv/bin/python -c "import primo, embedding, open3d, pymeshlab, nlopt, igl" 
+    touch "$stamp"
+fi
