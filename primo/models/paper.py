@@ -20,9 +20,9 @@ from primo.models.model import Model
 # the surface (centroids of cross-sections of each limb). Right = +X. The
 # model is not mirror-symmetric: its left leg stands about 9 units further out.
 _JOINTS = {
-    "pelvis": (0.0, 16.0, 12.0),
-    "neck": (0.0, 55.0, 10.0),
-    "head": (0.0, 72.0, -25.0),
+    "pelvis": (0.0, 12.0, 12.0),
+    "neck": (0.0, 64.0, 14.0),
+    "head": (0.0, 70.0, -28.0),
     "r_shoulder": (22.0, 58.0, 8.0),
     "r_elbow": (40.0, 57.0, -5.0),
     "r_hand": (57.0, 71.0, -26.0),
@@ -35,7 +35,7 @@ _JOINTS = {
     "l_hip": (-18.0, 10.0, 13.0),
     "l_knee": (-32.0, -22.0, 10.0),
     "l_ankle": (-33.0, -42.0, 13.0),
-    "tail_base": (0.0, -2.0, 32.0),
+    "tail_base": (0.0, -3.0, 37.0),
     "tail_tip": (-3.0, -7.0, 56.0),
 }
 # (name, parent joint, child joint, paper bone it belongs to)
