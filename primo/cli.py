@@ -1,12 +1,128 @@
-"""The ``primo`` command line."""
+"""The ``primo`` command line.
+
+Every command validates its input before any work starts; bad input ends in
+one line on standard error and exit status 2 (``--debug`` shows the traceback).
+"""
 from __future__ import annotations
 
+import argparse
 import sys
+import time
+from pathlib import Path
+
+from primo.errors import InputError
+
+BUILT_IN = ("armadillo", "armadillo-paper", "hand", "stanford-armadillo", "table1")
+
+
+def load_model_from_args(args: argparse.Namespace):
+    """The model a command's ``--character`` or ``--mesh/--skeleton/--weights`` name, rigged."""
+    from primo.models.rig import rigged
+
+    if args.mesh is not None:
+        from primo.models.io import read_model
+
+        if args.skeleton is None and args.weights is None:
+            raise InputError(f"{args.mesh}: a mesh alone has no domains; give --skeleton (and optionally --weights)")
+        model = read_model(args.mesh, args.skeleton, args.weights, normalise_weights=args.normalise_weights)
+        return rigged(model)
+    name = args.character
+    if name == "armadillo":
+        from primo.models.characters import armadillo_like
+
+        return rigged(armadillo_like(args.vertices, bones="full"))
+    if name == "armadillo-paper":
+        from primo.models.characters import armadillo_like
+
+        return rigged(armadillo_like(args.vertices, bones="paper"))
+    if name == "hand":
+        from primo.models.characters import hand_like
+
+        return rigged(hand_like(args.vertices))
+    if name == "stanford-armadillo":
+        from primo.models.paper import paper_armadillo
+
+        return paper_armadillo(args.vertices, bones="full")
+    if name == "table1":
+        from primo.models.paper import table1_model
+
+        return table1_model()
+    raise InputError(f"--character: unknown character {name!r}; choose one of {', '.join(BUILT_IN)}")
+
+
+def cmd_rig(args: argparse.Namespace) -> int:
+    from primo.rig_report import write_rig_report
+
+    t0 = time.perf_counter()
+    model = load_model_from_args(args)
+    seconds = time.perf_counter() - t0
+    extra = {"load_and_rig_seconds": round(seconds, 3)}
+    if args.compare_weights and args.weights is not None:
+        from primo.models.weights import bone_heat_weights, dominant_bone_agreement
+
+        t1 = time.perf_counter()
+        W = bone_heat_weights(model.V, model.F, model.C, model.BE)
+        extra["bone_heat_seconds"] = round(time.perf_counter() - t1, 3)
+        extra["bone_heat_dominant_agreement"] = round(dominant_bone_agreement(W, model.W), 4)
+    out = Path(args.out)
+    facts = write_rig_report(model, out, extra=extra)
+    print(f"{facts['name']}: {facts['vertices']} vertices, {facts['triangles']} triangles, "
+          f"{facts['bones']} bones, closed={facts['closed']}, genus {facts['genus']} "
+          f"(loaded and rigged in {seconds:.2f} s)")
+    if "bone_heat_dominant_agreement" in extra:
+        print(f"bone heat agrees with the given weights on the dominant bone of "
+              f"{100 * extra['bone_heat_dominant_agreement']:.1f}% of vertices")
+    print(f"wrote {out / 'model.png'}, {out / 'report.md'}, {out / 'report.json'}")
+    return 0
+
+
+def _add_model_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("model")
+    g.add_argument("--character", default="armadillo", choices=BUILT_IN,
+                   help="a built-in character (default: armadillo); stanford-armadillo and table1 "
+                        "read ../shared/data and fall back to the built-in one")
+    g.add_argument("--vertices", type=int, default=None, help="exact vertex count of a built-in character")
+    g.add_argument("--mesh", type=Path, help="a closed triangle mesh (OBJ, PLY, OFF) instead of a character")
+    g.add_argument("--skeleton", type=Path, help="its skeleton (libigl TGF)")
+    g.add_argument("--weights", type=Path, help="its skinning weights (libigl DMAT); computed by bone heat when absent")
+    g.add_argument("--normalise-weights", action="store_true", help="rescale weight rows to sum to 1")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="primo",
+        description="Volumetric PriMO deformation with multi-domain RBF surface embedding.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("rig", help="load a model, rig it, write a picture coloured by domain and a report",
+                       description="Load a built-in character or mesh files, compute weights if missing, "
+                                   "and write model.png, report.md and report.json.")
+    _add_model_args(p)
+    p.add_argument("--compare-weights", action="store_true",
+                   help="with --weights: also compute bone-heat weights and report how often the dominant bone agrees")
+    p.add_argument("--out", default="results/rig", help="output folder (default: results/rig)")
+    p.set_defaults(func=cmd_rig)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("primo: command line under construction", file=sys.stderr)
-    return 0
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        if args.debug:
+            raise
+        print(f"primo: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("primo: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
