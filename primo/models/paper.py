@@ -38,18 +38,19 @@ _JOINTS = {
     "tail_base": (0.0, -3.0, 37.0),
     "tail_tip": (-3.0, -7.0, 56.0),
 }
-# (name, parent joint, child joint, paper bone it belongs to)
+# (name, parent joint, child joint, paper bone it belongs to); the names and
+# order are those of the built-in armadillo_like(bones="full").
 _BONES = [
     ("torso", "pelvis", "neck", "torso"),
     ("head", "neck", "head", "head"),
-    ("r_upperarm", "r_shoulder", "r_elbow", "right_arm"),
-    ("r_forearm", "r_elbow", "r_hand", "right_arm"),
-    ("l_upperarm", "l_shoulder", "l_elbow", "left_arm"),
-    ("l_forearm", "l_elbow", "l_hand", "left_arm"),
-    ("r_thigh", "r_hip", "r_knee", "right_leg"),
-    ("r_shin", "r_knee", "r_ankle", "right_leg"),
-    ("l_thigh", "l_hip", "l_knee", "left_leg"),
-    ("l_shin", "l_knee", "l_ankle", "left_leg"),
+    ("left_upper_arm", "l_shoulder", "l_elbow", "left_arm"),
+    ("left_forearm", "l_elbow", "l_hand", "left_arm"),
+    ("right_upper_arm", "r_shoulder", "r_elbow", "right_arm"),
+    ("right_forearm", "r_elbow", "r_hand", "right_arm"),
+    ("left_thigh", "l_hip", "l_knee", "left_leg"),
+    ("left_shin", "l_knee", "l_ankle", "left_leg"),
+    ("right_thigh", "r_hip", "r_knee", "right_leg"),
+    ("right_shin", "r_knee", "r_ankle", "right_leg"),
     ("tail", "tail_base", "tail_tip", "torso"),
 ]
 PAPER_BONES = ["torso", "head", "left_arm", "right_arm", "left_leg", "right_leg"]
