@@ -1,0 +1,68 @@
+"""Input checks shared by the public functions; each raises a one-line ValueError naming the argument."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_points(X, name: str, dim: int = 3) -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != dim:
+        raise ValueError(f"{name} must have shape (k, {dim}), got {X.shape}")
+    if X.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    if not np.isfinite(X).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return np.ascontiguousarray(X)
+
+
+def as_faces(F, n_vertices: int, name: str = "F") -> np.ndarray:
+    F = np.asarray(F)
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (f, 3), got {F.shape}")
+    if F.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise ValueError(f"{name} must be an integer array, got dtype {F.dtype}")
+    if F.min() < 0 or F.max() >= n_vertices:
+        raise ValueError(f"{name} indexes vertices outside 0..{n_vertices - 1}")
+    return np.ascontiguousarray(F, dtype=np.int64)
+
+
+def as_weights(W, n_vertices: int, name: str = "W") -> np.ndarray:
+    W = np.asarray(W, dtype=np.float64)
+    if W.ndim != 2 or W.shape[0] != n_vertices:
+        raise ValueError(f"{name} must have shape ({n_vertices}, b), got {W.shape}")
+    if W.shape[1] == 0:
+        raise ValueError(f"{name} has no columns (no bones)")
+    if not np.isfinite(W).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    if (W.max(axis=1) <= 0).any():
+        bad = int(np.flatnonzero(W.max(axis=1) <= 0)[0])
+        raise ValueError(f"{name} row {bad} has no positive weight, so vertex {bad} has no dominant bone")
+    return W
+
+
+def as_displacements(U, n: int, name: str = "U") -> np.ndarray:
+    U = np.asarray(U, dtype=np.float64)
+    if U.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), one row per centre, got {U.shape}")
+    if not np.isfinite(U).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return U
+
+
+def as_surface_points(fid, B, n_faces: int, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    fid = np.asarray(fid)
+    B = np.asarray(B, dtype=np.float64)
+    if fid.ndim != 1 or not np.issubdtype(fid.dtype, np.integer):
+        raise ValueError(f"fid must be a 1-D integer array, got shape {fid.shape} dtype {fid.dtype}")
+    if n is not None and fid.shape[0] != n:
+        raise ValueError(f"fid must have one entry per centre ({n}), got {fid.shape[0]}")
+    if B.shape != (fid.shape[0], 3):
+        raise ValueError(f"B must have shape ({fid.shape[0]}, 3), got {B.shape}")
+    if fid.size and (fid.min() < 0 or fid.max() >= n_faces):
+        bad = int(np.flatnonzero((fid < 0) | (fid >= n_faces))[0])
+        raise ValueError(f"centre {bad} names triangle {int(fid[bad])}, outside 0..{n_faces - 1}: it is not on the surface")
+    if not np.isfinite(B).all() or (B < -1e-9).any() or (np.abs(B.sum(axis=1) - 1) > 1e-6).any():
+        raise ValueError("B must hold barycentric coordinates: finite, non-negative, rows summing to 1")
+    return fid.astype(np.int64), B

@@ -1,0 +1,255 @@
+"""The paper's baselines behind the same interface: one RBF over all centres, Euclidean or geodesic.
+
+Both return an :class:`embedding.rbf.RBFEmbedding` (``.deform(U)``, ``.init_ms``,
+``.sigmas``, ``.conds``) with a single block. The geodesic RBF replaces
+``|x - c|`` in the Gaussian by the exact surface geodesic distance (Surazhsky
+et al. 2005) and keeps the linear polynomial in Euclidean coordinates, so that
+it still reproduces affine motions exactly. A Gaussian of geodesic distance is
+not guaranteed positive definite, so its system goes through the same
+condition guard.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ._validate import as_faces, as_points, as_surface_points
+from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances
+from .rbf import RBFEmbedding, _assemble, _domain_operator
+from .sigma import SIGMA_FACTOR, sigma_rule
+from .smoothing import seam_smoothing_precompute
+
+
+def _smoother(V, F, C, band, iterations, smooth):
+    if band is None or smooth is None or iterations == 0:
+        return None
+    if F is None:
+        raise ValueError("smoothing on a band needs the faces F")
+    return seam_smoothing_precompute(V, F, band, iterations=iterations, mode=smooth, C=C)
+
+
+def single_rbf_precompute(
+    V: np.ndarray,
+    C: np.ndarray,
+    *,
+    sigma: float | None = None,
+    sigma_factor: float = SIGMA_FACTOR,
+    cond_max: float = COND_MAX,
+    F: np.ndarray | None = None,
+    band: np.ndarray | None = None,
+    smoothing_iterations: int = 5,
+    smooth: str | None = "displacements",
+) -> RBFEmbedding:
+    """One Gaussian + linear RBF over all centres, Euclidean distance.
+
+    Parameters
+    ----------
+    V : (m, 3) float array
+        Points to deform (rest vertices).
+    C : (n, 3) float array
+        Centres.
+    sigma : float, optional
+        Default ``sigma_factor`` times the mean nearest-neighbour distance of ``C``.
+    F : (f, 3) int array, optional
+        Needed only with ``band``.
+    band : (m,) bool array, optional
+        Vertices to smooth after interpolation (none by default, as in the paper).
+
+    Returns
+    -------
+    RBFEmbedding
+    """
+    t0 = time.perf_counter()
+    V = as_points(V, "V")
+    C = as_points(C, "C")
+    if F is not None:
+        F = as_faces(F, V.shape[0])
+    if C.shape[0] < 4:
+        raise ValueError(f"a linear polynomial needs at least 4 centres, got {C.shape[0]}")
+    if sigma is None:
+        s = sigma_rule(C, sigma_factor)
+        rule = f"sigma = {sigma_factor:g} x mean nearest-neighbour distance between all centres"
+    else:
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"sigma must be positive and finite, got {sigma}")
+        s, rule = float(sigma), "sigma given"
+    frame = PolyFrame.of(C)
+    A = augmented_system(gaussian(squared_distances(C, C), s), frame.P(C))
+    fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
+    M = _domain_operator(gaussian(squared_distances(V, C), s), frame.P(V), fac)
+    t1 = time.perf_counter()
+    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
+    t2 = time.perf_counter()
+    allv, allc = np.arange(V.shape[0]), np.arange(C.shape[0])
+    return _assemble(
+        "single", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(C.shape[0], dtype=np.int64),
+        [(allc, allv, s, fac, frame, M)],
+        sigma_rule=rule, init_ms=(t2 - t0) * 1e3,
+        init_stages_ms={"systems": (t1 - t0) * 1e3, "smoothing": (t2 - t1) * 1e3},
+        partition=None, smoothing=smoother, loo=None,
+    )
+
+
+def insert_surface_points(
+    V: np.ndarray, F: np.ndarray, fid: np.ndarray, B: np.ndarray, *, nudge: float = 1e-7
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Insert surface points as mesh vertices by splitting the triangles they lie in.
+
+    The refined mesh describes the same surface, so exact geodesics on it are
+    exact geodesics on the original. Points on an edge would leave a
+    zero-area triangle; their barycentric coordinates are pulled ``nudge``
+    towards the triangle's centroid first.
+
+    Parameters
+    ----------
+    V : (m, 3), F : (f, 3), fid : (n,), B : (n, 3)
+
+    Returns
+    -------
+    V2 : (m + n, 3) float array
+        ``V`` followed by the points.
+    F2 : (f + 2n, 3) int array
+    index : (n,) int array
+        Vertex of ``V2`` for every point (``m .. m + n - 1``).
+    """
+    B = (np.asarray(B, dtype=float) + nudge) / (1.0 + 3.0 * nudge)
+    m = V.shape[0]
+    P = np.einsum("nj,njk->nk", B, V[F[fid]])
+    V2 = np.vstack([V, P])
+    keep = np.ones(F.shape[0], dtype=bool)
+    keep[np.unique(fid)] = False
+    new_faces = []
+    order = np.argsort(fid, kind="stable")
+    bounds = np.flatnonzero(np.r_[True, np.diff(fid[order]) != 0, True])
+    for s, e in zip(bounds[:-1], bounds[1:]):  # init only: a loop over the split triangles
+        tris = [tuple(F[fid[order[s]]])]
+        for k in order[s:e]:
+            p, x = m + int(k), P[k]
+            for t, (a, b, c) in enumerate(tris):
+                lam = _barycentric(x, V2[a], V2[b], V2[c])
+                if lam.min() >= -1e-12:
+                    tris[t : t + 1] = [(a, b, p), (b, c, p), (c, a, p)]
+                    break
+            else:  # rounding put it outside every piece: split the nearest
+                t = int(np.argmax([_barycentric(x, V2[a], V2[b], V2[c]).min() for a, b, c in tris]))
+                a, b, c = tris[t]
+                tris[t : t + 1] = [(a, b, p), (b, c, p), (c, a, p)]
+        new_faces += tris
+    F2 = np.vstack([F[keep], np.asarray(new_faces, dtype=np.int64).reshape(-1, 3)])
+    return V2, F2, m + np.arange(P.shape[0])
+
+
+def _barycentric(x, a, b, c):
+    v0, v1, v2 = b - a, c - a, x - a
+    d00, d01, d11 = v0 @ v0, v0 @ v1, v1 @ v1
+    d20, d21 = v2 @ v0, v2 @ v1
+    den = d00 * d11 - d01 * d01
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    return np.array([1.0 - v - w, v, w])
+
+
+def centre_geodesics(
+    V: np.ndarray, F: np.ndarray, fid: np.ndarray, B: np.ndarray, *, backend: str = "pygeodesic"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact geodesic distances from every centre to every centre and every vertex.
+
+    Parameters
+    ----------
+    V : (m, 3), F : (f, 3), fid : (n,), B : (n, 3)
+    backend : {"pygeodesic", "igl"}
+        pygeodesic was several times faster than ``igl.exact_geodesic`` here.
+
+    Returns
+    -------
+    Dcc : (n, n) float array, symmetrised
+    Dvc : (m, n) float array
+    """
+    V2, F2, idx = insert_surface_points(V, F, fid, B)
+    m, n = V.shape[0], idx.size
+    G = np.empty((n, V2.shape[0]))
+    if backend == "pygeodesic":
+        from pygeodesic import geodesic
+
+        alg = geodesic.PyGeodesicAlgorithmExact(V2, F2.astype(np.int32))
+        for k in range(n):  # one propagation per source: init only
+            G[k] = alg.geodesicDistances(np.array([idx[k]], dtype=np.int32), None)[0]
+    elif backend == "igl":
+        import igl
+
+        VT = np.arange(V2.shape[0], dtype=np.int64)
+        for k in range(n):
+            G[k] = igl.exact_geodesic(V2, F2, VS=np.array([idx[k]], dtype=np.int64), VT=VT)
+    else:
+        raise ValueError(f"backend must be 'pygeodesic' or 'igl', got {backend!r}")
+    if not np.isfinite(G).all():
+        raise ValueError("some vertices are unreachable from a centre: geodesics need a connected surface")
+    Dcc = G[:, idx]
+    return 0.5 * (Dcc + Dcc.T), G[:, :m].T.copy()
+
+
+def geodesic_rbf_precompute(
+    V: np.ndarray,
+    F: np.ndarray,
+    C: np.ndarray,
+    fid: np.ndarray,
+    B: np.ndarray,
+    *,
+    sigma: float | None = None,
+    sigma_factor: float = SIGMA_FACTOR,
+    cond_max: float = COND_MAX,
+    backend: str = "pygeodesic",
+    band: np.ndarray | None = None,
+    smoothing_iterations: int = 5,
+    smooth: str | None = "displacements",
+) -> RBFEmbedding:
+    """One Gaussian RBF over all centres with exact geodesic distances, plus a Euclidean linear part.
+
+    Parameters
+    ----------
+    V : (m, 3), F : (f, 3)
+    C : (n, 3) centres, on the surface at ``(fid, B)``
+    fid : (n,), B : (n, 3)
+    sigma : float, optional
+        Default ``sigma_factor`` times the mean geodesic nearest-neighbour distance of the centres.
+    backend : {"pygeodesic", "igl"}
+    band : (m,) bool array, optional
+        Vertices to smooth after interpolation.
+
+    Returns
+    -------
+    RBFEmbedding
+    """
+    t0 = time.perf_counter()
+    V = as_points(V, "V")
+    F = as_faces(F, V.shape[0])
+    C = as_points(C, "C")
+    fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
+    n = C.shape[0]
+    if n < 4:
+        raise ValueError(f"a linear polynomial needs at least 4 centres, got {n}")
+    Dcc, Dvc = centre_geodesics(V, F, fid, B, backend=backend)
+    t1 = time.perf_counter()
+    if sigma is None:
+        nn = np.where(np.eye(n, dtype=bool), np.inf, Dcc).min(axis=1)
+        s = sigma_factor * float(nn.mean())
+        rule = f"sigma = {sigma_factor:g} x mean geodesic nearest-neighbour distance between the centres"
+    else:
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"sigma must be positive and finite, got {sigma}")
+        s, rule = float(sigma), "sigma given"
+    frame = PolyFrame.of(C)
+    A = augmented_system(gaussian(Dcc**2, s), frame.P(C))
+    fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")
+    M = _domain_operator(gaussian(Dvc**2, s), frame.P(V), fac)
+    t2 = time.perf_counter()
+    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
+    t3 = time.perf_counter()
+    return _assemble(
+        "geodesic", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(n, dtype=np.int64),
+        [(np.arange(n), np.arange(V.shape[0]), s, fac, frame, M)],
+        sigma_rule=rule, init_ms=(t3 - t0) * 1e3,
+        init_stages_ms={"geodesics": (t1 - t0) * 1e3, "systems": (t2 - t1) * 1e3, "smoothing": (t3 - t2) * 1e3},
+        partition=None, smoothing=smoother, loo=None,
+    )

@@ -1,0 +1,338 @@
+"""Partition a skinned surface into domains by dominant bone; seams, seam bands, merging small domains."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ._validate import as_faces, as_points, as_surface_points, as_weights
+from .sampling import barycentric_interpolate
+
+#: Default least number of centres a domain keeps before it is merged into a neighbour.
+#: Four affinely independent centres determine the linear part alone and leave the
+#: Gaussian part nothing to fit; with ten, the domain has six kernel degrees of freedom
+#: beyond the affine ones, so one bad (nearly coplanar) quadruple cannot make its
+#: system singular and the leave-one-out choice of sigma has data to work with.
+MIN_CENTRES = 10
+
+
+@dataclass(frozen=True)
+class Merge:
+    """One domain folded into its neighbour.
+
+    Attributes
+    ----------
+    source : tuple of int
+        Bones of the domain that was too small.
+    target : tuple of int
+        Bones of the neighbour it joined (before the merge).
+    n_centres : int
+        Centres the source domain had.
+    seam_length : float
+        Length of the seam the two shared (the longest among the source's neighbours).
+    reason : str
+    """
+
+    source: tuple[int, ...]
+    target: tuple[int, ...]
+    n_centres: int
+    seam_length: float
+    reason: str
+
+    def __str__(self) -> str:
+        return (
+            f"merged domain of bones {list(self.source)} ({self.n_centres} centres, {self.reason}) into "
+            f"bones {list(self.target)} across a seam of length {self.seam_length:.4g}"
+        )
+
+
+@dataclass
+class DomainPartition:
+    """Domains of a surface and its centres.
+
+    Attributes
+    ----------
+    vertex_domain : (m,) int64
+        Domain of every vertex, ``0 .. n_domains - 1``.
+    centre_domain : (n,) int64
+        Domain of every centre.
+    domain_bones : list of tuple of int
+        Bones (weight columns) that make up each domain.
+    merges : list of Merge
+        Domains merged because they had too few centres, in the order done.
+    notes : list of str
+        Other decisions worth reporting (e.g. a small domain kept for want of a neighbour).
+    seam : (m,) bool
+        Vertices with a one-ring neighbour in another domain.
+    band : (m,) bool
+        ``seam`` grown by ``rings`` rings.
+    rings : int
+    min_centres : int
+    """
+
+    vertex_domain: np.ndarray
+    centre_domain: np.ndarray
+    domain_bones: list[tuple[int, ...]]
+    merges: list[Merge]
+    notes: list[str]
+    seam: np.ndarray
+    band: np.ndarray
+    rings: int
+    min_centres: int
+    centres_per_domain: np.ndarray = field(default=None)  # type: ignore[assignment]
+    vertices_per_domain: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    @property
+    def n_domains(self) -> int:
+        return len(self.domain_bones)
+
+    def report(self) -> str:
+        """A printable summary: domains, their sizes, the merges done."""
+        lines = [f"{self.n_domains} domains (at least {self.min_centres} centres each), seam band of {self.rings} rings:"]
+        for d, bones in enumerate(self.domain_bones):
+            lines.append(
+                f"  domain {d}: bones {list(bones)}, {int(self.vertices_per_domain[d])} vertices, "
+                f"{int(self.centres_per_domain[d])} centres"
+            )
+        lines += [f"  {m}" for m in self.merges] or ["  no merges"]
+        lines += [f"  {note}" for note in self.notes]
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.report()
+
+
+def dominant_bone(W: np.ndarray) -> np.ndarray:
+    """Index of each row's largest weight.
+
+    Parameters
+    ----------
+    W : (m, b) float array
+
+    Returns
+    -------
+    (m,) int64
+    """
+    return np.asarray(W).argmax(axis=1).astype(np.int64)
+
+
+def unique_edges(F: np.ndarray) -> np.ndarray:
+    """Undirected edges of a triangle mesh, (e, 2) int64 with ``E[:, 0] < E[:, 1]``."""
+    F = np.asarray(F, dtype=np.int64)
+    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    # one int64 key per edge: np.unique(axis=0) sorts rows as void records, ~50x slower
+    n = int(hi.max()) + 1 if hi.size else 1
+    key = np.sort(lo * n + hi)  # sort + diff: np.unique's hashing is slower here
+    key = key[np.r_[True, key[1:] != key[:-1]]]
+    return np.column_stack([key // n, key % n])
+
+
+def adjacency(F: np.ndarray, m: int, E: np.ndarray | None = None) -> sp.csr_matrix:
+    """Symmetric vertex adjacency of a triangle mesh, (m, m) bool CSR (``E``: its edges, if known)."""
+    E = unique_edges(F) if E is None else E
+    A = sp.coo_matrix((np.ones(2 * len(E), dtype=bool), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(m, m))
+    return A.tocsr()
+
+
+def seam_vertices(F: np.ndarray, labels: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
+    """Vertices that have a one-ring neighbour with another label.
+
+    Parameters
+    ----------
+    F : (f, 3) int array
+    labels : (m,) int array
+
+    Returns
+    -------
+    (m,) bool
+    """
+    labels = np.asarray(labels)
+    E = unique_edges(F) if E is None else E
+    cut = labels[E[:, 0]] != labels[E[:, 1]]
+    seam = np.zeros(labels.shape[0], dtype=bool)
+    seam[E[cut].ravel()] = True
+    return seam
+
+
+def grow_rings(F: np.ndarray, mask: np.ndarray, rings: int, E: np.ndarray | None = None) -> np.ndarray:
+    """Grow a vertex set by ``rings`` one-ring steps.
+
+    Parameters
+    ----------
+    F : (f, 3) int array
+    mask : (m,) bool
+    rings : int, >= 0
+
+    Returns
+    -------
+    (m,) bool
+    """
+    if rings < 0:
+        raise ValueError(f"rings must be >= 0, got {rings}")
+    mask = np.asarray(mask, dtype=bool).copy()
+    if rings == 0 or not mask.any():
+        return mask
+    A = adjacency(F, mask.shape[0], E)
+    for _ in range(int(rings)):
+        mask |= (A @ mask.astype(np.int8)) > 0
+    return mask
+
+
+def _affine_rank_ok(C: np.ndarray, rtol: float = 1e-6) -> bool:
+    # a linear polynomial in 3-D needs 4 affinely independent centres
+    if C.shape[0] < 4:
+        return False
+    s = np.linalg.svd(C - C.mean(axis=0), compute_uv=False)
+    return bool(s[0] > 0 and s[2] > rtol * s[0])
+
+
+def partition_domains(
+    V: np.ndarray,
+    F: np.ndarray,
+    W: np.ndarray,
+    C: np.ndarray,
+    fid: np.ndarray,
+    B: np.ndarray,
+    *,
+    min_centres: int = MIN_CENTRES,
+    rings: int = 2,
+    centre_bone: np.ndarray | None = None,
+) -> DomainPartition:
+    """Split vertices and centres into domains by dominant bone; merge domains with too few centres.
+
+    A vertex belongs to the bone of its largest weight. A centre belongs to the
+    bone with the largest weight barycentrically interpolated at its surface
+    point, among the bones that own vertices (a bone that dominates no vertex
+    makes no domain). A domain with fewer than ``min_centres`` centres, or
+    whose centres are not affinely independent, is merged into the neighbouring
+    domain with which it shares the longest seam (sum of the lengths of edges
+    joining the two), smallest first, until every domain is large enough.
+
+    Parameters
+    ----------
+    V : (m, 3) float array
+    F : (f, 3) int array
+    W : (m, b) float array
+        Skinning weights, one column per bone.
+    C : (n, 3) float array
+        Centre positions.
+    fid : (n,) int array
+        Triangle of every centre.
+    B : (n, 3) float array
+        Barycentric coordinates of every centre in its triangle.
+    min_centres : int
+        Least number of centres per domain (>= 4); see :data:`MIN_CENTRES`.
+    rings : int
+        Width of the seam band in one-rings around the seam vertices.
+    centre_bone : (n,) int array, optional
+        Bone of every centre, overriding the interpolated-weight rule.
+
+    Returns
+    -------
+    DomainPartition
+
+    Raises
+    ------
+    ValueError
+        On malformed input, a centre outside every domain, or a domain that has
+        vertices but too few centres and no neighbour to merge with.
+    """
+    V = as_points(V, "V")
+    m = V.shape[0]
+    F = as_faces(F, m)
+    W = as_weights(W, m)
+    C = as_points(C, "C")
+    n = C.shape[0]
+    fid, B = as_surface_points(fid, B, F.shape[0], n)
+    if not isinstance(min_centres, (int, np.integer)) or min_centres < 4:
+        raise ValueError(f"min_centres must be an integer >= 4 (a linear polynomial needs 4 centres), got {min_centres}")
+    if not isinstance(rings, (int, np.integer)) or rings < 0:
+        raise ValueError(f"rings must be a non-negative integer, got {rings}")
+    nb = W.shape[1]
+
+    vbone = dominant_bone(W)
+    owned = np.bincount(vbone, minlength=nb) > 0
+    if centre_bone is None:
+        Wc = barycentric_interpolate(W, F, fid, B)
+        Wc[:, ~owned] = -np.inf
+        cbone = Wc.argmax(axis=1).astype(np.int64)
+    else:
+        cbone = np.asarray(centre_bone)
+        if cbone.shape != (n,) or not np.issubdtype(cbone.dtype, np.integer):
+            raise ValueError(f"centre_bone must be an integer array of shape ({n},), got shape {cbone.shape}")
+        cbone = cbone.astype(np.int64)
+    outside = (cbone < 0) | (cbone >= nb)
+    outside[~outside] = ~owned[cbone[~outside]]
+    if outside.any():
+        k = int(np.flatnonzero(outside)[0])
+        raise ValueError(
+            f"centre {k} lies outside every domain: its bone {int(cbone[k])} dominates no vertex "
+            f"({int(outside.sum())} such centres)"
+        )
+
+    # labels are bone ids until the end; a merged domain takes its target's label
+    group = np.arange(nb)
+    members: dict[int, tuple[int, ...]] = {int(b): (int(b),) for b in np.flatnonzero(owned)}
+    E = unique_edges(F)
+    elen = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    merges: list[Merge] = []
+    notes: list[str] = []
+    kept_small: set[int] = set()
+    while True:
+        vl, cl = group[vbone], group[cbone]
+        counts = np.bincount(cl, minlength=nb)
+        small = []
+        for d in members:
+            if d in kept_small:
+                continue
+            sel = cl == d
+            if counts[d] < min_centres:
+                small.append((counts[d], d, f"fewer than {min_centres}"))
+            elif not _affine_rank_ok(C[sel]):
+                small.append((counts[d], d, "not affinely independent"))
+        if not small:
+            break
+        cnt, d, reason = min(small)
+        a, b = vl[E[:, 0]], vl[E[:, 1]]
+        touch = (a != b) & ((a == d) | (b == d))
+        if not touch.any():
+            if cnt >= 4 and _affine_rank_ok(C[cl == d]):
+                notes.append(
+                    f"kept domain of bones {list(members[d])} with {cnt} centres (< {min_centres}): it has no neighbour"
+                )
+                kept_small.add(d)
+                continue
+            raise ValueError(
+                f"domain of bones {list(members[d])} has {int((vl == d).sum())} vertices but {cnt} centres "
+                f"({reason}) and no neighbouring domain to merge with"
+            )
+        other = np.where(a[touch] == d, b[touch], a[touch])
+        seam_len = np.bincount(other, weights=elen[touch], minlength=nb)
+        t = int(seam_len.argmax())
+        merges.append(Merge(members[d], members[t], int(cnt), float(seam_len[t]), reason))
+        group[group == d] = t
+        members[t] = tuple(sorted(members[t] + members.pop(d)))
+
+    order = sorted(members, key=lambda d: members[d][0])
+    relabel = np.full(nb, -1, dtype=np.int64)
+    relabel[order] = np.arange(len(order))
+    vdom = relabel[group[vbone]]
+    cdom = relabel[group[cbone]]
+    seam = seam_vertices(F, vdom, E)
+    band = grow_rings(F, seam, rings, E)
+    return DomainPartition(
+        vertex_domain=vdom,
+        centre_domain=cdom,
+        domain_bones=[members[d] for d in order],
+        merges=merges,
+        notes=notes,
+        seam=seam,
+        band=band,
+        rings=int(rings),
+        min_centres=int(min_centres),
+        centres_per_domain=np.bincount(cdom, minlength=len(order)),
+        vertices_per_domain=np.bincount(vdom, minlength=len(order)),
+    )

@@ -1,0 +1,357 @@
+"""Multi-domain Gaussian + linear RBF embedding: precompute once, deform per frame.
+
+Per domain d, with centres ``c_k`` (k in d) and displacements ``u_k``,
+
+    u_d(x) = sum_k a_k exp(-|x - c_k|^2 / sigma_d^2) + B x + b,
+
+``u_d(c_k) = u_k`` and ``sum_k a_k = 0``, ``sum_k a_k c_k = 0``: a dense
+(n_d + 4)-square system, LU-factored once. Only the right-hand side changes
+between frames, so the precompute also forms, per domain, the dense matrix
+
+    M_d = [Phi(V_d, C_d)  P(V_d)] @ inv(A_d)[:, :n_d]       (m_d, n_d)
+
+that maps the domain's centre displacements straight to its vertex
+displacements; a frame is one small matmul per domain plus the band smoothing.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._validate import as_displacements, as_faces, as_points, as_surface_points, as_weights
+from .domains import MIN_CENTRES, DomainPartition, Merge, partition_domains
+from .kernels import COND_MAX, Factored, PolyFrame, augmented_system, factor_system, gaussian, squared_distances
+from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, sigma_rule
+from .smoothing import SeamSmoothing, seam_smoothing_precompute
+
+
+@dataclass
+class EmbeddingResult:
+    """One deformed frame.
+
+    Attributes
+    ----------
+    V : (m, 3) float64
+        Deformed vertex positions.
+    D : (m, 3) float64
+        Vertex displacements before smoothing.
+    runtime_ms : float
+        Wall time of the whole per-frame step (validation, interpolation, smoothing).
+    stages_ms : dict
+        ``interpolate`` and ``smooth`` times, in ms.
+    """
+
+    V: np.ndarray
+    D: np.ndarray
+    runtime_ms: float
+    stages_ms: dict[str, float]
+
+
+@dataclass
+class _Block:
+    centres: slice      # rows of the domain-sorted centre array
+    vertices: slice     # rows of the domain-sorted vertex array
+    M: np.ndarray       # (m_d, n_d)
+
+
+@dataclass
+class RBFEmbedding:
+    """Precomputed RBF embedding of a surface; call :meth:`deform` per frame.
+
+    Built by :func:`multi_domain_rbf_precompute` or the baselines in
+    :mod:`embedding.baselines`; all share this per-frame interface.
+
+    Attributes
+    ----------
+    method : str
+        ``multi``, ``single`` or ``geodesic``.
+    V : (m, 3) rest positions
+    C : (n, 3) centres
+    sigmas : (n_domains,) Gaussian width per domain
+    conds : (n_domains,) estimated 1-norm condition number per domain system
+    sigma_rule : str
+        How the sigmas were chosen.
+    init_ms : float
+        Wall time of the precompute.
+    init_stages_ms : dict
+    partition : DomainPartition or None
+    smoothing : SeamSmoothing or None
+    loo : list of LooSigma or None
+        Per-domain leave-one-out choice, when used.
+    """
+
+    method: str
+    V: np.ndarray
+    C: np.ndarray
+    sigmas: np.ndarray
+    conds: np.ndarray
+    sigma_rule: str
+    init_ms: float
+    init_stages_ms: dict[str, float]
+    partition: DomainPartition | None
+    smoothing: SeamSmoothing | None
+    loo: list[LooSigma] | None
+    _blocks: list[_Block] = field(repr=False)
+    _corder: np.ndarray = field(repr=False)   # centres sorted by domain
+    _vinv: np.ndarray = field(repr=False)     # domain-sorted vertex row of each vertex
+    _factors: list[Factored] = field(repr=False)
+    _frames: list[PolyFrame] = field(repr=False)
+
+    @property
+    def merges(self) -> list[Merge]:
+        """Domains merged for having too few centres (empty for the single-RBF baselines)."""
+        return [] if self.partition is None else list(self.partition.merges)
+
+    @property
+    def n_centres(self) -> int:
+        return int(self.C.shape[0])
+
+    def displacements(self, U: np.ndarray) -> np.ndarray:
+        """Vertex displacements (m, 3) before smoothing, for centre displacements ``U`` (n, 3)."""
+        U = as_displacements(U, self.n_centres)
+        return self._interpolate(U)
+
+    def _interpolate(self, U: np.ndarray) -> np.ndarray:
+        Us = U[self._corder]
+        Ds = np.empty((self._vinv.shape[0], 3))
+        for b in self._blocks:
+            np.matmul(b.M, Us[b.centres], out=Ds[b.vertices])
+        return Ds[self._vinv]
+
+    def deform(self, U: np.ndarray) -> EmbeddingResult:
+        """Deformed surface for centre displacements ``U``.
+
+        Parameters
+        ----------
+        U : (n, 3) float array
+            Displacement (deformed minus rest position) of every centre, in the
+            order of ``C``.
+
+        Returns
+        -------
+        EmbeddingResult
+        """
+        t0 = time.perf_counter()
+        U = as_displacements(U, self.n_centres)
+        D = self._interpolate(U)
+        t1 = time.perf_counter()
+        X = self.V + D if self.smoothing is None else self.smoothing.apply(self.V, D, U)
+        t2 = time.perf_counter()
+        return EmbeddingResult(
+            V=X,
+            D=D,
+            runtime_ms=(t2 - t0) * 1e3,
+            stages_ms={"interpolate": (t1 - t0) * 1e3, "smooth": (t2 - t1) * 1e3},
+        )
+
+    def evaluate(self, U: np.ndarray, X: np.ndarray, domain: int = 0) -> np.ndarray:
+        """Evaluate domain ``domain``'s interpolant of ``U`` at arbitrary points (Euclidean methods only).
+
+        Parameters
+        ----------
+        U : (n, 3) centre displacements
+        X : (p, 3) points
+
+        Returns
+        -------
+        (p, 3) float array
+        """
+        if self.method == "geodesic":
+            raise ValueError("the geodesic RBF is defined on the surface's vertices only; use deform()")
+        U = as_displacements(U, self.n_centres)
+        X = as_points(X, "X")
+        if not 0 <= domain < len(self._blocks):
+            raise ValueError(f"domain must be in 0..{len(self._blocks) - 1}, got {domain}")
+        b = self._blocks[domain]
+        idx = self._corder[b.centres]
+        Cd = self.C[idx]
+        rhs = np.zeros((idx.size + 4, 3))
+        rhs[: idx.size] = U[idx]
+        coef = self._factors[domain].solve(rhs)
+        K = gaussian(squared_distances(X, Cd), self.sigmas[domain])
+        return K @ coef[: idx.size] + self._frames[domain].P(X) @ coef[idx.size :]
+
+
+def _domain_operator(Kvc: np.ndarray, Pv: np.ndarray, fac: Factored) -> np.ndarray:
+    # [Phi_vc P_v] @ inv(A)[:, :n]: the kernel and polynomial parts of the map
+    Ainv = fac.inverse_columns()
+    return Kvc @ Ainv[: fac.n] + Pv @ Ainv[fac.n :]
+
+
+def _assemble(
+    method: str,
+    V: np.ndarray,
+    C: np.ndarray,
+    vdom: np.ndarray,
+    cdom: np.ndarray,
+    systems: list[tuple[np.ndarray, np.ndarray, float, Factored, PolyFrame, np.ndarray]],
+    **kw,
+) -> RBFEmbedding:
+    """Sort vertices and centres by domain and pack the per-domain operators into blocks."""
+    corder = np.argsort(cdom, kind="stable")
+    vorder = np.argsort(vdom, kind="stable")
+    vinv = np.empty_like(vorder)
+    vinv[vorder] = np.arange(vorder.size)
+    cstart = np.searchsorted(cdom[corder], np.arange(len(systems) + 1))
+    vstart = np.searchsorted(vdom[vorder], np.arange(len(systems) + 1))
+    blocks = [
+        _Block(slice(cstart[d], cstart[d + 1]), slice(vstart[d], vstart[d + 1]), np.ascontiguousarray(s[5]))
+        for d, s in enumerate(systems)
+    ]
+    return RBFEmbedding(
+        method=method,
+        V=V,
+        C=C,
+        sigmas=np.array([s[2] for s in systems]),
+        conds=np.array([s[3].cond for s in systems]),
+        _blocks=blocks,
+        _corder=corder,
+        _vinv=vinv,
+        _factors=[s[3] for s in systems],
+        _frames=[s[4] for s in systems],
+        **kw,
+    )
+
+
+def normals_at(V: np.ndarray, F: np.ndarray, fid: np.ndarray) -> np.ndarray:
+    """Unit normals of triangles ``fid``, (n, 3): default data for the leave-one-out sigma."""
+    T = V[F[fid]]
+    N = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+
+
+def multi_domain_rbf_precompute(
+    V: np.ndarray,
+    F: np.ndarray,
+    W: np.ndarray,
+    C: np.ndarray,
+    fid: np.ndarray,
+    B: np.ndarray,
+    *,
+    sigma: float | str | np.ndarray | None = None,
+    sigma_factor: float = SIGMA_FACTOR,
+    loo_data: np.ndarray | None = None,
+    min_centres: int = MIN_CENTRES,
+    band: int = 2,
+    smoothing_iterations: int = 5,
+    smooth: str | None = "displacements",
+    cond_max: float = COND_MAX,
+    centre_bone: np.ndarray | None = None,
+) -> RBFEmbedding:
+    """Everything the multi-domain embedding reuses between frames.
+
+    Parameters
+    ----------
+    V : (m, 3) float array
+        Rest vertex positions.
+    F : (f, 3) int array
+        Triangles.
+    W : (m, b) float array
+        Skinning weights; each vertex goes to the bone of its largest weight.
+    C : (n, 3) float array
+        Centres on the rest surface (e.g. :func:`embedding.sampling.poisson_disk_centres`).
+    fid : (n,) int array
+        Triangle of every centre.
+    B : (n, 3) float array
+        Barycentric coordinates of every centre.
+    sigma : None, float, (n_domains,) array or "loo"
+        ``None``: ``sigma_factor`` times each domain's mean nearest-neighbour
+        centre spacing (:func:`embedding.sigma.sigma_rule`). A number or array
+        fixes it. ``"loo"``: minimise each domain's leave-one-out error of
+        interpolating ``loo_data`` (default: the surface normals at the centres)
+        with nlopt.
+    sigma_factor : float
+    loo_data : (n, k) float array, optional
+    min_centres : int
+        Domains with fewer centres are merged into a neighbour (see :mod:`embedding.domains`).
+    band : int
+        Seam band width, in one-rings around the seam vertices.
+    smoothing_iterations : int
+        Laplacian iterations per frame on the band.
+    smooth : {"displacements", "positions", None}
+        What the band smoothing acts on (see :mod:`embedding.smoothing`); ``None`` turns it off.
+    cond_max : float
+        Largest accepted estimated condition number of a domain system.
+    centre_bone : (n,) int array, optional
+        Bone of every centre, overriding the interpolated-weight rule.
+
+    Returns
+    -------
+    RBFEmbedding
+        With ``.deform(U)``, ``.init_ms``, ``.sigmas``, ``.conds``, ``.merges``, ``.partition``.
+
+    Raises
+    ------
+    ValueError
+        On malformed input, impossible domains, or a domain system whose
+        estimated condition number exceeds ``cond_max`` (the message names the
+        domain, its sigma and the estimate).
+    """
+    t0 = time.perf_counter()
+    V = as_points(V, "V")
+    m = V.shape[0]
+    F = as_faces(F, m)
+    W = as_weights(W, m)
+    C = as_points(C, "C")
+    n = C.shape[0]
+    fid, B = as_surface_points(fid, B, F.shape[0], n)
+    if smooth not in (None, "positions", "displacements"):
+        raise ValueError(f"smooth must be 'displacements', 'positions' or None, got {smooth!r}")
+
+    part = partition_domains(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone)
+    nd = part.n_domains
+    t1 = time.perf_counter()
+
+    cidx = [np.flatnonzero(part.centre_domain == d) for d in range(nd)]
+    vidx = [np.flatnonzero(part.vertex_domain == d) for d in range(nd)]
+    loo: list[LooSigma] | None = None
+    if sigma is None:
+        sigmas = np.array([sigma_rule(C[c], sigma_factor) for c in cidx])
+        rule = f"sigma = {sigma_factor:g} x mean nearest-neighbour distance between the domain's centres"
+    elif isinstance(sigma, str):
+        if sigma != "loo":
+            raise ValueError(f"sigma must be None, a number, an array or 'loo', got {sigma!r}")
+        Y = normals_at(V, F, fid) if loo_data is None else np.asarray(loo_data, dtype=float).reshape(n, -1)
+        if Y.shape[0] != n or not np.isfinite(Y).all():
+            raise ValueError(f"loo_data must be finite with one row per centre ({n}), got shape {Y.shape}")
+        loo = [loo_sigma(C[c], Y[c], factor0=sigma_factor, cond_max=cond_max) for c in cidx]
+        sigmas = np.array([r.sigma for r in loo])
+        rule = "sigma per domain minimising the leave-one-out error (Rippa) with nlopt LN_BOBYQA"
+    else:
+        sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (nd,)).copy()
+        if not (np.isfinite(sigmas).all() and (sigmas > 0).all()):
+            raise ValueError(f"sigma must be positive and finite, got {sigma}")
+        rule = "sigma given"
+    t2 = time.perf_counter()
+
+    systems = []
+    for d in range(nd):
+        Cd = C[cidx[d]]
+        frame = PolyFrame.of(Cd)
+        A = augmented_system(gaussian(squared_distances(Cd, Cd), sigmas[d]), frame.P(Cd))
+        fac = factor_system(
+            A, Cd.shape[0], cond_max=cond_max,
+            label=f"domain {d} (bones {list(part.domain_bones[d])}, {Cd.shape[0]} centres, sigma={sigmas[d]:.4g})",
+        )
+        Vd = V[vidx[d]]
+        M = _domain_operator(gaussian(squared_distances(Vd, Cd), sigmas[d]), frame.P(Vd), fac)
+        systems.append((cidx[d], vidx[d], sigmas[d], fac, frame, M))
+    t3 = time.perf_counter()
+
+    smoother = None
+    if smooth is not None and smoothing_iterations > 0:
+        smoother = seam_smoothing_precompute(V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C)
+    t4 = time.perf_counter()
+    stages = {
+        "domains": (t1 - t0) * 1e3,
+        "sigma": (t2 - t1) * 1e3,
+        "systems": (t3 - t2) * 1e3,
+        "smoothing": (t4 - t3) * 1e3,
+    }
+    return _assemble(
+        "multi", V, C, part.vertex_domain, part.centre_domain, systems,
+        sigma_rule=rule, init_ms=(t4 - t0) * 1e3, init_stages_ms=stages,
+        partition=part, smoothing=smoother, loo=loo,
+    )
