@@ -22,8 +22,9 @@ from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gauss
 #: Default multiple of the mean nearest-neighbour spacing. With Poisson-disk
 #: centres, 2 puts the six or so nearest neighbours at kernel values of about
 #: 0.78 (several centres within sigma of every point, as ALGLIB asks) while
-#: keeping the estimated condition number of 50-350-centre systems near 1e6-1e8,
-#: four or more orders below :data:`~embedding.kernels.COND_MAX`.
+#: keeping the estimated condition number of a domain system near 1e3-1e5 (one RBF
+#: over 350 centres: ~1e6), six or more orders below :data:`~embedding.kernels.COND_MAX`;
+#: factor 3 costs about two more orders.
 SIGMA_FACTOR = 2.0
 
 

@@ -10,7 +10,8 @@ Obtuse triangles
 ``w_ij = (cot a + cot b) / 2`` is negative when the two angles opposite an edge
 sum to more than pi. A negative weight makes the update leave the convex hull
 of the one-ring, so repeated iterations can overshoot and fold the surface. We
-clamp every weight to at least ``clamp`` times the median positive weight: the
+clamp every weight to at least ``clamp`` (1e-3; cotangent weights are
+dimensionless and about 0.5-1 on well-shaped triangles): the
 update stays a convex combination (a discrete maximum principle, stable for
 any number of iterations), well-shaped regions are untouched, and the edge is
 kept so no vertex loses a neighbour.
@@ -48,7 +49,7 @@ def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: float | None = 1e-
     V : (m, 3) float array
     F : (f, 3) int array
     clamp : float or None
-        Weights below ``clamp * median(positive weights)`` are raised to it;
+        Weights below ``clamp`` are raised to it (weights are dimensionless);
         ``None`` returns the raw (possibly negative) weights.
 
     Returns
@@ -71,8 +72,9 @@ def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: float | None = 1e-
     Wu.sum_duplicates()
     w = Wu.data
     if clamp is not None:
-        pos = w[w > 0]
-        Wu.data = np.maximum(w, clamp * (float(np.median(pos)) if pos.size else 1.0))
+        # cotangents are dimensionless, so an absolute floor means the same on every mesh and
+        # does not depend on which faces were passed
+        Wu.data = np.maximum(w, clamp)
     Wt = (Wu + Wu.T).tocsr()
     return Wt
 
