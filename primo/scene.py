@@ -1,0 +1,362 @@
+"""Scene files (TOML): one file describes an experiment.
+
+Everything is validated before any work starts. A problem is one
+:class:`~primo.errors.InputError` naming the file and the key, e.g.
+``scenes/x.toml: [embedding] centers: unknown key (did you mean 'centres'?)``.
+Paths resolve relative to the scene file.
+
+The schema (every key optional unless marked)::
+
+    [scene]      name, seed
+    [model]      character | mesh, vertices, skeleton, weights, weight_rows,
+                 joints, bones, bone_names, normalise_weights, heat
+    [cage]       cells | cell_size, solver, backend, tolerance, max_iterations,
+                 handle_radius
+    [embedding]  method, centres, seed, sigma_factor, loo_sigma,
+                 smoothing_iterations, band, smoothing
+    [animation]  frames, file, file_start, file_step, rotation_mode,
+                 follow_children, fixed, [[animation.keys]], [[animation.drag]]
+    [output]     dir, meshes, pictures
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from primo.errors import InputError
+
+CHARACTERS = ("armadillo", "armadillo-paper", "hand", "stanford-armadillo", "stanford-armadillo-paper")
+METHODS = ("multi", "single", "geodesic", "trilinear")
+SOLVERS = ("gauss-newton", "lbfgs")
+
+
+# A key's spec: (kind, default). Kinds: "int", "float", "bool", "str", "path",
+# "choice:a|b", "points" (list of [x,y,z]), "pairs" (list of [i,j]),
+# "list:str", "list:int", "bones" (list of names or indices).
+SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
+    "scene": {"name": ("str", None), "seed": ("int", 0)},
+    "model": {
+        "character": ("choice:" + "|".join(CHARACTERS), None),
+        "mesh": ("path", None),
+        "vertices": ("int", None),
+        "skeleton": ("path", None),
+        "weights": ("path", None),
+        "weight_rows": ("int", None),
+        "joints": ("points", None),
+        "bones": ("pairs", None),
+        "bone_names": ("list:str", None),
+        "normalise_weights": ("bool", False),
+        "heat": ("float", 4.0),
+    },
+    "cage": {
+        "cells": ("int", 24),
+        "cell_size": ("float", None),
+        "solver": ("choice:" + "|".join(SOLVERS), "gauss-newton"),
+        "backend": ("str", "auto"),
+        "tolerance": ("float", 1e-6),
+        "max_iterations": ("int", 50),
+        "handle_radius": ("float", 1.0),
+    },
+    "embedding": {
+        "method": ("choice:" + "|".join(METHODS), "multi"),
+        "centres": ("int", 300),
+        "seed": ("int", None),
+        "sigma_factor": ("float", 1.0),
+        "loo_sigma": ("bool", False),
+        "smoothing_iterations": ("int", 5),
+        "band": ("int", 2),
+        "smoothing": ("choice:positions|displacements", "displacements"),
+    },
+    "animation": {
+        "frames": ("int", None),
+        "file": ("path", None),
+        "file_start": ("int", 0),
+        "file_step": ("int", 1),
+        "rotation_mode": ("str", "axis-angle"),
+        "follow_children": ("bool", True),
+        "fixed": ("bones", []),
+        "keys": ("tables:keys", []),
+        "drag": ("tables:drag", []),
+    },
+    "output": {
+        "dir": ("path", None),
+        "meshes": ("choice:ply|obj|none", "ply"),
+        "pictures": ("list:int", None),
+    },
+}
+SUBTABLES = {
+    "keys": {"bone": ("bone", "required"), "frames": ("list:int", "required"),
+             "rotations": ("points", "required"), "mode": ("str", None)},
+    "drag": {"point": ("point", None), "vertex": ("int", None), "frames": ("list:int", "required"),
+             "targets": ("points", "required"), "weight": ("float", 1.0)},
+}
+
+
+@dataclass
+class Scene:
+    """A validated scene: plain dictionaries of values, paths made absolute."""
+
+    path: Path
+    scene: dict = field(default_factory=dict)
+    model: dict = field(default_factory=dict)
+    cage: dict = field(default_factory=dict)
+    embedding: dict = field(default_factory=dict)
+    animation: dict = field(default_factory=dict)
+    output: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.scene["name"]
+
+
+def _suggest(key: str, valid) -> str:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else f" (valid keys: {', '.join(valid)})"
+
+
+def _where(section: str, key: str, index: int | None = None, sub: str | None = None) -> str:
+    if index is None:
+        return f"[{section}] {key}"
+    return f"[[{section}.{key}]] #{index + 1} {sub}"
+
+
+def _convert(kind: str, value: Any, where: str, base: Path):
+    def fail(expect: str):
+        raise InputError(f"{where}: must be {expect}, got {value!r}")
+
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail("an integer")
+        return value
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail("a number")
+        if value != value or value in (float("inf"), float("-inf")):
+            fail("a finite number")
+        return float(value)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            fail("true or false")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            fail("a string")
+        return value
+    if kind == "path":
+        if not isinstance(value, str):
+            fail("a path (string)")
+        p = Path(os.path.expanduser(value))
+        return p if p.is_absolute() else (base / p)
+    if kind.startswith("choice:"):
+        options = kind[7:].split("|")
+        if value not in options:
+            close = difflib.get_close_matches(str(value), options, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise InputError(f"{where}: must be one of {', '.join(options)}, got {value!r}{hint}")
+        return value
+    if kind == "point":
+        if (not isinstance(value, list) or len(value) != 3
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+            fail("a point [x, y, z]")
+        return [float(x) for x in value]
+    if kind == "points":
+        if not isinstance(value, list) or not value:
+            fail("a non-empty list of [x, y, z]")
+        return [_convert("point", v, where, base) for v in value]
+    if kind == "pairs":
+        if (not isinstance(value, list) or not value
+                or not all(isinstance(v, list) and len(v) == 2 and all(isinstance(i, int) and not isinstance(i, bool) for i in v) for v in value)):
+            fail("a non-empty list of [parent, child] joint indices")
+        return value
+    if kind == "list:str":
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            fail("a list of strings")
+        return value
+    if kind == "list:int":
+        if not isinstance(value, list) or not value or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            fail("a non-empty list of integers")
+        return value
+    if kind == "bone":
+        if isinstance(value, bool) or not isinstance(value, (int, str)):
+            fail("a bone name or index")
+        return value
+    if kind == "bones":
+        if not isinstance(value, list) or not all(isinstance(v, (int, str)) and not isinstance(v, bool) for v in value):
+            fail("a list of bone names or indices")
+        return value
+    raise AssertionError(kind)  # pragma: no cover
+
+
+def _section(raw: dict, section: str, name: str, base: Path) -> dict:
+    spec = SCHEMA[section]
+    if not isinstance(raw, dict):
+        raise InputError(f"{name}: [{section}] must be a table")
+    out = {}
+    for key, value in raw.items():
+        if key not in spec:
+            raise InputError(f"{name}: [{section}] {key}: unknown key{_suggest(key, spec)}")
+    for key, (kind, default) in spec.items():
+        if key not in raw:
+            out[key] = copy.deepcopy(default)
+            continue
+        value = raw[key]
+        if kind.startswith("tables:"):
+            sub = SUBTABLES[kind[7:]]
+            if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+                raise InputError(f"{name}: [[{section}.{key}]] must be an array of tables")
+            items = []
+            for i, item in enumerate(value):
+                for k in item:
+                    if k not in sub:
+                        raise InputError(f"{name}: {_where(section, key, i, k)}: unknown key{_suggest(k, sub)}")
+                conv = {}
+                for k, (kk, d) in sub.items():
+                    if k not in item:
+                        if d == "required":
+                            raise InputError(f"{name}: {_where(section, key, i, k)}: missing")
+                        conv[k] = d
+                    else:
+                        conv[k] = _convert(kk, item[k], f"{name}: {_where(section, key, i, k)}", base)
+                items.append(conv)
+            out[key] = items
+        else:
+            out[key] = _convert(kind, value, f"{name}: [{section}] {key}", base)
+    return out
+
+
+def _check_ranges(s: Scene, name: str) -> None:
+    def bad(where: str, msg: str):
+        raise InputError(f"{name}: {where}: {msg}")
+
+    m = s.model
+    if (m["character"] is None) == (m["mesh"] is None) and m["joints"] is None:
+        bad("[model]", "give exactly one of character or mesh")
+    if m["character"] is not None and m["mesh"] is not None:
+        bad("[model]", "give exactly one of character or mesh, not both")
+    if m["mesh"] is not None and m["skeleton"] is None and m["joints"] is None:
+        bad("[model] skeleton", "a mesh needs a skeleton (a TGF file, or joints and bones inline)")
+    if (m["joints"] is None) != (m["bones"] is None):
+        bad("[model] joints", "joints and bones go together")
+    if m["skeleton"] is not None and m["joints"] is not None:
+        bad("[model] joints", "give a skeleton file or inline joints, not both")
+    for key in ("mesh", "skeleton", "weights"):
+        if m[key] is not None and not Path(m[key]).is_file():
+            bad(f"[model] {key}", f"no such file {m[key]}")
+    if m["vertices"] is not None and not 500 <= m["vertices"] <= 100_000:
+        bad("[model] vertices", f"must lie in 500..100000, got {m['vertices']}")
+    if m["heat"] <= 0:
+        bad("[model] heat", f"must be positive, got {m['heat']}")
+    c = s.cage
+    if c["cells"] < 2:
+        bad("[cage] cells", f"must be at least 2, got {c['cells']}")
+    if c["cell_size"] is not None and c["cell_size"] <= 0:
+        bad("[cage] cell_size", f"must be positive, got {c['cell_size']}")
+    if c["tolerance"] <= 0:
+        bad("[cage] tolerance", f"must be positive, got {c['tolerance']}")
+    if c["max_iterations"] < 1:
+        bad("[cage] max_iterations", f"must be at least 1, got {c['max_iterations']}")
+    if c["handle_radius"] <= 0:
+        bad("[cage] handle_radius", f"must be positive, got {c['handle_radius']}")
+    e = s.embedding
+    if e["centres"] < 4:
+        bad("[embedding] centres", f"must be at least 4, got {e['centres']}")
+    if e["sigma_factor"] <= 0:
+        bad("[embedding] sigma_factor", f"must be positive, got {e['sigma_factor']}")
+    if e["smoothing_iterations"] < 0:
+        bad("[embedding] smoothing_iterations", f"must be 0 or more, got {e['smoothing_iterations']}")
+    if e["band"] < 0:
+        bad("[embedding] band", f"must be 0 or more, got {e['band']}")
+    if e["seed"] is None:
+        e["seed"] = s.scene["seed"]
+    a = s.animation
+    if a["file"] is not None and not Path(a["file"]).is_file():
+        bad("[animation] file", f"no such file {a['file']}")
+    if a["file"] is not None and a["keys"]:
+        bad("[animation] file", "give an animation file or keys, not both")
+    if a["frames"] is None:
+        if a["file"] is None:
+            last = [max(k["frames"]) for k in a["keys"]] + [max(d["frames"]) for d in a["drag"]]
+            a["frames"] = (max(last) + 1) if last else 1
+    elif a["frames"] < 1:
+        bad("[animation] frames", f"must be at least 1, got {a['frames']}")
+    if a["file_step"] < 1 or a["file_start"] < 0:
+        bad("[animation] file_step", "file_start must be >= 0 and file_step >= 1")
+    if not (a["keys"] or a["fixed"] or a["drag"] or a["file"]):
+        bad("[animation]", "no constraints: give keys, fixed bones, drags or an animation file")
+    for i, k in enumerate(a["keys"]):
+        where = _where("animation", "keys", i, "frames")
+        if len(k["frames"]) != len(k["rotations"]):
+            bad(where, f"{len(k['frames'])} frames but {len(k['rotations'])} rotations")
+        if any(b <= a_ for a_, b in zip(k["frames"], k["frames"][1:])) or min(k["frames"]) < 0:
+            bad(where, "must be non-negative and strictly increasing")
+    for i, d in enumerate(a["drag"]):
+        where = _where("animation", "drag", i, "point")
+        if (d["point"] is None) == (d["vertex"] is None):
+            bad(where, "give exactly one of point or vertex")
+        if len(d["frames"]) != len(d["targets"]):
+            bad(_where("animation", "drag", i, "targets"), f"{len(d['frames'])} frames but {len(d['targets'])} targets")
+        if d["weight"] <= 0:
+            bad(_where("animation", "drag", i, "weight"), f"must be positive, got {d['weight']}")
+    o = s.output
+    if o["dir"] is None:
+        o["dir"] = Path.cwd() / "out" / s.scene["name"]
+
+
+def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> Scene:
+    """Read and validate a scene file.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML file.
+    overrides : dict, optional
+        ``{"section.key": value}`` applied on top of the file (the command
+        line's ``--set``, ``--frames``, ``--out``), validated like the file.
+    """
+    path = Path(path)
+    name = str(path)
+    if not path.is_file():
+        raise InputError(f"{name}: no such scene file")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{name}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{name}: not a text file") from None
+    for dotted, value in (overrides or {}).items():
+        if "." not in dotted:
+            raise InputError(f"override {dotted!r}: expected section.key=value")
+        sec, key = dotted.split(".", 1)
+        raw.setdefault(sec, {})
+        if not isinstance(raw[sec], dict):
+            raise InputError(f"override {dotted!r}: [{sec}] is not a table")
+        raw[sec][key] = value
+    for sec in raw:
+        if sec not in SCHEMA:
+            raise InputError(f"{name}: [{sec}]: unknown section{_suggest(sec, SCHEMA)}")
+    base = path.resolve().parent
+    s = Scene(path=path.resolve())
+    for sec in SCHEMA:
+        setattr(s, sec, _section(raw.get(sec, {}), sec, name, base))
+    if s.scene["name"] is None:
+        s.scene["name"] = path.stem
+    _check_ranges(s, name)
+    return s
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"embedding.centres=200"`` -> ``("embedding.centres", 200)``; values are TOML."""
+    if "=" not in text:
+        raise InputError(f"--set {text!r}: expected section.key=value")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()  # a bare word is a string
+    return key, parsed
