@@ -76,6 +76,65 @@ def cmd_rig(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_scene(args: argparse.Namespace):
+    from primo.scene import load_scene, parse_override
+
+    overrides = dict(parse_override(x) for x in (args.set or []))
+    if getattr(args, "frames", None) is not None:
+        overrides["animation.frames"] = args.frames
+    if getattr(args, "out", None) is not None:
+        overrides["output.dir"] = str(Path(args.out).resolve())
+    return load_scene(args.scene, overrides)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from primo.run import run_scene
+
+    scene = _load_scene(args)
+    t0 = time.perf_counter()
+    s = run_scene(scene, progress=not args.quiet)
+    out = Path(scene.output["dir"])
+    print(f"{s['name']}: {s['frames']} frames, {s['vertices']} vertices, {s['cells']} cells, "
+          f"{s['centres']} centres, {s['domains']['count']} domains in {time.perf_counter() - t0:.1f} s")
+    print(f"  PriMO solve  median {s['primo_ms']['median']:8.2f} ms  p95 {s['primo_ms']['p95']:8.2f} ms "
+          f"({s['iterations']['median']:.0f} iterations, back-end {s['solver_backend']})")
+    print(f"  embedding    median {s['embed_ms']['median']:8.2f} ms  p95 {s['embed_ms']['p95']:8.2f} ms")
+    for mg in s["domains"]["merges"]:
+        print(f"  {mg}")
+    print(f"wrote {out}/ (summary.json, timings.csv, frames.png, timings.png"
+          f"{', meshes/' if scene.output['meshes'] != 'none' else ''})")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from primo.pipeline import pipeline_precompute
+    from primo.run import describe, format_info
+
+    scene = _load_scene(args)
+    print(format_info(describe(pipeline_precompute(scene, progress=False))))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.scene is None:
+        from primo.bench import bench_main
+
+        return int(bench_main(args.solver_args) or 0)
+    from primo.run import bench_scene, format_info
+
+    scene = _load_scene(args)
+    print(format_info(bench_scene(scene, repeats=args.repeats, progress=not args.quiet)))
+    return 0
+
+
+def _add_scene_args(p: argparse.ArgumentParser, *, out: bool = True) -> None:
+    p.add_argument("--frames", type=int, help="number of frames (overrides [animation] frames)")
+    if out:
+        p.add_argument("--out", help="output folder (overrides [output] dir)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override any scene key, e.g. --set embedding.centres=200 (repeatable)")
+
+
 def _add_model_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model")
     g.add_argument("--character", default="armadillo", choices=BUILT_IN,
@@ -104,6 +163,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --weights: also compute bone-heat weights and report how often the dominant bone agrees")
     p.add_argument("--out", default="results/rig", help="output folder (default: results/rig)")
     p.set_defaults(func=cmd_rig)
+
+    p = sub.add_parser("run", help="run a scene: deformed meshes, timings.csv, summary.json, pictures",
+                       description="Run every frame of a scene file: the PriMO solve, the embedding and the seam "
+                                   "smoothing, each timed. Results go to a temporary folder renamed at the end.")
+    p.add_argument("scene", type=Path, help="the scene file (TOML), e.g. scenes/default.toml")
+    _add_scene_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("info", help="what a scene would build (cells, domains, centres, merges), without solving")
+    p.add_argument("scene", type=Path)
+    _add_scene_args(p, out=False)
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("bench", help="timing studies: a scene's stages, or (no scene) the PriMO solver benchmark",
+                       description="With a scene: time its frames REPEATS times and print medians per stage. "
+                                   "Without: the solver benchmark of primo.bench (arguments after --).")
+    p.add_argument("scene", type=Path, nargs="?", help="a scene file; omit for the solver benchmark")
+    _add_scene_args(p, out=False)
+    p.add_argument("--repeats", type=int, default=3, help="passes over the frames (default 3)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("solver_args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_bench)
     return parser
 
 
@@ -115,10 +197,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except InputError as exc:
+    except (InputError, ValueError, FileNotFoundError) as exc:
+        # Library code validates at the door with one-line ValueErrors naming
+        # the argument; anything else is a bug and keeps its traceback.
         if args.debug:
             raise
-        print(f"primo: error: {exc}", file=sys.stderr)
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"primo: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("primo: interrupted", file=sys.stderr)

@@ -1,0 +1,346 @@
+"""The per-frame pipeline: pose -> PriMO solve -> centres -> embedding -> seam smoothing.
+
+:func:`pipeline_precompute` builds, once, everything that a frame reuses (the
+model and its weights, the cage, the handle cells of every driving bone, the
+solver's factorisation, the centres and the embedding's factors);
+:meth:`Pipeline.frame` then only fills in numbers. Both stages are timed
+separately, every frame.
+
+How a bone drives the cage: a cell is a handle of bone b when b is the bone
+nearest to the cell's centre and the centre lies within ``handle_radius``
+cell sizes of b's segment. Driving bones are the keyed ones (with their
+descendants when ``follow_children``), the fixed ones, and every bone of an
+animation file. A handle cell gets its bone's rigid motion; all other cells
+are free and found by the PriMO solve.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from primo.errors import InputError
+from primo.models.model import Model
+from primo.scene import Scene
+
+
+@dataclass
+class FrameResult:
+    """One solved frame.
+
+    Attributes
+    ----------
+    V : (m, 3) deformed surface
+    primo_ms : float
+        The volumetric solve (handle motions in, cell motions out).
+    embed_ms : float
+        Centres from the cage, the embedding and the seam smoothing.
+    stages_ms : dict
+        Finer timings: ``pose``, ``solve``, ``centres``, ``interpolate``, ``smooth``.
+    iterations : int
+    energy : float
+    stop_reason : str
+    """
+
+    V: np.ndarray
+    primo_ms: float
+    embed_ms: float
+    stages_ms: dict
+    iterations: int
+    energy: float
+    stop_reason: str
+    R: np.ndarray = field(repr=False, default=None)
+    t: np.ndarray = field(repr=False, default=None)
+
+
+# ----------------------------------------------------------------------- the model
+
+
+def load_scene_model(scene: Scene) -> Model:
+    """The scene's model with skeleton and weights (bone heat when the scene gives none)."""
+    from primo.models.rig import rigged
+
+    m = scene.model
+    if m["character"] is not None:
+        name = m["character"]
+        if name in ("armadillo", "armadillo-paper"):
+            from primo.models.characters import armadillo_like
+
+            model = armadillo_like(m["vertices"], bones="paper" if name.endswith("paper") else "full")
+        elif name == "hand":
+            from primo.models.characters import hand_like
+
+            model = hand_like(m["vertices"])
+        else:
+            from primo.models.paper import paper_armadillo
+
+            model = paper_armadillo(m["vertices"], bones="paper" if name.endswith("paper") else "full")
+    else:
+        from primo.models.io import check_skeleton, check_weights, read_dmat, read_mesh, read_tgf
+
+        V, F = read_mesh(m["mesh"])
+        model = Model(V=V, F=F, name=m["mesh"].stem)
+        if m["skeleton"] is not None:
+            model.C, model.BE = read_tgf(m["skeleton"])
+        else:
+            model.C = np.asarray(m["joints"], dtype=np.float64)
+            model.BE = np.asarray(m["bones"], dtype=np.int64)
+            check_skeleton(model.C, model.BE, name=f"{scene.path}: [model] joints/bones")
+        if m["weights"] is not None:
+            W = read_dmat(m["weights"])
+            if m["weight_rows"] is not None:
+                W = W[: m["weight_rows"]]
+            model.W = check_weights(W, len(V), len(model.BE), name=str(m["weights"]),
+                                    normalise=m["normalise_weights"])
+    if m["bone_names"] is not None:
+        if len(m["bone_names"]) != model.n_bones:
+            raise InputError(f"{scene.path}: [model] bone_names: {len(m['bone_names'])} names for {model.n_bones} bones")
+        model.bone_names = list(m["bone_names"])
+    if not model.bone_names:
+        model.bone_names = [f"bone{k}" for k in range(model.n_bones)]
+    return rigged(model, heat=m["heat"])
+
+
+def bone_index(model: Model, bone, where: str) -> int:
+    """Resolve a bone given by name or index, with a helpful error."""
+    if isinstance(bone, int):
+        if not 0 <= bone < model.n_bones:
+            raise InputError(f"{where}: bone index {bone} out of range (the model has {model.n_bones} bones)")
+        return bone
+    if bone in model.bone_names:
+        return model.bone_names.index(bone)
+    import difflib
+
+    close = difflib.get_close_matches(bone, model.bone_names, n=1, cutoff=0.5)
+    hint = f" (did you mean {close[0]!r}?)" if close else f" (bones: {', '.join(model.bone_names)})"
+    raise InputError(f"{where}: no bone named {bone!r}{hint}")
+
+
+# ----------------------------------------------------------------------- the pipeline
+
+
+@dataclass
+class Pipeline:
+    """Everything a frame reuses; see :func:`pipeline_precompute`."""
+
+    scene: Scene
+    model: Model
+    parents: np.ndarray
+    cage: object
+    handle_cells: np.ndarray
+    handle_bone: np.ndarray
+    solver: object
+    pose_R: np.ndarray  # (frames, b, 3, 3)
+    pose_t: np.ndarray  # (frames, b, 3)
+    soft_targets: np.ndarray | None  # (frames, s, 3)
+    centres: object  # embedding.sampling.SurfaceSamples or None (trilinear)
+    centre_cells: np.ndarray | None
+    embedding: object
+    setup_ms: dict
+    _state: object = field(default=None, repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.pose_R.shape[0])
+
+    def reset(self) -> None:
+        """Forget the warm start, so that the next frame starts from the rest state."""
+        self._state = None
+
+    def frame(self, f: int) -> FrameResult:
+        """Solve frame ``f`` warm-started from the previous call."""
+        from primo.cage import rigid_transform_points
+
+        c = self.scene.cage
+        t0 = time.perf_counter()
+        Rb = self.pose_R[f][self.handle_bone]
+        tb = self.pose_t[f][self.handle_bone]
+        centres = self.cage.centers[self.handle_cells]
+        hR = Rb
+        ht = np.einsum("kij,kj->ki", Rb, centres) + tb - centres
+        soft = None if self.soft_targets is None else self.soft_targets[f]
+        t1 = time.perf_counter()
+        res = self.solver.solve(hR, ht, soft, self._state, method="gn" if c["solver"] == "gauss-newton" else "lbfgs",
+                                rel_tol=c["tolerance"], max_iter=c["max_iterations"])
+        t2 = time.perf_counter()
+        self._state = res
+        if self.centres is None:  # trilinear cage: vertices follow the grid directly
+            V = self.embedding(res.R, res.t)
+            t3 = t4 = time.perf_counter()
+            stages_embed = {"centres": 0.0, "interpolate": (t4 - t2) * 1e3, "smooth": 0.0}
+        else:
+            X = rigid_transform_points(self.cage, res.R, res.t, self.centres.C, self.centre_cells)
+            t3 = time.perf_counter()
+            out = self.embedding.deform(X - self.centres.C)
+            V = out.V
+            t4 = time.perf_counter()
+            stages_embed = {"centres": (t3 - t2) * 1e3, **out.stages_ms}
+        stages = {"pose": (t1 - t0) * 1e3, "solve": (t2 - t1) * 1e3, **stages_embed}
+        return FrameResult(V=V, primo_ms=(t2 - t0) * 1e3, embed_ms=(t4 - t2) * 1e3, stages_ms=stages,
+                           iterations=int(res.iterations), energy=float(res.energy),
+                           stop_reason=str(res.stop_reason), R=res.R, t=res.t)
+
+
+def _driving_bones(scene: Scene, model: Model, parents: np.ndarray) -> tuple[np.ndarray, list[int], list[int]]:
+    from primo.pose import descendants
+
+    a = scene.animation
+    b = model.n_bones
+    keyed = [bone_index(model, k["bone"], f"{scene.path}: [[animation.keys]] #{i + 1} bone")
+             for i, k in enumerate(a["keys"])]
+    fixed = [bone_index(model, x, f"{scene.path}: [animation] fixed") for x in a["fixed"]]
+    if a["file"] is not None:
+        driving = list(range(b))
+    else:
+        driving = descendants(parents, keyed) if a["follow_children"] else sorted(set(keyed))
+        driving = sorted(set(driving) | set(fixed))
+    both = set(keyed) & set(fixed)
+    if both:
+        raise InputError(f"{scene.path}: [animation] fixed: bone {model.bone_names[min(both)]!r} is also keyed")
+    return np.asarray(driving, dtype=np.int64), keyed, fixed
+
+
+def _poses(scene: Scene, model: Model, parents: np.ndarray, keyed: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    from primo.pose import BoneKeys, forward_kinematics, local_rotations, read_libigl_animation, rotations_from_degrees
+
+    a = scene.animation
+    if a["file"] is not None:
+        from primo.models.io import read_dmat
+
+        R, t = read_libigl_animation(read_dmat(a["file"]), model.n_bones, name=str(a["file"]))
+        sel = np.arange(a["file_start"], R.shape[0], a["file_step"])
+        if a["frames"] is not None:
+            sel = sel[: a["frames"]]
+        if len(sel) == 0:
+            raise InputError(f"{scene.path}: [animation] file_start: {a['file_start']} is past the file's {R.shape[0]} frames")
+        return R[sel], t[sel]
+    keys = []
+    for k, bone in zip(a["keys"], keyed):
+        rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"])
+        keys.append(BoneKeys(bone=bone, frames=np.asarray(k["frames"]), rotations=rot.as_quat()))
+    R_local = local_rotations(keys, model.n_bones, a["frames"])
+    return forward_kinematics(model.C, model.BE, parents, R_local)
+
+
+def pipeline_precompute(scene: Scene, *, progress: bool = False) -> Pipeline:
+    """Build everything the frames of ``scene`` reuse.
+
+    Parameters
+    ----------
+    scene : Scene
+        A validated scene (:func:`primo.scene.load_scene`).
+    progress : bool
+        Print one line per set-up step.
+    """
+    from primo.cage import point_cells, voxelize
+    from primo.models.characters import bone_parents
+    from primo.models.weights import point_segment_distances
+    from primo.solver import PrimoSolver
+
+    say = (lambda msg: print(f"  {msg}", flush=True)) if progress else (lambda msg: None)
+    ms = {}
+    t = time.perf_counter()
+    model = load_scene_model(scene)
+    ms["model"] = (time.perf_counter() - t) * 1e3
+    say(f"model {model.name}: {model.n_vertices} vertices, {model.n_bones} bones ({ms['model']:.0f} ms)")
+    parents = bone_parents(model)
+    driving, keyed, _ = _driving_bones(scene, model, parents)
+
+    c = scene.cage
+    t = time.perf_counter()
+    cage = voxelize(model.V, model.F, h=c["cell_size"]) if c["cell_size"] else voxelize(model.V, model.F, n_cells=c["cells"])
+    ms["cage"] = (time.perf_counter() - t) * 1e3
+    say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces ({ms['cage']:.0f} ms)")
+
+    # Handle cells: nearest bone within handle_radius cell sizes, if that bone drives.
+    D, _ = point_segment_distances(cage.centers, model.C[model.BE[:, 0]], model.C[model.BE[:, 1]])
+    nearest = D.argmin(axis=1)
+    close = D[np.arange(cage.n_cells), nearest] <= c["handle_radius"] * cage.h
+    is_handle = close & np.isin(nearest, driving)
+    handle_cells = np.flatnonzero(is_handle)
+    handle_bone = nearest[handle_cells]
+    missing = [model.bone_names[b] for b in driving if not (handle_bone == b).any()]
+    if missing:
+        raise InputError(
+            f"{scene.path}: [cage] handle_radius: no cell lies within {c['handle_radius']} cell sizes of bone "
+            f"{missing[0]!r}; raise handle_radius or use smaller cells"
+        )
+
+    # Soft drags: a rest point (or vertex) pulled to targets interpolated between key frames.
+    a = scene.animation
+    pose_R, pose_t = _poses(scene, model, parents, keyed)
+    n_frames = pose_R.shape[0]
+    soft_points, soft_targets, soft_weight = None, None, 1.0
+    if a["drag"]:
+        weights = {d["weight"] for d in a["drag"]}
+        if len(weights) > 1:
+            raise InputError(f"{scene.path}: [[animation.drag]] weight: all drags must share one weight, got {sorted(weights)}")
+        soft_weight = weights.pop()
+        pts, tgts = [], []
+        for i, d in enumerate(a["drag"]):
+            if d["vertex"] is not None:
+                if not 0 <= d["vertex"] < model.n_vertices:
+                    raise InputError(f"{scene.path}: [[animation.drag]] #{i + 1} vertex: {d['vertex']} out of range "
+                                     f"(the model has {model.n_vertices} vertices)")
+                p = model.V[d["vertex"]]
+            else:
+                p = np.asarray(d["point"])
+            fr = np.asarray(d["frames"], dtype=np.float64)
+            T = np.asarray(d["targets"], dtype=np.float64)
+            f = np.arange(n_frames, dtype=np.float64)
+            tg = np.stack([np.interp(f, fr, T[:, k]) for k in range(3)], axis=1)
+            pts.append(p)
+            tgts.append(tg)
+        soft_points = np.asarray(pts)
+        point_cells(cage, soft_points)  # a drag point outside the cage is an error now, not mid-run
+        soft_targets = np.stack(tgts, axis=1)  # (frames, s, 3)
+
+    t = time.perf_counter()
+    solver = PrimoSolver(cage, handle_cells, soft_points, soft_weight, backend=c["backend"])
+    ms["solver"] = (time.perf_counter() - t) * 1e3
+    say(f"solver: {len(handle_cells)} handle cells on {len(driving)} bones, {cage.n_cells - len(handle_cells)} free, "
+        f"back-end {solver.backend} ({ms['solver']:.0f} ms)")
+
+    e = scene.embedding
+    t = time.perf_counter()
+    centres = centre_cells = None
+    if e["method"] == "trilinear":
+        from primo.cage import TrilinearEmbedding
+
+        emb = TrilinearEmbedding(cage, model.V)
+    else:
+        from embedding.sampling import poisson_disk_centres
+
+        centres = poisson_disk_centres(model.V, model.F, e["centres"], seed=e["seed"])
+        centre_cells = point_cells(cage, centres.C)
+        emb = build_embedding(model, centres, e)
+    ms["embedding"] = (time.perf_counter() - t) * 1e3
+    say(f"embedding {e['method']}: {0 if centres is None else len(centres)} centres ({ms['embedding']:.0f} ms)")
+    return Pipeline(scene=scene, model=model, parents=parents, cage=cage, handle_cells=handle_cells,
+                    handle_bone=handle_bone, solver=solver, pose_R=pose_R, pose_t=pose_t,
+                    soft_targets=soft_targets, centres=centres, centre_cells=centre_cells, embedding=emb,
+                    setup_ms=ms)
+
+
+def build_embedding(model: Model, centres, e: dict):
+    """The embedding that a scene's ``[embedding]`` table asks for, on ``model``'s rest surface."""
+    from embedding.rbf import multi_domain_rbf_precompute
+
+    smooth = e["smoothing"] if e["smoothing_iterations"] > 0 else None
+    common = dict(sigma_factor=e["sigma_factor"], smoothing_iterations=e["smoothing_iterations"], smooth=smooth)
+    if e["method"] == "multi":
+        return multi_domain_rbf_precompute(model.V, model.F, model.W, centres.C, centres.fid, centres.B,
+                                           sigma="loo" if e["loo_sigma"] else None, band=e["band"], **common)
+    # The single-RBF baselines have no domains; they smooth the same seam band
+    # as the multi-domain method would, so that the comparison is like for like.
+    from embedding.domains import dominant_bone, grow_rings, seam_vertices
+
+    band = grow_rings(model.F, seam_vertices(model.F, dominant_bone(model.W)), e["band"])
+    if e["method"] == "single":
+        from embedding.baselines import single_rbf_precompute
+
+        return single_rbf_precompute(model.V, centres.C, F=model.F, band=band, **common)
+    from embedding.baselines import geodesic_rbf_precompute
+
+    return geodesic_rbf_precompute(model.V, model.F, centres.C, centres.fid, centres.B, band=band, **common)

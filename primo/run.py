@@ -1,0 +1,224 @@
+"""Running a scene: frames, meshes, timings, a summary and pictures, written atomically."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from primo.output import atomic_dir, atomic_write_json, atomic_write_text
+from primo.pipeline import Pipeline, pipeline_precompute
+from primo.scene import Scene
+
+TIMING_COLUMNS = ["frame", "primo_ms", "embed_ms", "pose_ms", "solve_ms", "centres_ms", "interpolate_ms",
+                  "smooth_ms", "iterations", "energy", "stop_reason"]
+
+
+def write_mesh(path: Path, V: np.ndarray, F: np.ndarray) -> None:
+    """Write a triangle mesh as PLY (binary) or OBJ, keeping the vertex order."""
+    if path.suffix == ".ply":
+        header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(V)}\n"
+                  "property double x\nproperty double y\nproperty double z\n"
+                  f"element face {len(F)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
+        faces = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", 3)])
+        faces["n"] = 3
+        faces["i"] = F
+        with open(path, "wb") as fh:
+            fh.write(header)
+            fh.write(np.ascontiguousarray(V, dtype="<f8").tobytes())
+            fh.write(faces.tobytes())
+    else:
+        buf = io.StringIO()
+        np.savetxt(buf, V, fmt="v %.9g %.9g %.9g")
+        np.savetxt(buf, F + 1, fmt="f %d %d %d")
+        path.write_text(buf.getvalue())
+
+
+def stats(x) -> dict:
+    x = np.asarray(x, dtype=np.float64)
+    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "mean": float(x.mean()),
+            "max": float(x.max())}
+
+
+def picture_frames(n_frames: int, wanted: list[int] | None) -> list[int]:
+    if wanted:
+        return sorted({f for f in wanted if 0 <= f < n_frames})
+    return sorted({n_frames // 2, n_frames - 1} - {-1})
+
+
+def run_scene(scene: Scene, *, progress: bool = True) -> dict:
+    """Run every frame of ``scene`` and write its outputs into ``scene.output["dir"]``.
+
+    Outputs are written into a temporary folder that replaces the output
+    folder only when the run has finished, so an interrupted run never leaves
+    a folder that looks complete.
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``.
+    """
+    from tqdm import tqdm
+
+    out = Path(scene.output["dir"])
+    t_setup = time.perf_counter()
+    if progress:
+        print(f"primo: setting up {scene.name}", flush=True)
+    pipe = pipeline_precompute(scene, progress=progress)
+    setup_s = time.perf_counter() - t_setup
+    n = pipe.n_frames
+    m = pipe.model
+    kind = scene.output["meshes"]
+    shots = picture_frames(n, scene.output["pictures"])
+    rows, kept = [], {}
+    with atomic_dir(out) as tmp:
+        if kind != "none":
+            (tmp / "meshes").mkdir()
+        bar = tqdm(range(n), desc="frames", unit="frame", disable=not progress, leave=True)
+        for f in bar:
+            r = pipe.frame(f)
+            if not np.isfinite(r.V).all():
+                raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
+            s = r.stages_ms
+            rows.append([f, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
+                         s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason])
+            bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, embed {r.embed_ms:.1f} ms, {r.iterations} it")
+            if kind != "none":
+                write_mesh(tmp / "meshes" / f"frame_{f:04d}.{kind}", r.V, m.F)
+            if f in shots:
+                kept[f] = r.V
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(TIMING_COLUMNS)
+        for row in rows:
+            w.writerow([row[0]] + [f"{x:.4f}" for x in row[1:8]] + [row[8], f"{row[9]:.6e}", row[10]])
+        atomic_write_text(tmp / "timings.csv", buf.getvalue())
+        A = np.array([r[1:10] for r in rows], dtype=np.float64)
+        summary = {
+            "scene": str(scene.path),
+            "name": scene.name,
+            "model": m.name,
+            "vertices": m.n_vertices,
+            "triangles": int(len(m.F)),
+            "bones": m.n_bones,
+            "cells": int(pipe.cage.n_cells),
+            "cell_size": float(pipe.cage.h),
+            "handle_cells": int(len(pipe.handle_cells)),
+            "solver_backend": str(pipe.solver.backend),
+            "method": scene.embedding["method"],
+            "centres": 0 if pipe.centres is None else len(pipe.centres),
+            "domains": domain_facts(pipe),
+            "frames": n,
+            "setup_ms": {k: round(v, 2) for k, v in pipe.setup_ms.items()},
+            "setup_seconds": round(setup_s, 3),
+            "primo_ms": stats(A[:, 0]),
+            "embed_ms": stats(A[:, 1]),
+            "stages_ms": {k: stats(A[:, i]) for i, k in enumerate(["pose", "solve", "centres", "interpolate", "smooth"], start=2)},
+            "iterations": {"total": int(A[:, 7].sum()), "median": float(np.median(A[:, 7])), "max": int(A[:, 7].max())},
+            "final_energies": [float(x) for x in A[:, 8]],
+            "stop_reasons": sorted({r[10] for r in rows}),
+            "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                        "processor": platform.processor() or platform.machine()},
+        }
+        render_outputs(tmp, pipe, kept, A)
+        atomic_write_json(tmp / "summary.json", summary)
+    return summary
+
+
+def domain_facts(pipe: Pipeline) -> dict:
+    emb = pipe.embedding
+    part = getattr(emb, "partition", None)
+    if part is None:
+        return {"count": 1 if pipe.centres is not None else 0, "merges": []}
+    return {"count": int(part.n_domains), "merges": [str(mg) for mg in emb.merges]}
+
+
+def vertex_domains(pipe: Pipeline) -> np.ndarray:
+    part = getattr(pipe.embedding, "partition", None)
+    labels = getattr(part, "vertex_domain", None) if part is not None else None
+    return np.asarray(labels) if labels is not None else pipe.model.W.argmax(axis=1)
+
+
+def render_outputs(tmp: Path, pipe: Pipeline, kept: dict[int, np.ndarray], A: np.ndarray) -> None:
+    """``frames.png`` (rest and chosen frames, coloured by domain) and ``timings.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from primo.render import render_meshes_grid
+
+    m = pipe.model
+    labels = vertex_domains(pipe)
+    pts = None if pipe.centres is None else pipe.centres.C
+    items = [(m.V, m.F, {"vertex_labels": labels, "points": pts}, "rest, with RBF centres")]
+    items += [(V, m.F, {"vertex_labels": labels}, f"frame {f}") for f, V in sorted(kept.items())]
+    render_meshes_grid(tmp / "frames.png", items, views=("front", "side"), ncols=min(2, len(items)), point_size=3.0,
+                       cell_size=(360, 440), title=f"{pipe.scene.name}: coloured by domain (front and side)")
+
+    fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
+    f = np.arange(len(A))
+    ax.plot(f, A[:, 0], label="PriMO solve", lw=1.5)
+    ax.plot(f, A[:, 1], label="embedding + smoothing", lw=1.5)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("ms")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax.set_title(f"{pipe.scene.name}: per-frame time of each stage "
+                 f"(median {np.median(A[:, 0]):.1f} ms and {np.median(A[:, 1]):.2f} ms)")
+    fig.tight_layout()
+    fig.savefig(tmp / "timings.png")
+    plt.close(fig)
+
+
+def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dict:
+    """Time every frame of ``scene`` ``repeats`` times (warm start reset each pass); medians per stage."""
+    from tqdm import tqdm
+
+    pipe = pipeline_precompute(scene, progress=progress)
+    n = pipe.n_frames
+    runs = []
+    for rep in range(repeats):
+        pipe.reset()
+        for f in tqdm(range(n), desc=f"pass {rep + 1}/{repeats}", unit="frame", disable=not progress):
+            r = pipe.frame(f)
+            runs.append([r.primo_ms, r.embed_ms, r.stages_ms["solve"], r.stages_ms.get("interpolate", 0.0),
+                         r.stages_ms.get("smooth", 0.0), r.iterations])
+    A = np.asarray(runs)
+    return {
+        "scene": str(scene.path), "frames": n, "repeats": repeats, "cells": int(pipe.cage.n_cells),
+        "vertices": pipe.model.n_vertices, "centres": 0 if pipe.centres is None else len(pipe.centres),
+        "solver_backend": str(pipe.solver.backend), "setup_ms": pipe.setup_ms,
+        "primo_ms": stats(A[:, 0]), "embed_ms": stats(A[:, 1]), "solve_ms": stats(A[:, 2]),
+        "interpolate_ms": stats(A[:, 3]), "smooth_ms": stats(A[:, 4]),
+        "iterations_per_frame": float(np.median(A[:, 5])),
+        "ms_per_iteration": float(np.median(A[:, 2] / np.maximum(A[:, 5], 1))),
+    }
+
+
+def describe(pipe: Pipeline) -> dict:
+    """What ``primo info`` prints: what the scene builds, without solving."""
+    m = pipe.model
+    counts = np.bincount(pipe.handle_bone, minlength=m.n_bones)
+    return {
+        "model": m.name, "vertices": m.n_vertices, "triangles": int(len(m.F)), "bones": m.n_bones,
+        "cells": int(pipe.cage.n_cells), "cell_size": float(pipe.cage.h), "coupled_faces": int(pipe.cage.n_faces),
+        "handle_cells": {m.bone_names[b]: int(c) for b, c in enumerate(counts) if c},
+        "free_cells": int(pipe.cage.n_cells - len(pipe.handle_cells)),
+        "solver_backend": str(pipe.solver.backend),
+        "method": pipe.scene.embedding["method"],
+        "centres": 0 if pipe.centres is None else len(pipe.centres),
+        "domains": domain_facts(pipe),
+        "sigmas": [round(float(s), 6) for s in getattr(pipe.embedding, "sigmas", [])],
+        "frames": pipe.n_frames,
+        "setup_ms": {k: round(v, 1) for k, v in pipe.setup_ms.items()},
+    }
+
+
+def format_info(info: dict) -> str:
+    return json.dumps(info, indent=2)
