@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from ._validate import as_faces, as_points, as_surface_points
-from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances
+from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, gaussian_block, squared_distances
 from .rbf import RBFEmbedding, _assemble, _domain_operator
 from .sigma import SIGMA_FACTOR, sigma_rule
 from .smoothing import seam_smoothing_precompute
@@ -77,7 +77,7 @@ def single_rbf_precompute(
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(squared_distances(C, C), s), frame.P(C))
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
-    M = _domain_operator(gaussian(squared_distances(V, C), s), frame.P(V), fac)
+    M = _domain_operator(gaussian_block(V - frame.shift, C - frame.shift, s), frame.P(V), fac)
     t1 = time.perf_counter()
     smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
     t2 = time.perf_counter()

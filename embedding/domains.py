@@ -157,7 +157,9 @@ def seam_vertices(F: np.ndarray, labels: np.ndarray, E: np.ndarray | None = None
     return seam
 
 
-def grow_rings(F: np.ndarray, mask: np.ndarray, rings: int, E: np.ndarray | None = None) -> np.ndarray:
+def grow_rings(
+    F: np.ndarray, mask: np.ndarray, rings: int, E: np.ndarray | None = None, A: sp.csr_matrix | None = None
+) -> np.ndarray:
     """Grow a vertex set by ``rings`` one-ring steps.
 
     Parameters
@@ -175,7 +177,7 @@ def grow_rings(F: np.ndarray, mask: np.ndarray, rings: int, E: np.ndarray | None
     mask = np.asarray(mask, dtype=bool).copy()
     if rings == 0 or not mask.any():
         return mask
-    A = adjacency(F, mask.shape[0], E)
+    A = adjacency(F, mask.shape[0], E) if A is None else A
     for _ in range(int(rings)):
         mask |= (A @ mask.astype(np.int8)) > 0
     return mask
@@ -200,6 +202,7 @@ def partition_domains(
     min_centres: int = MIN_CENTRES,
     rings: int = 2,
     centre_bone: np.ndarray | None = None,
+    surface=None,
 ) -> DomainPartition:
     """Split vertices and centres into domains by dominant bone; merge domains with too few centres.
 
@@ -229,6 +232,8 @@ def partition_domains(
         Width of the seam band in one-rings around the seam vertices.
     centre_bone : (n,) int array, optional
         Bone of every centre, overriding the interpolated-weight rule.
+    surface : embedding.surface.Surface, optional
+        Edges and adjacency of ``(V, F)`` computed beforehand.
 
     Returns
     -------
@@ -276,8 +281,11 @@ def partition_domains(
     # labels are bone ids until the end; a merged domain takes its target's label
     group = np.arange(nb)
     members: dict[int, tuple[int, ...]] = {int(b): (int(b),) for b in np.flatnonzero(owned)}
-    E = unique_edges(F)
-    elen = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    if surface is not None:
+        E, elen = surface.E, surface.edge_length
+    else:
+        E = unique_edges(F)
+        elen = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     merges: list[Merge] = []
     notes: list[str] = []
     kept_small: set[int] = set()
@@ -322,7 +330,7 @@ def partition_domains(
     vdom = relabel[group[vbone]]
     cdom = relabel[group[cbone]]
     seam = seam_vertices(F, vdom, E)
-    band = grow_rings(F, seam, rings, E)
+    band = grow_rings(F, seam, rings, E, None if surface is None else surface.A)
     return DomainPartition(
         vertex_domain=vdom,
         centre_domain=cdom,

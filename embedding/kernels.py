@@ -18,6 +18,25 @@ def squared_distances(X: np.ndarray, C: np.ndarray) -> np.ndarray:
     return cdist(X, C, "sqeuclidean")
 
 
+def gaussian_block(X: np.ndarray, C: np.ndarray, sigma: float) -> np.ndarray:
+    """``exp(-|x - c|^2 / sigma^2)`` for X (p, 3) and C (n, 3), (p, n), for large evaluation blocks.
+
+    Expands ``|x|^2 + |c|^2 - 2 x.c`` so that the distances come from one matmul
+    (several times faster than ``cdist`` on a few thousand points), and works in
+    place. Rounding in the expansion is ~1e-16 |x|^2; the interpolation
+    conditions use :func:`squared_distances`, and an error here multiplies
+    coefficients that sum to zero against any affine motion, so affine
+    precision is untouched.
+    """
+    K = X @ C.T
+    K *= 2.0
+    K -= np.einsum("ij,ij->i", X, X)[:, None]
+    K -= np.einsum("ij,ij->i", C, C)[None, :]
+    np.minimum(K, 0.0, out=K)
+    K *= 1.0 / (sigma * sigma)
+    return np.exp(K, out=K)
+
+
 def gaussian(R2: np.ndarray, sigma: float) -> np.ndarray:
     """``exp(-r^2 / sigma^2)`` of squared distances ``R2`` (any shape)."""
     return np.exp(R2 * (-1.0 / (sigma * sigma)))

@@ -22,9 +22,12 @@ import numpy as np
 
 from ._validate import as_displacements, as_faces, as_points, as_surface_points, as_weights
 from .domains import MIN_CENTRES, DomainPartition, Merge, partition_domains
-from .kernels import COND_MAX, Factored, PolyFrame, augmented_system, factor_system, gaussian, squared_distances
+from .kernels import (
+    COND_MAX, Factored, PolyFrame, augmented_system, factor_system, gaussian, gaussian_block, squared_distances,
+)
 from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, sigma_rule
 from .smoothing import SeamSmoothing, seam_smoothing_precompute
+from .surface import Surface, surface_precompute
 
 
 @dataclass
@@ -239,6 +242,7 @@ def multi_domain_rbf_precompute(
     smooth: str | None = "displacements",
     cond_max: float = COND_MAX,
     centre_bone: np.ndarray | None = None,
+    surface: Surface | None = None,
 ) -> RBFEmbedding:
     """Everything the multi-domain embedding reuses between frames.
 
@@ -276,6 +280,10 @@ def multi_domain_rbf_precompute(
         Largest accepted estimated condition number of a domain system.
     centre_bone : (n,) int array, optional
         Bone of every centre, overriding the interpolated-weight rule.
+    surface : Surface, optional
+        :func:`embedding.surface.surface_precompute` of ``(V, F)``: mesh-only
+        data (edges, adjacency, cotangent weights) shared by every precompute
+        on this surface. Computed here (stage ``surface``) when not given.
 
     Returns
     -------
@@ -300,7 +308,15 @@ def multi_domain_rbf_precompute(
     if smooth not in (None, "positions", "displacements"):
         raise ValueError(f"smooth must be 'displacements', 'positions' or None, got {smooth!r}")
 
-    part = partition_domains(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone)
+    ts = time.perf_counter()
+    if surface is None:
+        surface = surface_precompute(V, F)
+    elif not surface.matches(V, F):
+        raise ValueError("surface was computed for another mesh than (V, F)")
+    t_surface = time.perf_counter() - ts
+    part = partition_domains(
+        V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface
+    )
     nd = part.n_domains
     t1 = time.perf_counter()
 
@@ -336,16 +352,20 @@ def multi_domain_rbf_precompute(
             label=f"domain {d} (bones {list(part.domain_bones[d])}, {Cd.shape[0]} centres, sigma={sigmas[d]:.4g})",
         )
         Vd = V[vidx[d]]
-        M = _domain_operator(gaussian(squared_distances(Vd, Cd), sigmas[d]), frame.P(Vd), fac)
+        # centred coordinates keep the expansion's rounding at the domain's own scale
+        M = _domain_operator(gaussian_block(Vd - frame.shift, Cd - frame.shift, sigmas[d]), frame.P(Vd), fac)
         systems.append((cidx[d], vidx[d], sigmas[d], fac, frame, M))
     t3 = time.perf_counter()
 
     smoother = None
     if smooth is not None and smoothing_iterations > 0:
-        smoother = seam_smoothing_precompute(V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C)
+        smoother = seam_smoothing_precompute(
+            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, weights=surface.cot
+        )
     t4 = time.perf_counter()
     stages = {
-        "domains": (t1 - t0) * 1e3,
+        "surface": t_surface * 1e3,
+        "domains": (t1 - t0 - t_surface) * 1e3,
         "sigma": (t2 - t1) * 1e3,
         "systems": (t3 - t2) * 1e3,
         "smoothing": (t4 - t3) * 1e3,

@@ -149,6 +149,7 @@ def seam_smoothing_precompute(
     mode: str = "displacements",
     C: np.ndarray | None = None,
     clamp: float | None = 1e-3,
+    weights: sp.csr_matrix | None = None,
 ) -> SeamSmoothing:
     """Build the band-restricted smoothing operator.
 
@@ -166,6 +167,8 @@ def seam_smoothing_precompute(
         Centres; required for ``mode="displacements"`` (the affine reference).
     clamp : float or None
         See :func:`cotangent_weights`.
+    weights : (m, m) CSR, optional
+        Edge weights of the whole surface computed beforehand (``clamp`` is then ignored).
 
     Returns
     -------
@@ -190,12 +193,14 @@ def seam_smoothing_precompute(
     # only faces touching the band carry weights the band rows need
     inband = np.zeros(m, dtype=bool)
     inband[band_idx] = True
-    Fb = F[inband[F].any(axis=1)]
-    if Fb.shape[0] == 0:
-        Wt = sp.csr_matrix((m, m))
+    if weights is not None:
+        if weights.shape != (m, m):
+            raise ValueError(f"weights must have shape ({m}, {m}), got {weights.shape}")
+        rows = weights[band_idx]
     else:
-        Wt = cotangent_weights(V, Fb, clamp=clamp)
-    rows = Wt[band_idx]
+        Fb = F[inband[F].any(axis=1)]
+        Wt = sp.csr_matrix((m, m)) if Fb.shape[0] == 0 else cotangent_weights(V, Fb, clamp=clamp)
+        rows = Wt[band_idx]
     deg = np.asarray(rows.sum(axis=1)).ravel()
     if band_idx.size and not (deg > 0).all():
         bad = int(band_idx[np.flatnonzero(~(deg > 0))[0]])
