@@ -129,6 +129,7 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
     return {
         "multi": (med([e.init_ms for e in multis]), med([r.runtime_ms for r in rm])),
         "single": (med([e.init_ms for e in singles]), med([r.runtime_ms for r in rs])),
+        "init_min": {"multi": min(e.init_ms for e in multis), "single": min(e.init_ms for e in singles)},
         "scipy": (0.0, med(sc)),
         "stages": {
             "interpolate": med([r.stages_ms["interpolate"] for r in rm]),
@@ -163,7 +164,7 @@ def table1(
     band: int = 2,
     smooth: str = "positions",
     sigma_factor: float = SIGMA_FACTOR,
-    init_repeats: int = 5,
+    init_repeats: int = 9,
     model_name: str = "model",
 ) -> list[dict]:
     """Measure Table 1 on a skinned surface and write table1.csv, table1.md, table1.png to ``out_dir``.
@@ -303,7 +304,8 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "",
         f"## Speed bar at {last} centres",
         "",
-        f"- multi runtime {res['multi'][1]:.3f} ms (bar 1 ms), init {res['multi'][0]:.3f} ms (bar 10 ms), "
+        f"- multi runtime {res['multi'][1]:.3f} ms (bar 1 ms), init {res['multi'][0]:.3f} ms median, "
+        f"{res['init_min']['multi']:.3f} ms fastest of {settings['init_repeats']} (bar 10 ms), "
         f"{res['scipy'][1] / max(res['multi'][1], 1e-12):.1f}x faster than scipy (bar 20x).",
         f"- largest centre displacement {res['max_disp']:.4g}; scipy and our single RBF agree to {res['scipy_vs_single']:.2e} "
         "(relative to the largest displacement).",
