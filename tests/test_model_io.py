@@ -295,3 +295,10 @@ def test_shared_models_read_and_keep_weight_rows():
     assert np.argmax(m.W[lo]) == 0 and np.argmax(m.W[hi]) == 3
     e = io.read_model(d / "elephant.obj", d / "elephant.tgf", d / "elephant-weights.dmat")
     assert e.W.shape == (6034, 24)
+
+
+def test_inside_out_mesh_is_flipped_and_reported():
+    V, F = tetrahedron()
+    Vc, Fc, report = io.check_mesh(V, F[:, ::-1])
+    assert io.signed_volume(Vc, Fc) > 0
+    assert any("inside out" in n for n in report.notes)

@@ -25,12 +25,12 @@ def capsule_bar(length=4.0, radius=0.5, n_around=24, n_along=64):
     for i in range(n_along - 1):
         for j in range(n_around):
             p, q = i * n_around + j, i * n_around + (j + 1) % n_around
-            F += [[p, p + n_around, q], [q, p + n_around, q + n_around]]
+            F += [[p, q, p + n_around], [q, q + n_around, p + n_around]]
     s, e = len(V) - 2, len(V) - 1
     last = (n_along - 1) * n_around
     for j in range(n_around):
-        F.append([s, j, (j + 1) % n_around])
-        F.append([e, last + (j + 1) % n_around, last + j])
+        F.append([s, (j + 1) % n_around, j])
+        F.append([e, last + j, last + (j + 1) % n_around])
     return V, np.array(F)
 
 

@@ -235,7 +235,18 @@ def check_mesh(
         report.notes = problems
     if require_closed:
         _check_closed_manifold(V, F, name)
+        if signed_volume(V, F) < 0:
+            # Consistently oriented but inside out: every later stage (inside
+            # tests, culling, normals) assumes outward normals.
+            F = F[:, ::-1]
+            report.notes.append("inside out: triangles flipped to face outward")
     return np.ascontiguousarray(V), np.ascontiguousarray(F), report
+
+
+def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """Volume enclosed by a closed triangle surface; negative when it faces inward."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 def edge_use_counts(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
