@@ -177,8 +177,18 @@ def _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, c
 
 
 # --------------------------------------------------------------------------- drawing
+def _common_extent(V, views, up, front):
+    """Largest half-extents over the views, so all views of a mesh share one scale."""
+    e = np.zeros(2)
+    for view in views:
+        r, s, _ = view_basis(view, up, front)
+        P2 = np.stack([V @ r, V @ s], axis=1)
+        e = np.maximum(e, (P2.max(0) - P2.min(0)) / 2)
+    return e
+
+
 def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, point_size,
-               skeleton, edges, label):
+               skeleton, edges, label, extent=None):
     r, s, w = view_basis(view, up, front)
     P2 = np.stack([V @ r, V @ s], axis=1)
     depth = V @ w  # larger = nearer the camera
@@ -218,13 +228,12 @@ def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, poin
     lo = P2.min(axis=0)
     hi = P2.max(axis=0)
     ctr = (lo + hi) / 2
-    half = (hi - lo).max() / 2 * 1.04 + 1e-12
+    ex, ey = ((hi - lo) / 2 if extent is None else extent) * 1.04 + 1e-12
     bbox = ax.get_position()
     fig = ax.figure
     aspect = (bbox.width * fig.get_figwidth()) / max(bbox.height * fig.get_figheight(), 1e-9)
-    hx, hy = (half * aspect, half) if aspect >= 1 else (half, half / aspect)
-    hx = max(hx, (hi[0] - lo[0]) / 2 * 1.04)
-    hy = max(hy, (hi[1] - lo[1]) / 2 * 1.04)
+    hx = max(ex, ey * aspect)  # fill the panel, keep 1:1 scale
+    hy = hx / aspect
     ax.set_xlim(ctr[0] - hx, ctr[0] + hx)
     ax.set_ylim(ctr[1] - hy, ctr[1] + hy)
     ax.set_aspect("equal", adjustable="datalim")
@@ -264,6 +273,9 @@ def _save(fig, path) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=_DPI, format="png", metadata={"Software": None})
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -346,11 +358,12 @@ def render_mesh(
     if view_titles:
         top -= 0.04
     n = len(views)
+    ext = _common_extent(V, views, up, front)
     for k, view in enumerate(views):
         ax = fig.add_axes((k / n + 0.005, 0.01, 1 / n - 0.01, top - 0.01))
         vt = (view if isinstance(view, str) else "view %s" % np.round(view, 2)) if view_titles else None
         _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, point_size,
-                   skeleton, edges, vt)
+                   skeleton, edges, vt, ext)
     if title:
         fig.suptitle(title, fontsize=11, y=0.99)
     return _save(fig, path)
@@ -428,13 +441,14 @@ def render_meshes_grid(
     ch = top / nrows
     for i, ((V, F, base, lim, points, skeleton), kw, t) in enumerate(prepared):
         rr, cc = divmod(i, ncols)
+        ext = _common_extent(V, views, up, front)
         for k, view in enumerate(views):
             x0 = (cc * nv + k) * cw
             y0 = top - (rr + 1) * ch
             ax = fig.add_axes((x0 + 0.003, y0 + 0.005, cw - 0.006, ch * 0.9))
             label = t if nv == 1 else (f"{t} ({view})" if t else str(view))
             _draw_view(ax, V, F, base, view, up, front, cull, points, kw.get("point_colors"),
-                       point_size, skeleton, edges, label)
+                       point_size, skeleton, edges, label, ext)
     if title:
         fig.suptitle(title, fontsize=11, y=1 - 4 / h)
     return _save(fig, path)
