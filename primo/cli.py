@@ -127,6 +127,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from primo.reproduce import REPRODUCTIONS, run_reproduction
+
+    names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
+    if args.name != "all" and args.name not in REPRODUCTIONS:
+        raise InputError(f"reproduce: unknown reproduction {args.name!r}; choose one of all, {', '.join(REPRODUCTIONS)}")
+    t_all = time.perf_counter()
+    for name in names:
+        t0 = time.perf_counter()
+        print(f"primo: reproducing {name}: {REPRODUCTIONS[name][1]}", flush=True)
+        out = None
+        if args.out is not None:
+            out = Path(args.out) / name if args.name == "all" else Path(args.out)
+        run_reproduction(name, out)
+        print(f"primo: {name} done in {time.perf_counter() - t0:.1f} s", flush=True)
+    if len(names) > 1:
+        print(f"primo: reproduce all done in {time.perf_counter() - t_all:.1f} s")
+    return 0
+
+
 def _add_scene_args(p: argparse.ArgumentParser, *, out: bool = True) -> None:
     p.add_argument("--frames", type=int, help="number of frames (overrides [animation] frames)")
     if out:
@@ -186,6 +206,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.add_argument("solver_args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_bench)
+
+    from primo.reproduce import REPRODUCTIONS
+
+    listing = "; ".join(f"{k}: {v[1]}" for k, v in REPRODUCTIONS.items())
+    p = sub.add_parser("reproduce", help="the paper's tables and figures, written under results/NAME",
+                       description=f"Reproductions: {listing}. 'all' runs every one.")
+    p.add_argument("name", help="a reproduction name, or 'all'")
+    p.add_argument("--out", help="output folder (default results/NAME; with 'all', one subfolder each)")
+    p.set_defaults(func=cmd_reproduce)
     return parser
 
 

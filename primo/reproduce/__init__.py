@@ -1,1 +1,26 @@
-"""The paper's reproductions, one module per table or figure."""
+"""The paper's reproductions, one module per table or figure.
+
+Each entry of :data:`REPRODUCTIONS` names a module whose ``run(out_dir)``
+writes its pictures and numbers into ``out_dir`` (default ``results/NAME``).
+"""
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+#: name -> (module, one-line description)
+REPRODUCTIONS: dict[str, tuple[str, str]] = {
+    "table1": ("primo.reproduce.table1", "init and per-frame time of single and multi-domain RBF vs samples"),
+}
+
+RESULTS = Path(__file__).resolve().parents[2] / "results"
+
+
+def run_reproduction(name: str, out_dir: str | Path | None = None):
+    """Run one reproduction into ``out_dir`` (default ``results/NAME``)."""
+    from primo.errors import InputError
+
+    if name not in REPRODUCTIONS:
+        raise InputError(f"reproduce: unknown reproduction {name!r}; choose one of all, {', '.join(REPRODUCTIONS)}")
+    module = importlib.import_module(REPRODUCTIONS[name][0])
+    return module.run(Path(out_dir) if out_dir is not None else RESULTS / name)
