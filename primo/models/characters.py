@@ -180,8 +180,9 @@ def _skeleton(joints: dict, bones):
     return C, BE, [b[0] for b in bones], names
 
 
-@functools.lru_cache(maxsize=4)
-def _surface(kind: str, n_vertices: int):
+@functools.lru_cache(maxsize=2)
+def _dense(kind: str):
+    """The marching-cubes mesh of a character (shared by all vertex counts)."""
     if kind == "armadillo":
         node, h = _armadillo_shape(), 0.014
     elif kind == "hand":
@@ -190,6 +191,14 @@ def _surface(kind: str, n_vertices: int):
         raise ValueError(kind)
     V, F = im.polygonize(node, h)
     V, F = im.largest_component(V, F)
+    V.setflags(write=False)
+    F.setflags(write=False)
+    return V, F
+
+
+@functools.lru_cache(maxsize=8)
+def _surface(kind: str, n_vertices: int):
+    V, F = _dense(kind)
     V, F = im.to_vertex_count(V, F, n_vertices)
     V.setflags(write=False)
     F.setflags(write=False)
