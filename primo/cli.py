@@ -27,14 +27,10 @@ def load_model_from_args(args: argparse.Namespace):
         model = read_model(args.mesh, args.skeleton, args.weights, normalise_weights=args.normalise_weights)
         return rigged(model)
     name = args.character
-    if name == "armadillo":
-        from primo.models.characters import armadillo_like
+    if name in ("armadillo", "armadillo-paper"):
+        from primo.models.paper import builtin_armadillo
 
-        return rigged(armadillo_like(args.vertices, bones="full"))
-    if name == "armadillo-paper":
-        from primo.models.characters import armadillo_like
-
-        return rigged(armadillo_like(args.vertices, bones="paper"))
+        return builtin_armadillo(args.vertices, bones="paper" if name.endswith("paper") else "full")
     if name == "hand":
         from primo.models.characters import hand_like
 

@@ -65,9 +65,9 @@ def load_scene_model(scene: Scene) -> Model:
     if m["character"] is not None:
         name = m["character"]
         if name in ("armadillo", "armadillo-paper"):
-            from primo.models.characters import armadillo_like
+            from primo.models.paper import builtin_armadillo
 
-            model = armadillo_like(m["vertices"], bones="paper" if name.endswith("paper") else "full")
+            model = builtin_armadillo(m["vertices"], bones="paper" if name.endswith("paper") else "full")
         elif name == "hand":
             from primo.models.characters import hand_like
 

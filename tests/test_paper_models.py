@@ -66,3 +66,15 @@ def test_deterministic_and_copies():
 def test_bad_bones_argument():
     with pytest.raises(InputError, match="bones must be 'full' or 'paper'"):
         paper.stanford_armadillo_skeleton("six")
+
+
+def test_builtin_armadillo_paper_domains_group_the_full_skeleton():
+    six = paper.builtin_armadillo(None, bones="paper")
+    full = paper.builtin_armadillo(None, bones="full")
+    assert six.bone_names == paper.PAPER_BONES and full.bone_names[-1] == "tail"
+    np.testing.assert_allclose(six.W, paper.group_weights(full.W))
+    dom = six.W.argmax(1)
+    assert (np.bincount(dom, minlength=6) > 0.05 * len(six.V)).all()
+    # The tail (dominated by the tail bone in the full rig) belongs to the torso domain.
+    tail = full.W.argmax(1) == full.bone_names.index("tail")
+    assert tail.sum() > 50 and (dom[tail] == paper.PAPER_BONES.index("torso")).all()

@@ -160,13 +160,28 @@ def paper_armadillo(n_vertices: int | None = None, *, bones: str = "paper") -> M
         raise InputError(f"bones must be 'full' or 'paper', not {bones!r}")
     needed = "armadillo_5k.obj" if n_vertices in (None, 5406) else "armadillo.obj"
     if shared_file(needed) is None:
-        from primo.models.characters import armadillo_like
-        from primo.models.rig import rigged
-
-        return rigged(armadillo_like(n_vertices, bones=bones))
+        return builtin_armadillo(n_vertices, bones=bones)
     m = _paper_armadillo(n_vertices, bones)
     return Model(V=m.V.copy(), F=m.F.copy(), C=m.C.copy(), BE=m.BE.copy(), W=m.W.copy(),
                  bone_names=list(m.bone_names), name=m.name)
+
+
+def builtin_armadillo(n_vertices: int | None = None, *, bones: str = "full") -> Model:
+    """The built-in Armadillo-like character with bone-heat weights.
+
+    The ``"paper"`` variant's weights are the full skeleton's, summed into the
+    six bones (as for the Stanford model), so that the tail, the elbows and
+    the knees get the domains of the torso, the arms and the legs.
+    """
+    from primo.models.characters import armadillo_like
+    from primo.models.rig import rigged
+
+    full = rigged(armadillo_like(n_vertices, bones="full"))
+    if bones == "full":
+        return full
+    six = armadillo_like(n_vertices, bones="paper")
+    six.W = group_weights(full.W)
+    return six
 
 
 def table1_model() -> Model:
