@@ -1,0 +1,227 @@
+"""The PriMO coupling energy of a cage, its gradient and Gauss-Newton blocks.
+
+Energy (dimensionless)::
+
+    E = 1 / (h^2 A) * sum_f  integral_f |T_i(x) - T_j(x)|^2 dA          (coupling)
+      + lambda / (s h^2) * sum_q |T_c(q)(q) - y_q|^2                    (soft points)
+
+with ``A = sum_f |f| = m h^2`` the total coupled face area and ``s`` the number
+of soft points. The coupling part is the face-area-weighted mean square gap
+between neighbouring cells measured in cell sizes, so scaling the model and
+``h`` together leaves ``E`` unchanged, and a tolerance means the same on every
+model. The face integral is exact: ``|f| sum_kl M_kl d_k . d_l`` over the four
+face corners with the bilinear mass matrix ``M``.
+
+Unknowns of the linearisation: per cell ``(w_i, v_i)``, the motion
+``p -> p + w_i x (p - p_i) + v_i`` applied after ``T_i`` (``p_i`` = current centre).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .cage import Cage
+
+MASS = np.array([[4, 2, 2, 1], [2, 4, 1, 2], [2, 1, 4, 2], [1, 2, 2, 4]], dtype=np.float64) / 36.0
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[w]_x`` of (..., 3) vectors, (..., 3, 3)."""
+    z = np.zeros(w.shape[:-1])
+    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1),
+                     np.stack([w[..., 2], z, -w[..., 0]], -1),
+                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
+def _face_corner_tables() -> tuple[np.ndarray, np.ndarray]:
+    """Per axis, the cell-corner indices (0..7, order of ``CORNERS``) of a face's four corners.
+
+    Returns ``ki`` (3, 4): the corners on the lower cell's +axis side, ``kj`` (3, 4): the
+    same points as corners of the upper cell; face corner order (00, 01, 10, 11) over
+    the axes ``(axis + 1) % 3, (axis + 2) % 3``.
+    """
+    ki = np.zeros((3, 4), np.int64)
+    kj = np.zeros((3, 4), np.int64)
+    for ax in range(3):
+        u, v = (ax + 1) % 3, (ax + 2) % 3
+        for k in range(4):
+            bits = np.zeros(3, np.int64)
+            bits[u], bits[v] = k >> 1, k & 1
+            bits[ax] = 1
+            ki[ax, k] = 4 * bits[0] + 2 * bits[1] + bits[2]
+            bits[ax] = 0
+            kj[ax, k] = 4 * bits[0] + 2 * bits[1] + bits[2]
+    return ki, kj
+
+
+class CouplingEnergy:
+    """Precomputed face data of a cage's coupling energy, plus optional soft point terms.
+
+    Every face corner is a corner of both its cells, so the energy, gradient and
+    Gauss-Newton blocks are computed from the cells' eight deformed corners with
+    fixed gathers and one fixed sparse scatter: no per-face geometry is rebuilt.
+
+    Parameters
+    ----------
+    cage : Cage
+    soft_points : (s, 3) float, optional
+        Rest points pulled towards targets (they move with their cell).
+    soft_weight : float
+        lambda in the module formula.
+    soft_cells : (s,) int, optional
+        Cell of each soft point; looked up when omitted.
+    """
+
+    def __init__(self, cage: Cage, soft_points: np.ndarray | None = None, soft_weight: float = 1.0,
+                 soft_cells: np.ndarray | None = None):
+        from .cage import CORNERS
+
+        self.cage = cage
+        n, m, h = cage.n_cells, cage.n_faces, cage.h
+        self.n = n
+        self.fi = cage.faces[:, 0].copy()
+        self.fj = cage.faces[:, 1].copy()
+        ax = cage.face_axis
+        self.a = (CORNERS - 0.5) * h  # (8,3) corner offsets from a cell centre
+        ki, kj = _face_corner_tables()
+        self.idx_i = (self.fi[:, None] * 8 + ki[ax]).ravel()  # flat cell-corner index, (4m,)
+        self.idx_j = (self.fj[:, None] * 8 + kj[ax]).ravel()
+        # face-area weight |f| / (h^2 A) with A = m h^2
+        self.scale = 1.0 / (h * h * m)
+        self.Mk = np.kron(MASS, np.eye(3))  # acts on a face's 12 stacked corner gaps
+        # signed scatter of per-face-corner vectors onto the cell corners they belong to
+        cols = np.arange(4 * m)
+        self.G = sp.csr_matrix((np.r_[np.ones(4 * m), -np.ones(4 * m)], (np.r_[self.idx_i, self.idx_j], np.r_[cols, cols])),
+                               shape=(8 * n, 4 * m))
+        # constant second moments K = sum_kl M_kl a_k a_l^T of the rest lever arms, per axis
+        ai = self.a[ki]  # (3,4,3) lever arms from c_i, per axis
+        aj = self.a[kj]
+        Kii = np.einsum("kl,xki,xlj->xij", MASS, ai, ai)
+        Kjj = np.einsum("kl,xki,xlj->xij", MASS, aj, aj)
+        self.Kij = np.einsum("kl,xki,xlj->xij", MASS, ai, aj)[ax]  # (m,3,3)
+        abi, abj = ai.mean(axis=1), aj.mean(axis=1)  # (3,3) mean lever arm per axis
+        self.abar_i, self.abar_j = abi[ax], abj[ax]
+        Si = sp.csr_matrix((np.ones(m), (self.fi, np.arange(m))), shape=(n, m))
+        Sj = sp.csr_matrix((np.ones(m), (self.fj, np.arange(m))), shape=(n, m))
+        # per-cell sums over its coupled faces: the diagonal blocks need only these and R_i
+        self.Ksum = (Si @ Kii[ax].reshape(m, 9) + Sj @ Kjj[ax].reshape(m, 9)).reshape(n, 3, 3)
+        self.asum = Si @ self.abar_i + Sj @ self.abar_j
+        self.count = np.asarray(Si.sum(axis=1)).ravel() + np.asarray(Sj.sum(axis=1)).ravel()
+        # soft point terms
+        if soft_points is None or len(soft_points) == 0:
+            self.sq = np.zeros((0, 3))
+            self.sc = np.zeros(0, np.int64)
+            self.sscale = 0.0
+        else:
+            from .cage import point_cells
+
+            soft_points = np.asarray(soft_points, dtype=np.float64)
+            if soft_points.ndim != 2 or soft_points.shape[1] != 3 or not np.isfinite(soft_points).all():
+                raise ValueError(f"soft_points: expected finite (s, 3) points, got shape {soft_points.shape}")
+            if not (np.isfinite(soft_weight) and soft_weight > 0):
+                raise ValueError(f"soft_weight: expected a positive finite weight, got {soft_weight!r}")
+            self.sc = point_cells(cage, soft_points) if soft_cells is None else np.asarray(soft_cells, np.int64)
+            self.sq = soft_points - cage.centers[self.sc]  # lever arms from the cell centre
+            self.sscale = float(soft_weight) / (len(soft_points) * h * h)
+        s = len(self.sc)
+        self.Ss = sp.csr_matrix((np.ones(s), (self.sc, np.arange(s))), shape=(n, s))
+
+    # ------------------------------------------------------------------ values
+    def _levers(self, R):
+        """Rotated corner offsets ``b_c = R_i a_c``, (n, 8, 3)."""
+        return np.matmul(R, self.a.T).transpose(0, 2, 1)
+
+    def residuals(self, R: np.ndarray, t: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+        """Corner gaps ``d_k = T_i(x_k) - T_j(x_k)`` of every face, (m, 4, 3)."""
+        if b is None:
+            b = self._levers(R)
+        X = (b + (self.cage.centers + t)[:, None, :]).reshape(-1, 3)
+        return (X[self.idx_i] - X[self.idx_j]).reshape(-1, 4, 3)
+
+    def soft_residuals(self, R, t, targets) -> np.ndarray:
+        """``T_c(q) - y`` of every soft point, (s, 3)."""
+        c = self.cage.centers[self.sc]
+        return np.einsum("sab,sb->sa", R[self.sc], self.sq) + c + t[self.sc] - targets
+
+    def value(self, R: np.ndarray, t: np.ndarray, targets: np.ndarray | None = None) -> float:
+        """Energy E of cell motions ``R`` (n, 3, 3), ``t`` (n, 3)."""
+        d = self.residuals(R, t).reshape(-1, 12)
+        E = self.scale * float(np.einsum("mi,mi->", d, d @ self.Mk))
+        if len(self.sc):
+            r = self.soft_residuals(R, t, targets)
+            E += self.sscale * float(np.einsum("sa,sa->", r, r))
+        return E
+
+    def value_and_gradient(self, R, t, targets=None) -> tuple[float, np.ndarray]:
+        """Energy and its gradient w.r.t. the linearised unknowns ``(w_i, v_i)``, (n, 6)."""
+        b = self._levers(R)
+        d = self.residuals(R, t, b).reshape(-1, 12)
+        Md = d @ self.Mk
+        E = self.scale * float(np.einsum("mi,mi->", d, Md))
+        U = (self.G @ ((2 * self.scale) * Md.reshape(-1, 3))).reshape(-1, 8, 3)  # force on every cell corner
+        g = np.concatenate([np.cross(b, U).sum(axis=1), U.sum(axis=1)], axis=1)
+        if len(self.sc):
+            r = self.soft_residuals(R, t, targets)
+            bs = np.einsum("sab,sb->sa", R[self.sc], self.sq)
+            E += self.sscale * float(np.einsum("sa,sa->", r, r))
+            g += self.Ss @ (2 * self.sscale * np.concatenate([np.cross(bs, r), r], axis=1))
+        return E, g
+
+    # ------------------------------------------------------------------ Gauss-Newton
+    @staticmethod
+    def _block(C, bp, bq, cnt, sym):
+        """2x2 arrangement [[tr(C) I - C^T, [bp]x], [-[bq]x, cnt I]] of (k,3,3) C."""
+        k = len(C)
+        B = np.zeros((k, 6, 6))
+        B[:, :3, :3] = C if sym else C.transpose(0, 2, 1)
+        B[:, :3, :3] *= -1.0
+        tr = C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2]
+        for a in range(3):  # three diagonal entries and the two skew patterns, not a loop over cells
+            B[:, a, a] += tr
+            B[:, 3 + a, 3 + a] = cnt
+        B[:, 0, 4], B[:, 0, 5], B[:, 1, 5] = -bp[:, 2], bp[:, 1], -bp[:, 0]
+        B[:, 1, 3], B[:, 2, 3], B[:, 2, 4] = bp[:, 2], -bp[:, 1], bp[:, 0]
+        B[:, 3, 1], B[:, 3, 2], B[:, 4, 2] = bq[:, 2], -bq[:, 1], bq[:, 0]
+        B[:, 4, 0], B[:, 5, 0], B[:, 5, 1] = -bq[:, 2], bq[:, 1], -bq[:, 0]
+        return B
+
+    def hessian_blocks(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gauss-Newton blocks: per-cell diagonal (n, 6, 6) and per-face (i, j) block (m, 6, 6).
+
+        ``H = 2 sum J^T W J``; it depends on the state only through the rotated lever arms,
+        so the diagonal needs per cell only ``R_i`` and the constant moment sums.
+        """
+        RT = R.transpose(0, 2, 1)
+        ra = np.matmul(R, self.asum[:, :, None])[:, :, 0]
+        D = self._block(R @ self.Ksum @ RT, ra, ra, self.count, True)
+        D *= 2 * self.scale
+        Ri = R[self.fi]
+        O = self._block(Ri @ self.Kij @ RT[self.fj], np.matmul(Ri, self.abar_i[:, :, None])[:, :, 0],
+                        np.matmul(R[self.fj], self.abar_j[:, :, None])[:, :, 0], 1.0, False)
+        O *= -2 * self.scale
+        if len(self.sc):
+            b = np.einsum("sab,sb->sa", R[self.sc], self.sq)
+            Bs = self._block(b[:, :, None] * b[:, None, :], b, b, 1.0, True) * (2 * self.sscale)
+            D += (self.Ss @ Bs.reshape(-1, 36)).reshape(-1, 6, 6)
+        return D, O
+
+
+def coupling_energy(cage: Cage, R: np.ndarray, t: np.ndarray) -> float:
+    """Normalised coupling energy of cell motions ``R`` (n, 3, 3), ``t`` (n, 3) (see module doc)."""
+    return CouplingEnergy(cage).value(R, t)
+
+
+def coupling_gradient(cage: Cage, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Gradient of :func:`coupling_energy` w.r.t. the linearised unknowns ``(w_i, v_i)``, (n, 6)."""
+    return CouplingEnergy(cage).value_and_gradient(R, t)[1]
+
+
+def rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``exp([w]_x)`` of rotation vectors (..., 3), (..., 3, 3)."""
+    th = np.linalg.norm(w, axis=-1)
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    K = skew(w)
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)

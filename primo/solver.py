@@ -1,0 +1,415 @@
+"""Volumetric PriMO: the rigid motions of free cells that minimise the coupling energy.
+
+Build a :class:`PrimoSolver` once per set of constrained cells (the sparsity
+pattern, the index maps and the factorised rest-state Gauss-Newton matrix are
+kept), then call :meth:`PrimoSolver.solve` every frame with that frame's handle
+motions and soft targets, warm-started from the previous result.
+
+Linear steps (``linear``):
+
+- ``"pcg"`` (default): conjugate gradients on the current Gauss-Newton matrix,
+  preconditioned by the rest-state matrix ``H0`` factorised once and rotated
+  into every cell's current frame, ``P^-1 = D H0^-1 D^T`` with
+  ``D = blockdiag(R_i, R_i)``. The GN matrix depends on the state only through
+  the rotated lever arms, so ``D H0 D^T`` is exact where neighbouring cells
+  share a rotation and close elsewhere: a few CG steps per Gauss-Newton step
+  and no refactorisation, ever.
+- ``"direct"``: assemble and factorise the Gauss-Newton matrix every iteration
+  (the symbolic analysis is kept where the back-end allows it).
+
+Every accepted step passes a backtracking (Armijo) line search, so the energy
+never increases.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cage import Cage
+from .constraints import check_cells, check_rotations, check_vectors
+from .energy import CouplingEnergy, rodrigues, skew
+from .linalg import BlockPattern, make_factorization
+
+STOP_RULES = ("zero_energy", "rel_decrease", "gradient", "max_iter", "line_search", "no_free_cells", "lbfgs")
+
+
+@dataclass
+class PrimoResult:
+    """Outcome of one solve.
+
+    Attributes
+    ----------
+    R : (n, 3, 3) float64
+        Cell rotations.
+    t : (n, 3) float64
+        Cell translations, ``T_i(x) = R_i (x - c_i) + c_i + t_i``.
+    energies : (k + 1,) float64
+        Energy before the first and after every iteration (non-increasing).
+    iterations : int
+        Outer (Gauss-Newton or L-BFGS) iterations.
+    stop_reason : str
+        One of :data:`STOP_RULES`.
+    inner_iterations : int
+        CG iterations summed over the solve (0 for direct solves).
+    time_total, time_assembly, time_solve, time_line_search : float
+        Seconds: whole solve; energy, gradient and matrix assembly; linear
+        solves (factorisations included); line-search energy evaluations.
+    backend : str
+        Factorisation back-end, e.g. ``"pardiso"``.
+    linear : str
+        ``"pcg"``, ``"direct"`` or ``"lbfgs"``.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    energies: np.ndarray
+    iterations: int
+    stop_reason: str
+    inner_iterations: int = 0
+    time_total: float = 0.0
+    time_assembly: float = 0.0
+    time_solve: float = 0.0
+    time_line_search: float = 0.0
+    backend: str = ""
+    linear: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def energy(self) -> float:
+        return float(self.energies[-1])
+
+    @property
+    def converged(self) -> bool:
+        return self.stop_reason in ("zero_energy", "rel_decrease", "gradient", "no_free_cells", "lbfgs")
+
+
+class PrimoSolver:
+    """Precomputed PriMO solve for a fixed set of handle cells and soft points.
+
+    Parameters
+    ----------
+    cage : Cage
+    handle_cells : (k,) int
+        Cells whose rigid motion is prescribed (fixed cells are handles with the identity).
+    soft_points : (s, 3) float, optional
+        Rest points pulled towards per-frame targets with weight ``soft_weight``.
+    soft_weight : float
+        Weight of the soft terms (see :mod:`primo.energy`).
+    linear : {"pcg", "direct"}
+        Linear step (module doc).
+    backend : {"auto", "pardiso", "cholmod", "cholespy", "splu"}
+        Factorisation back-end.
+    cg_tol : float
+        Relative residual at which CG stops (inexact Newton).
+    cg_maxiter : int
+        CG iteration cap per Gauss-Newton step.
+    """
+
+    def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0, *,
+                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 1e-2, cg_maxiter: int = 50):
+        t0 = time.perf_counter()
+        has_soft = soft_points is not None and len(soft_points) > 0
+        hc = np.asarray([] if handle_cells is None else handle_cells)
+        if hc.size == 0:
+            hc = np.zeros(0, np.int64)
+        if hc.size == 0 and not has_soft:
+            raise ValueError("handle_cells, soft_points: no constraint given; the energy's null space "
+                             "(global rigid motions) makes the solve undefined")
+        if linear not in ("pcg", "direct", "frozen"):
+            raise ValueError(f"linear: expected 'pcg', 'direct' or 'frozen', got {linear!r}")
+        if not (0 < cg_tol < 1):
+            raise ValueError(f"cg_tol: expected a value in (0, 1), got {cg_tol!r}")
+        self.cage = cage
+        self.handles = check_cells(cage, hc, "handle_cells", allow_empty=has_soft)
+        self.energy = CouplingEnergy(cage, soft_points, soft_weight)
+        self.n_soft = len(self.energy.sc)
+        n = cage.n_cells
+        is_free = np.ones(n, bool)
+        is_free[self.handles] = False
+        self.free = np.flatnonzero(is_free)
+        self.fmap = np.full(n, -1, np.int64)
+        self.fmap[self.free] = np.arange(len(self.free))
+        fi, fj = cage.faces[:, 0], cage.faces[:, 1]
+        self.ff = np.flatnonzero(is_free[fi] & is_free[fj])  # faces whose both cells are unknowns
+        self.pattern = BlockPattern(len(self.free), np.stack([self.fmap[fi[self.ff]], self.fmap[fj[self.ff]]], 1))
+        self.linear, self.cg_tol, self.cg_maxiter = linear, float(cg_tol), int(cg_maxiter)
+        self.fac = make_factorization(self.pattern, backend)
+        self.backend = self.fac.name
+        self.time_factor_rest = 0.0
+        if linear in ("pcg", "frozen") and len(self.free):
+            I = np.broadcast_to(np.eye(3), (n, 3, 3))
+            tf = time.perf_counter()
+            self.fac.factor(self._bsr(I, ridge=True))
+            self.time_factor_rest = time.perf_counter() - tf
+        self.time_precompute = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ pieces
+    def _bsr(self, R, ridge=False):
+        D, O = self.energy.hessian_blocks(R)
+        D = D[self.free]
+        if ridge:
+            # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
+            D = D + 1e-10 * np.mean(np.trace(D, axis1=1, axis2=2)) / 6 * np.eye(6)
+        return self.pattern.fill_bsr(D, O[self.ff])
+
+    def _check_frame(self, handle_R, handle_t, soft_targets, init):
+        k, n = len(self.handles), self.cage.n_cells
+        hR = check_rotations(handle_R, k, "handle_R") if k else np.zeros((0, 3, 3))
+        ht = check_vectors(handle_t, k, "handle_t") if k else np.zeros((0, 3))
+        if self.n_soft:
+            if soft_targets is None:
+                raise ValueError("soft_targets: required, the solver has soft points")
+            y = check_vectors(soft_targets, self.n_soft, "soft_targets")
+        else:
+            y = None
+        if init is None:
+            R = np.tile(np.eye(3), (n, 1, 1))
+            t = np.zeros((n, 3))
+        else:
+            R0, t0 = (init.R, init.t) if isinstance(init, PrimoResult) else init
+            R = np.array(R0, dtype=np.float64)
+            t = np.array(t0, dtype=np.float64)
+            if R.shape != (n, 3, 3) or t.shape != (n, 3):
+                raise ValueError(f"init: expected R ({n}, 3, 3) and t ({n}, 3), got {R.shape} and {t.shape}")
+            if not (np.isfinite(R).all() and np.isfinite(t).all()):
+                raise ValueError("init: contains NaN or infinite entries")
+        R[self.handles] = hR
+        t[self.handles] = ht
+        return R, t, y
+
+    def _grad_norm(self, g):
+        # rotation part is dimensionless, translation part scales with 1/h: h * g_v makes the norm scale-free
+        return max(np.abs(g[:, :3]).max(initial=0.0), self.cage.h * np.abs(g[:, 3:]).max(initial=0.0))
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, handle_R, handle_t, soft_targets: np.ndarray | None = None, init=None, *,
+              method: str = "gn", rel_tol: float = 1e-7, grad_tol: float = 1e-10, zero_tol: float = 1e-24,
+              max_iter: int = 100) -> PrimoResult:
+        """Solve one frame.
+
+        Parameters
+        ----------
+        handle_R : (k, 3, 3) or (3, 3) float
+            Rotations of the handle cells (orthonormal, det 1).
+        handle_t : (k, 3) or (3,) float
+            Translations of the handle cells (see :func:`primo.constraints.rigid_handle_motion`).
+        soft_targets : (s, 3) float, optional
+            Targets of the soft points (required when the solver has soft points).
+        init : PrimoResult or (R, t), optional
+            Warm start (the previous frame); identity when omitted.
+        method : {"gn", "lbfgs"}
+            Gauss-Newton, or nlopt's L-BFGS on the same energy (cross-check).
+        rel_tol : float
+            Stop when an iteration lowers the energy by less than ``rel_tol`` times its value.
+        grad_tol : float
+            Stop when the scaled gradient's largest entry is below this.
+        zero_tol : float
+            Stop when the energy is below this (an exactly rigid solution).
+        max_iter : int
+            Iteration cap.
+
+        Returns
+        -------
+        PrimoResult
+        """
+        if method not in ("gn", "lbfgs"):
+            raise ValueError(f"method: expected 'gn' or 'lbfgs', got {method!r}")
+        T0 = time.perf_counter()
+        R, t, y = self._check_frame(handle_R, handle_t, soft_targets, init)
+        if method == "lbfgs":
+            return self._lbfgs(R, t, y, rel_tol, max_iter, T0)
+        en, free = self.energy, self.free
+        nf = len(free)
+        ta = ts = tl = 0.0
+        inner = 0
+        tic = time.perf_counter()
+        E, g = en.value_and_gradient(R, t, y)
+        ta += time.perf_counter() - tic
+        energies = [E]
+        stop = "max_iter"
+        it = 0
+        if nf == 0:
+            stop = "no_free_cells"
+        while nf and it < max_iter:
+            gf = g[free]
+            if E <= zero_tol:
+                stop = "zero_energy"
+                break
+            if self._grad_norm(gf) <= grad_tol:
+                stop = "gradient"
+                break
+            tic = time.perf_counter()
+            data = self._bsr(R) if self.linear != "frozen" else None
+            ta += time.perf_counter() - tic
+            tic = time.perf_counter()
+            if self.linear == "frozen":
+                d = -self._prec(R[free])(gf.reshape(-1))
+            elif self.linear == "direct":
+                self.fac.factor(data)
+                d = -self.fac.solve(gf.reshape(-1))
+            else:
+                d, k = self._pcg(data, -gf.reshape(-1), R[free])
+                inner += k
+            ts += time.perf_counter() - tic
+            d = d.reshape(nf, 6)
+            slope = float(np.dot(gf.reshape(-1), d.reshape(-1)))
+            tic = time.perf_counter()
+            alpha, accepted, gn = 1.0, False, None
+            Rf, tf_ = R[free], t[free]
+            for trial in range(30):
+                Rn, tn = R.copy(), t.copy()
+                Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
+                tn[free] = tf_ + alpha * d[:, 3:]
+                if trial == 0:  # the full step is usually taken: get its gradient in the same pass
+                    En, gn = en.value_and_gradient(Rn, tn, y)
+                else:
+                    En, gn = en.value(Rn, tn, y), None
+                if En <= E + 1e-4 * alpha * slope and En <= E:
+                    accepted = True
+                    break
+                alpha *= 0.5
+            tl += time.perf_counter() - tic
+            if not accepted:
+                stop = "line_search"
+                break
+            it += 1
+            R, t = Rn, tn
+            dec = E - En
+            tic = time.perf_counter()
+            E, g = (En, gn) if gn is not None else en.value_and_gradient(R, t, y)
+            ta += time.perf_counter() - tic
+            energies.append(E)
+            if dec <= rel_tol * energies[-2]:
+                stop = "rel_decrease"
+                break
+        return PrimoResult(R=R, t=t, energies=np.array(energies), iterations=it, stop_reason=stop,
+                           inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
+                           time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear)
+
+    def _prec(self, Rf):
+        RfT = Rf.transpose(0, 2, 1)
+        fac = self.fac
+        nf = len(Rf)
+
+        def prec(r):
+            # P^-1 = D H0^-1 D^T: rotate into the rest frame, solve with the rest factor, rotate back
+            z = np.matmul(r.reshape(nf, 2, 3), Rf)  # rows r_k^T R = (R^T r_k)^T
+            z = fac.solve(z.reshape(-1)).reshape(nf, 2, 3)
+            return np.matmul(z, RfT).reshape(-1)
+
+        return prec
+
+    def _pcg(self, data, b, Rf):
+        A = self.pattern.bsr(data)
+        prec = self._prec(Rf)
+
+        x = np.zeros_like(b)
+        r = b.copy()
+        z = prec(r)
+        p = z.copy()
+        rz = float(r @ z)
+        bn = float(np.linalg.norm(b))
+        k = 0
+        for k in range(1, self.cg_maxiter + 1):
+            Ap = A @ p
+            pAp = float(p @ Ap)
+            if pAp <= 0:
+                break
+            a = rz / pAp
+            x += a * p
+            r -= a * Ap
+            if np.linalg.norm(r) <= self.cg_tol * bn:
+                break
+            z = prec(r)
+            rz_new = float(r @ z)
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+        if not x.any():
+            x = prec(b)
+        return x, k
+
+    # ------------------------------------------------------------------ L-BFGS cross-check
+    def _lbfgs(self, R0, t0, y, rel_tol, max_iter, T0):
+        import nlopt
+
+        en, free, h = self.energy, self.free, self.cage.h
+        nf = len(free)
+        if nf == 0:
+            E = en.value(R0, t0, y)
+            return PrimoResult(R=R0, t=t0, energies=np.array([E]), iterations=0, stop_reason="no_free_cells",
+                               linear="lbfgs", time_total=time.perf_counter() - T0)
+        Rf0, tf0 = R0[free], t0[free]
+        hist = []
+
+        def unpack(x):
+            X = x.reshape(nf, 6)
+            R, t = R0.copy(), t0.copy()
+            R[free] = rodrigues(X[:, :3]) @ Rf0
+            t[free] = tf0 + h * X[:, 3:]
+            return X, R, t
+
+        def f(x, grad):
+            X, R, t = unpack(x)
+            E, g = en.value_and_gradient(R, t, y)
+            if grad.size:
+                gf = g[free]
+                # chain rule through exp: dR = exp(J_l(theta) dtheta) R, so dE/dtheta = J_l^T g_w
+                th = X[:, :3]
+                a = np.linalg.norm(th, axis=1)
+                sa = np.where(a < 1e-8, 1.0, a)
+                c1 = np.where(a < 1e-8, 0.5 - a ** 2 / 24, (1 - np.cos(sa)) / sa ** 2)
+                c2 = np.where(a < 1e-8, 1 / 6 - a ** 2 / 120, (sa - np.sin(sa)) / sa ** 3)
+                K = skew(th)
+                Jl = np.eye(3) + c1[:, None, None] * K + c2[:, None, None] * (K @ K)
+                gw = np.einsum("nji,nj->ni", Jl, gf[:, :3])
+                grad[:] = np.concatenate([gw, h * gf[:, 3:]], axis=1).reshape(-1)
+            hist.append(E)
+            return E
+
+        opt = nlopt.opt(nlopt.LD_LBFGS, 6 * nf)
+        opt.set_min_objective(f)
+        opt.set_ftol_rel(rel_tol)
+        opt.set_maxeval(max(10 * max_iter, 1000))
+        opt.set_vector_storage(20)
+        x0 = np.zeros(6 * nf)
+        try:
+            x = opt.optimize(x0)
+        except nlopt.RoundoffLimited:
+            x = opt.last_optimum_result() if hasattr(opt, "last_optimum_result") else x0
+        _, R, t = unpack(np.asarray(x))
+        E = en.value(R, t, y)
+        mono = np.minimum.accumulate(np.array(hist)) if hist else np.array([E])
+        return PrimoResult(R=R, t=t, energies=mono, iterations=opt.get_numevals(), stop_reason="lbfgs",
+                           time_total=time.perf_counter() - T0, backend="nlopt", linear="lbfgs")
+
+
+def extrapolate(prev: PrimoResult, prev2: PrimoResult | None) -> tuple[np.ndarray, np.ndarray]:
+    """Warm start for the next frame from the last two: constant angular and linear velocity per cell.
+
+    ``R = (R1 R0^T) R1``, ``t = 2 t1 - t0``; with ``prev2`` None it is ``prev`` itself. Handle
+    cells are overwritten by the solve anyway.
+    """
+    if prev2 is None:
+        return prev.R, prev.t
+    dR = prev.R @ prev2.R.transpose(0, 2, 1)
+    R = dR @ prev.R
+    # project back onto rotations (the product of rotations drifts by rounding only, but keep det = 1 exact)
+    U, _, Vt = np.linalg.svd(R)
+    S = np.ones((len(R), 3))
+    S[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    return (U * S[:, None, :]) @ Vt, 2 * prev.t - prev2.t
+
+
+def primo_precompute(cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0,
+                     **kwargs) -> PrimoSolver:
+    """Build a :class:`PrimoSolver` (libigl-style name); ``kwargs`` go to its constructor."""
+    return PrimoSolver(cage, handle_cells, soft_points, soft_weight, **kwargs)
+
+
+def primo_solve(cage: Cage, handle_cells, handle_R, handle_t, soft_points=None, soft_targets=None,
+                soft_weight: float = 1.0, init=None, **kwargs) -> PrimoResult:
+    """One-shot solve: precompute and solve a single frame; ``kwargs`` go to :meth:`PrimoSolver.solve`."""
+    return PrimoSolver(cage, handle_cells, soft_points, soft_weight).solve(handle_R, handle_t, soft_targets, init,
+                                                                           **kwargs)
