@@ -1,0 +1,109 @@
+"""Coupling energy: exact face integral, gradient, Gauss-Newton blocks, invariances."""
+import numpy as np
+import pytest
+
+from primo.cage import box_cage
+from primo.energy import MASS, CouplingEnergy, coupling_energy, coupling_gradient, rodrigues
+from primo.linalg import BlockPattern
+
+
+def random_state(n, seed=0, ang=0.4, tr=0.3):
+    rng = np.random.default_rng(seed)
+    return rodrigues(rng.normal(size=(n, 3)) * ang), rng.normal(size=(n, 3)) * tr
+
+
+def perturb(R, t, i, d):
+    R, t = R.copy(), t.copy()
+    R[i] = rodrigues(d[:3]) @ R[i]
+    t[i] = t[i] + d[3:]
+    return R, t
+
+
+@pytest.fixture
+def cage():
+    m = np.ones((3, 3, 2), bool)
+    m[2, 2, :] = False
+    return box_cage((3, 3, 2), h=0.7, origin=(0.3, -1.0, 2.0), mask=m)
+
+
+def test_face_integral_matches_quadrature(cage):
+    R, t = random_state(cage.n_cells, 1)
+    g, w = np.polynomial.legendre.leggauss(3)  # exact for the degree-2-per-axis integrand
+    g, w = 0.5 * (g + 1), 0.5 * w
+    total = 0.0
+    h = cage.h
+    for (i, j), ax in zip(cage.faces, cage.face_axis):
+        u, v = (ax + 1) % 3, (ax + 2) % 3
+        for a, wa in zip(g, w):
+            for b, wb in zip(g, w):
+                x = cage.centers[i].copy()
+                x[ax] += h / 2
+                x[u] += (a - 0.5) * h
+                x[v] += (b - 0.5) * h
+                Ti = R[i] @ (x - cage.centers[i]) + cage.centers[i] + t[i]
+                Tj = R[j] @ (x - cage.centers[j]) + cage.centers[j] + t[j]
+                total += wa * wb * h * h * np.sum((Ti - Tj) ** 2)
+    E = coupling_energy(cage, R, t)
+    assert np.isclose(E, total / (h * h * cage.n_faces * h * h), rtol=1e-12)
+    assert np.isclose(MASS.sum(), 1.0)
+
+
+def test_gradient_matches_finite_differences(cage):
+    P = cage.centers[[0, 4, 7]] + 0.1
+    en = CouplingEnergy(cage, soft_points=P, soft_weight=3.0)
+    R, t = random_state(cage.n_cells, 2)
+    y = P + np.random.default_rng(3).normal(size=P.shape)
+    _, g = en.value_and_gradient(R, t, y)
+    eps = 1e-6
+    gfd = np.zeros_like(g)
+    for i in range(cage.n_cells):
+        for a in range(6):
+            d = np.zeros(6)
+            d[a] = eps
+            gfd[i, a] = (en.value(*perturb(R, t, i, d), y) - en.value(*perturb(R, t, i, -d), y)) / (2 * eps)
+    assert np.abs(g - gfd).max() < 1e-6 * max(1.0, np.abs(g).max())
+    assert np.allclose(coupling_gradient(cage, R, t), CouplingEnergy(cage).value_and_gradient(R, t)[1])
+
+
+def test_gauss_newton_blocks_are_2_JtWJ(cage):
+    P = cage.centers[[1, 5]] - 0.05
+    en = CouplingEnergy(cage, soft_points=P, soft_weight=2.0)
+    n = cage.n_cells
+    R, t = random_state(n, 4)
+    y = P * 1.1
+    L = np.linalg.cholesky(np.kron(MASS, np.eye(3)))
+
+    def lin_res(x):  # residuals of the linearised motions, weighted so that E = |r|^2
+        X = x.reshape(n, 6)
+        K = np.zeros((n, 3, 3))
+        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -X[:, 2], X[:, 1], -X[:, 0]
+        K = K - K.transpose(0, 2, 1)
+        Rl = R + K @ R
+        d = en.residuals(Rl, t + X[:, 3:]).reshape(-1, 12) @ L
+        s = en.soft_residuals(Rl, t + X[:, 3:], y)
+        return np.concatenate([d.ravel() * np.sqrt(en.scale), s.ravel() * np.sqrt(en.sscale)])
+
+    r0 = lin_res(np.zeros(6 * n))
+    J = np.stack([lin_res(e) - r0 for e in np.eye(6 * n)], axis=1)
+    D, O = en.hessian_blocks(R)
+    pat = BlockPattern(n, cage.faces)
+    H = pat.csr(pat.fill_bsr(D, O)).toarray()
+    assert np.abs(H - 2 * J.T @ J).max() < 1e-12 * np.abs(H).max()
+    # the gradient is 2 J^T r
+    _, g = en.value_and_gradient(R, t, y)
+    assert np.allclose(g.ravel(), 2 * J.T @ r0, atol=1e-12)
+
+
+def test_global_rigid_motion_has_zero_energy(cage):
+    Rg = rodrigues(np.array([1.0, -2.0, 0.5]))
+    tg = np.array([3.0, 1.0, -2.0])
+    t = cage.centers @ Rg.T + tg - cage.centers
+    assert coupling_energy(cage, np.tile(Rg, (cage.n_cells, 1, 1)), t) < 1e-28
+
+
+@pytest.mark.parametrize("s", [1e-3, 7.5, 1e4])
+def test_energy_is_scale_invariant(cage, s):
+    R, t = random_state(cage.n_cells, 5)
+    big = box_cage((3, 3, 2), h=cage.h * s, origin=cage.origin * s,
+                   mask=(cage.grid >= 0))
+    assert np.isclose(coupling_energy(big, R, t * s), coupling_energy(cage, R, t), rtol=1e-10)

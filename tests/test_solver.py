@@ -1,0 +1,201 @@
+"""PriMO solve: rigid reproduction, monotone energy, constraints, L-BFGS agreement, symmetry,
+large deformations, back-ends, bad input."""
+import numpy as np
+import pytest
+
+from primo.cage import TrilinearEmbedding, box_cage, cells_in_box
+from primo.constraints import rigid_handle_motion
+from primo.energy import rodrigues
+from primo.linalg import available_backends
+from primo.solver import PrimoSolver, extrapolate, primo_solve
+
+
+def bar(nx=8, ny=2, nz=2, h=1.0):
+    return box_cage((nx, ny, nz), h=h, origin=(-nx * h / 2, -ny * h / 2, -nz * h / 2))
+
+
+def ends(c):
+    x = c.centers[:, 0]
+    return np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
+
+
+def motion(c, cells_list, Rs, pivots):
+    Rh, th = [], []
+    for cells, R, p in zip(cells_list, Rs, pivots):
+        r, t = rigid_handle_motion(c, cells, R, pivot=p)
+        Rh.append(r)
+        th.append(t)
+    return np.concatenate(Rh), np.concatenate(th)
+
+
+@pytest.mark.parametrize("linear", ["pcg", "direct"])
+def test_same_rigid_motion_on_every_handle_moves_every_cell_rigidly(linear):
+    c = bar(6, 3, 2)
+    a, b = ends(c)
+    Rg = rodrigues(np.array([0.4, -0.7, 1.1]))
+    tg = np.array([2.0, -1.0, 0.5])
+    s = PrimoSolver(c, np.r_[a, b], linear=linear)
+    Rh, th = motion(c, [a, b], [Rg, Rg], [np.zeros(3)] * 2)
+    th = th + tg
+    r = s.solve(Rh, th, max_iter=50)
+    assert r.energy < 1e-10
+    assert np.abs(r.R - Rg).max() < 1e-6
+    assert np.allclose(r.t, c.centers @ Rg.T + tg - c.centers, atol=1e-6)
+
+
+def test_energy_never_increases_and_hard_constraints_hold_exactly():
+    c = bar(10, 2, 2)
+    a, b = ends(c)
+    s = PrimoSolver(c, np.r_[a, b])
+    R = rodrigues(np.array([0, 0, np.deg2rad(100)]))
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centers[b].mean(0)])
+    r = s.solve(Rh, th, rel_tol=1e-12)
+    assert r.converged and r.iterations > 1
+    assert (np.diff(r.energies) <= 0).all()
+    assert np.array_equal(r.R[s.handles], Rh) and np.array_equal(r.t[s.handles], th)
+    assert r.energy > 1e-6  # a real bend, not a trivial solve
+    assert r.time_total > 0 and r.time_assembly > 0 and r.time_solve > 0 and r.backend
+
+
+def test_soft_constraints_pull_to_their_weight():
+    c = bar(8, 2, 2)
+    a, b = ends(c)
+    q = c.centers[b].mean(0)[None] + np.array([[0.4, 0.0, 0.0]])
+    y = q + np.array([[0.0, 2.5, 0.0]])
+    gaps = []
+    for w in (1e-6, 1e-2, 1e0, 1e3):
+        s = PrimoSolver(c, a, soft_points=q, soft_weight=w)
+        r = s.solve(np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-12)
+        assert (np.diff(r.energies) <= 0).all()
+        p = s.energy.soft_residuals(r.R, r.t, y)
+        gaps.append(np.linalg.norm(p))
+    assert all(g1 > g2 for g1, g2 in zip(gaps, gaps[1:]))
+    assert gaps[0] > 0.9 * 2.5 and gaps[-1] < 0.05 * 2.5
+
+
+def test_soft_constraints_alone_are_enough():
+    c = bar(5, 2, 2)
+    q = c.centers[[0, 3, 7, 12, 19]]
+    y = q + np.array([0.3, 0.0, 0.0])
+    r = PrimoSolver(c, [], soft_points=q).solve(None, None, soft_targets=y, rel_tol=1e-12)
+    assert r.energy < 1e-12
+    assert np.allclose(r.t, [0.3, 0, 0], atol=1e-6)
+
+
+def test_gauss_newton_and_lbfgs_reach_the_same_minimum():
+    c = bar(6, 2, 2)
+    a, b = ends(c)
+    s = PrimoSolver(c, np.r_[a, b], soft_points=c.centers[[10]] + 0.2, soft_weight=0.5)
+    R = rodrigues(np.array([0.5, 0.3, 0.8]))
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centers[b].mean(0)])
+    y = c.centers[[10]] + np.array([[0.5, 1.0, -0.3]])
+    gn = s.solve(Rh, th, soft_targets=y, rel_tol=1e-14, grad_tol=1e-14, max_iter=500)
+    lb = s.solve(Rh, th, soft_targets=y, method="lbfgs", rel_tol=1e-15, max_iter=2000)
+    assert lb.linear == "lbfgs"
+    assert abs(gn.energy - lb.energy) <= 1e-6 * gn.energy
+    assert np.abs(gn.R - lb.R).max() < 1e-3
+
+
+def test_mirror_symmetric_constraints_give_a_mirror_symmetric_solution():
+    c = bar(8, 2, 2)
+    a, b = ends(c)
+    R = rodrigues(np.array([0, 0, np.deg2rad(60)]))  # bend in the xy-plane: symmetric under z -> -z
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, np.array([4.0, 0, 0])])
+    r = PrimoSolver(c, np.r_[a, b]).solve(Rh, th, rel_tol=1e-13, grad_tol=1e-13)
+    S = np.diag([1.0, 1.0, -1.0])
+    mirror = c.grid[c.ijk[:, 0], c.ijk[:, 1], c.shape[2] - 1 - c.ijk[:, 2]]
+    assert np.allclose(r.R[mirror], S @ r.R @ S, atol=1e-7)
+    assert np.allclose(r.t[mirror], r.t @ S, atol=1e-7)
+
+
+@pytest.mark.parametrize("kind", ["bend150", "twist180"])
+def test_large_deformation_converges_without_inversion(kind):
+    c = bar(12, 2, 2)
+    a, b = ends(c)
+    axis = np.array([0, 0, 1.0]) if kind == "bend150" else np.array([1.0, 0, 0])
+    total = np.deg2rad(150 if kind == "bend150" else 180)
+    pivot = c.centers[b].mean(0)
+    x0 = c.centers[a, 0].max() + c.h / 2  # where the fixed end meets the free cells
+    L = pivot[0] - x0
+    s = PrimoSolver(c, np.r_[a, b])
+    prev = prev2 = None
+    for f in range(1, 7):  # animated in six frames, each warm-started from the last
+        ang = total * f / 6
+        Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(axis * ang)], [None, pivot])
+        if kind == "bend150":  # carry the end along a circular arc of the bar's length, tangent at the fixed end
+            rho = L / ang
+            th[len(a):] += np.array([x0 + rho * np.sin(ang), rho * (1 - np.cos(ang)), 0]) - pivot
+        # GN converges only linearly near the 150-degree bend's soft mode: allow the iterations
+        r = s.solve(Rh, th, init=None if prev is None else extrapolate(prev, prev2), rel_tol=1e-8, max_iter=300)
+        assert r.converged and np.isfinite(r.R).all() and np.isfinite(r.t).all()
+        assert (np.diff(r.energies) <= 0).all()
+        prev2, prev = prev, r
+    assert (np.linalg.det(r.R) > 0.999999).all()
+    emb = TrilinearEmbedding(c, c.centers)
+    assert (emb.corner_jacobian_dets(r.R, r.t) > 0).all()
+    if kind == "twist180":  # the far end really turned over
+        assert np.allclose(r.R[b[0]], rodrigues(axis * np.pi), atol=1e-9)
+
+
+def test_backends_agree():
+    c = bar(6, 3, 2)
+    a, b = ends(c)
+    R = rodrigues(np.array([0.2, 0.9, 0.1]))
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centers[b].mean(0)])
+    Es = {}
+    for be in available_backends():
+        for lin in ("pcg", "direct"):
+            r = PrimoSolver(c, np.r_[a, b], backend=be, linear=lin).solve(Rh, th, rel_tol=1e-13, grad_tol=1e-13)
+            assert r.backend == be
+            Es[be, lin] = r.energy
+    v = np.array(list(Es.values()))
+    assert "splu" in available_backends()  # the pure-SciPy path is always there
+    assert np.abs(v - v[0]).max() <= 1e-9 * v[0]
+
+
+def test_warm_start_from_previous_frame_takes_fewer_iterations():
+    c = bar(10, 2, 2)
+    a, b = ends(c)
+    s = PrimoSolver(c, np.r_[a, b])
+    frames = [motion(c, [a, b], [np.eye(3), rodrigues(np.array([0, 0, np.deg2rad(5 * f)]))],
+                     [None, c.centers[b].mean(0)]) for f in (1, 2)]
+    r1 = s.solve(*frames[0], rel_tol=1e-8)
+    cold = s.solve(*frames[1], rel_tol=1e-8)
+    warm = s.solve(*frames[1], init=r1, rel_tol=1e-8)
+    assert warm.iterations < cold.iterations
+    assert abs(warm.energy - cold.energy) < 1e-6 * cold.energy
+
+
+def test_bad_input_is_a_clear_error():
+    c = bar(4, 2, 2)
+    a, b = ends(c)
+    with pytest.raises(ValueError, match="no constraint"):
+        PrimoSolver(c, [])
+    with pytest.raises(ValueError, match="handle_cells: cell index 999 out of range"):
+        PrimoSolver(c, [0, 999])
+    with pytest.raises(ValueError, match="handle_cells: names no cell"):
+        rigid_handle_motion(c, cells_in_box(c, lo=(100, 100, 100)), np.eye(3))
+    s = PrimoSolver(c, a, soft_points=c.centers[[5]])
+    bad = np.eye(3)
+    bad[0, 0] = 1.01
+    with pytest.raises(ValueError, match="handle_R: matrix 0 is not a rotation"):
+        s.solve(bad, np.zeros(3), soft_targets=c.centers[[5]])
+    with pytest.raises(ValueError, match="handle_R: .*not a rotation"):
+        s.solve(-np.eye(3), np.zeros(3), soft_targets=c.centers[[5]])  # orthogonal, det -1
+    with pytest.raises(ValueError, match="soft_targets: contains NaN"):
+        s.solve(np.eye(3), np.zeros(3), soft_targets=np.full((1, 3), np.nan))
+    with pytest.raises(ValueError, match="handle_t: contains NaN"):
+        s.solve(np.eye(3), np.array([0, np.nan, 0]), soft_targets=c.centers[[5]])
+    with pytest.raises(ValueError, match="soft_targets: required"):
+        s.solve(np.eye(3), np.zeros(3))
+    with pytest.raises(ValueError, match="method"):
+        s.solve(np.eye(3), np.zeros(3), soft_targets=c.centers[[5]], method="newton")
+    with pytest.raises(ValueError, match="backend"):
+        PrimoSolver(c, a, backend="umfpack")
+
+
+def test_one_shot_solve():
+    c = bar(4, 2, 2)
+    a, b = ends(c)
+    r = primo_solve(c, np.r_[a, b], np.eye(3), np.r_[np.zeros((4, 3)), np.tile([0.5, 0, 0], (4, 1))])
+    assert r.converged and r.energy > 0
