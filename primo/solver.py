@@ -108,7 +108,7 @@ class PrimoSolver:
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0, *,
-                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 1e-2, cg_maxiter: int = 50):
+                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -202,7 +202,8 @@ class PrimoSolver:
         method : {"gn", "lbfgs"}
             Gauss-Newton, or nlopt's L-BFGS on the same energy (cross-check).
         rel_tol : float
-            Stop when an iteration lowers the energy by less than ``rel_tol`` times its value.
+            Stop when an iteration lowers the energy by less than ``rel_tol`` times its value and the
+            geometric estimate of the decrease still to come (from the last two decreases) is as small.
         grad_tol : float
             Stop when the scaled gradient's largest entry is below this.
         zero_tol : float
@@ -230,6 +231,7 @@ class PrimoSolver:
         energies = [E]
         stop = "max_iter"
         it = 0
+        prev_dec = 0.0
         if nf == 0:
             stop = "no_free_cells"
         while nf and it < max_iter:
@@ -281,9 +283,14 @@ class PrimoSolver:
             E, g = (En, gn) if gn is not None else en.value_and_gradient(R, t, y)
             ta += time.perf_counter() - tic
             energies.append(E)
-            if dec <= rel_tol * energies[-2]:
+            # GN converges linearly when residuals stay: with the last two decreases' ratio q the energy
+            # still to go is about dec q / (1 - q), so a slow tail does not stop early
+            q = dec / prev_dec if prev_dec > 0 else 0.0
+            togo = dec * q / (1.0 - q) if q < 1.0 else np.inf
+            if max(dec, togo) <= rel_tol * E:
                 stop = "rel_decrease"
                 break
+            prev_dec = dec
         return PrimoResult(R=R, t=t, energies=np.array(energies), iterations=it, stop_reason=stop,
                            inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
                            time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear)

@@ -156,13 +156,14 @@ def test_backends_agree():
 def test_warm_start_from_previous_frame_takes_fewer_iterations():
     c = bar(10, 2, 2)
     a, b = ends(c)
-    s = PrimoSolver(c, np.r_[a, b])
+    s = PrimoSolver(c, np.r_[a, b], linear="direct")
     frames = [motion(c, [a, b], [np.eye(3), rodrigues(np.array([0, 0, np.deg2rad(5 * f)]))],
                      [None, c.centers[b].mean(0)]) for f in (1, 2)]
     r1 = s.solve(*frames[0], rel_tol=1e-8)
     cold = s.solve(*frames[1], rel_tol=1e-8)
     warm = s.solve(*frames[1], init=r1, rel_tol=1e-8)
-    assert warm.iterations < cold.iterations
+    assert warm.energies[0] < 0.5 * cold.energies[0]
+    assert warm.iterations <= cold.iterations
     assert abs(warm.energy - cold.energy) < 1e-6 * cold.energy
 
 

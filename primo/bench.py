@@ -1,0 +1,274 @@
+"""Benchmark of the volumetric PriMO solve: the Armadillo raising an arm.
+
+Scene: the Armadillo (``armadillo_5k.obj`` from the shared data, else the
+built-in :func:`primo.models.characters.armadillo_like`), voxelised with ``n``
+cells along its longest axis; the cells in the bottom 8 % of its height are
+fixed (the feet); the cells beyond ``x > 0.55 max x`` above 30 % of the height
+(the right arm beyond the shoulder) are a handle rotated about the z axis
+through a shoulder point, by 90 degrees over 60 frames. Every frame is solved
+from the last (warm start extrapolated from the last two) to the solver's
+stopping rule; a reference chain solved to a relative decrease of 1e-12 gives
+the energy every frame is compared with.
+
+Entry point: :func:`bench_main` (``argv`` as for a command line); it writes
+``bench.csv``, ``bench.md`` and ``scaling.png`` to ``results/primo_bench``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .cage import Cage, voxelize
+from .constraints import rigid_handle_motion
+from .energy import rodrigues
+from .linalg import available_backends
+from .solver import PrimoSolver, extrapolate
+
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "primo_bench"
+
+
+@dataclass
+class Scene:
+    cage: Cage
+    handles: np.ndarray
+    frames: list  # (handle_R, handle_t) per frame
+    n_feet: int
+    n_arm: int
+
+
+def load_armadillo() -> tuple[np.ndarray, np.ndarray, str]:
+    """(V, F, source): the shared 5k Armadillo, else the built-in Armadillo-like character."""
+    from .data import shared_file
+
+    path = shared_file("armadillo_5k.obj")
+    if path is not None:
+        import igl
+
+        V, F = igl.read_triangle_mesh(str(path))[:2]
+        return np.asarray(V, float), np.asarray(F, np.int64), str(path.name)
+    from .models.characters import armadillo_like  # lazily: only when the shared data is absent
+
+    m = armadillo_like()
+    return np.asarray(m.V, float), np.asarray(m.F, np.int64), "armadillo_like (built-in)"
+
+
+def arm_scene(V: np.ndarray, F: np.ndarray, n_cells: int, n_frames: int = 60, angle_deg: float = 90.0,
+              feet_frac: float = 0.08, arm_frac: float = 0.55) -> Scene:
+    """The arm-raise scene (module doc) on a cage of ``n_cells`` cells along the longest axis."""
+    cage = voxelize(V, F, n_cells=n_cells)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    x, y = cage.centers[:, 0], cage.centers[:, 1]
+    feet = np.flatnonzero(y < lo[1] + feet_frac * (hi[1] - lo[1]))
+    arm = np.flatnonzero((x > arm_frac * hi[0]) & (y > lo[1] + 0.3 * (hi[1] - lo[1])))
+    arm = np.setdiff1d(arm, feet)
+    if len(feet) == 0 or len(arm) == 0:
+        raise ValueError(f"n_cells: {n_cells} cells select no feet or no arm cells")
+    shoulder = np.array([arm_frac * hi[0], cage.centers[arm, 1].mean(), cage.centers[arm, 2].mean()])
+    frames = []
+    for f in range(1, n_frames + 1):
+        Ra = rodrigues(np.array([0.0, 0.0, np.deg2rad(angle_deg) * f / n_frames]))
+        _, ta = rigid_handle_motion(cage, arm, Ra, pivot=shoulder)
+        Rh = np.concatenate([np.tile(np.eye(3), (len(feet), 1, 1)), np.tile(Ra, (len(arm), 1, 1))])
+        th = np.concatenate([np.zeros((len(feet), 3)), ta])
+        frames.append((Rh, th))
+    return Scene(cage, np.concatenate([feet, arm]), frames, len(feet), len(arm))
+
+
+def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, predict: bool = True,
+                  max_iter: int = 100) -> dict:
+    """Solve every frame from the last; per-frame times (s), iterations, CG steps, energies."""
+    prev = prev2 = None
+    out = {k: [] for k in ("time", "iters", "inner", "energy", "assembly", "solve", "line_search", "stop")}
+    for Rh, th in scene.frames:
+        t0 = time.perf_counter()
+        init = None if prev is None else (extrapolate(prev, prev2) if predict else prev)
+        r = solver.solve(Rh, th, init=init, rel_tol=rel_tol, max_iter=max_iter)
+        out["time"].append(time.perf_counter() - t0)
+        out["iters"].append(r.iterations)
+        out["inner"].append(r.inner_iterations)
+        out["energy"].append(r.energy)
+        out["assembly"].append(r.time_assembly)
+        out["solve"].append(r.time_solve)
+        out["line_search"].append(r.time_line_search)
+        out["stop"].append(r.stop_reason)
+        prev2, prev = prev, r
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def reference_energies(scene: Scene, rel_tol: float = 1e-12, progress=None) -> np.ndarray:
+    """Energy of every frame solved to a relative decrease of ``rel_tol`` (direct Gauss-Newton)."""
+    s = PrimoSolver(scene.cage, scene.handles, linear="direct")
+    prev, E = None, []
+    for Rh, th in scene.frames:
+        prev = s.solve(Rh, th, init=prev, rel_tol=rel_tol, grad_tol=1e-14, max_iter=1000)
+        E.append(prev.energy)
+        if progress is not None:
+            progress.update(1)
+    return np.array(E)
+
+
+def _median_runs(scene, make, repeats, rel_tol, progress=None):
+    runs = []
+    for _ in range(repeats):
+        s = make()
+        runs.append(run_animation(scene, s, rel_tol))
+        if progress is not None:
+            progress.update(1)
+    t = np.median(np.stack([r["time"] for r in runs]), axis=0)  # per-frame median over repeats
+    r0 = runs[-1]
+    return {"ms_frame": 1e3 * float(np.median(t)), "ms_frame_p90": 1e3 * float(np.percentile(t, 90)),
+            "iters": float(np.median(r0["iters"])), "iters_max": int(r0["iters"].max()),
+            "inner": float(np.median(r0["inner"])),
+            "ms_iter": 1e3 * float(np.sum(t) / max(1, r0["iters"].sum())),
+            "ms_assembly": 1e3 * float(np.median(r0["assembly"])), "ms_solve": 1e3 * float(np.median(r0["solve"])),
+            "precompute_s": s.time_precompute, "energy": r0["energy"], "stops": set(r0["stop"].tolist()),
+            "backend": s.backend, "linear": s.linear}
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def bench_main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; see ``--help``. Returns 0 when every checked frame agrees with the reference."""
+    p = argparse.ArgumentParser(prog="primo bench", description="PriMO solver benchmark (Armadillo arm raise)")
+    p.add_argument("--cells", type=int, nargs="+", default=[24, 32, 40],
+                   help="cells along the longest axis for the detailed table (default 24 32 40)")
+    p.add_argument("--scaling", type=int, nargs="*", default=[16, 20, 24, 32, 40, 48, 56],
+                   help="cells along the axis for the scaling plot (default 16..56: ~500 to ~25,000 cells)")
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--angle", type=float, default=90.0, help="arm rotation over the animation, degrees")
+    p.add_argument("--repeats", type=int, default=3, help="runs per configuration; per-frame medians")
+    p.add_argument("--rel-tol", type=float, default=1e-5, help="stopping rule: relative energy decrease")
+    p.add_argument("--backends", nargs="*", default=None,
+                   help="linear/back-end pairs to compare at the first --cells value, e.g. pcg/pardiso direct/splu "
+                        "(default: every installed back-end, pcg and direct)")
+    p.add_argument("--no-reference", action="store_true", help="skip the 1e-12 reference solves")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--linear", default="pcg", help="linear step of the chosen configuration")
+    p.add_argument("--backend", default="auto", help="back-end of the chosen configuration")
+    a = p.parse_args(argv)
+    from tqdm import tqdm
+
+    V, F, source = load_armadillo()
+    a.out.mkdir(parents=True, exist_ok=True)
+    rows, lines, ok = [], [], True
+    pairs = a.backends if a.backends is not None else \
+        [f"{lin}/{be}" for lin in ("pcg", "direct") for be in available_backends()]
+
+    # 1. back-end comparison at the first size
+    base = arm_scene(V, F, a.cells[0], a.frames, a.angle)
+    cmp = {}
+    with tqdm(total=len(pairs) * a.repeats, desc=f"back-ends at {a.cells[0]} cells/axis", file=sys.stderr) as bar:
+        for pair in pairs:
+            lin, be = pair.split("/")
+            cmp[pair] = _median_runs(base, lambda: PrimoSolver(base.cage, base.handles, linear=lin, backend=be),
+                                     a.repeats, a.rel_tol, bar)
+    # 2. the chosen configuration at every detailed size, with the reference
+    detail = {}
+    for n in a.cells:
+        sc = base if n == a.cells[0] else arm_scene(V, F, n, a.frames, a.angle)
+        with tqdm(total=a.repeats + (0 if a.no_reference else a.frames), desc=f"{n} cells/axis",
+                  file=sys.stderr) as bar:
+            res = _median_runs(sc, lambda: PrimoSolver(sc.cage, sc.handles, linear=a.linear, backend=a.backend),
+                               a.repeats, a.rel_tol, bar)
+            if not a.no_reference:
+                Eref = reference_energies(sc, progress=bar)
+                err = np.abs(res["energy"] - Eref) / Eref
+                res["max_rel_err"] = float(err.max())
+                ok &= bool(err.max() <= 1e-4)
+            else:
+                res["max_rel_err"] = float("nan")
+        res["n_cells"] = sc.cage.n_cells
+        detail[n] = res
+    # 3. scaling
+    scaling = {}
+    with tqdm(total=len(a.scaling), desc="scaling", file=sys.stderr) as bar:
+        for n in a.scaling:
+            if n in detail:
+                scaling[n] = detail[n]
+            else:
+                sc = arm_scene(V, F, n, a.frames, a.angle)
+                scaling[n] = _median_runs(sc, lambda: PrimoSolver(sc.cage, sc.handles, linear=a.linear,
+                                                                  backend=a.backend), 1, a.rel_tol)
+                scaling[n]["n_cells"] = sc.cage.n_cells
+            bar.update(1)
+
+    # outputs
+    hdr = ["table", "cells_per_axis", "n_cells", "linear", "backend", "ms_frame_median", "ms_frame_p90",
+           "iters_median", "iters_max", "cg_median", "ms_iter", "ms_assembly_median", "ms_solve_median",
+           "precompute_s", "max_rel_energy_err"]
+
+    def row(tab, n, r):
+        return [tab, n, r.get("n_cells", base.cage.n_cells), r["linear"], r["backend"], f"{r['ms_frame']:.2f}",
+                f"{r['ms_frame_p90']:.2f}", f"{r['iters']:g}", r["iters_max"], f"{r['inner']:g}",
+                f"{r['ms_iter']:.2f}", f"{r['ms_assembly']:.2f}", f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}",
+                f"{r.get('max_rel_err', float('nan')):.2e}"]
+
+    for pair, r in cmp.items():
+        rows.append(row("backends", a.cells[0], r))
+    for n, r in detail.items():
+        rows.append(row("detail", n, r))
+    for n, r in scaling.items():
+        rows.append(row("scaling", n, r))
+    _write_atomic(a.out / "bench.csv", "\n".join(",".join(str(x) for x in r) for r in [hdr] + rows) + "\n")
+
+    lines += ["# PriMO solver benchmark", "",
+              f"Model: {source} ({len(V)} vertices). Feet fixed (bottom 8 % of height), right arm "
+              f"(x > 0.55 max x) rotated {a.angle:g} degrees about z through the shoulder over {a.frames} frames; "
+              f"each frame warm-started from the last two, stopping at a relative energy decrease of {a.rel_tol:g}. "
+              f"Median over {a.repeats} runs of the per-frame time. Machine: {os.cpu_count()} cores, shared. "
+              "The paper: 1.64 s per frame.", "",
+              f"## Back-ends at {a.cells[0]} cells along the axis ({base.cage.n_cells} cells, "
+              f"{6 * (base.cage.n_cells - len(base.handles))} unknowns)", "",
+              "| linear / back-end | ms/frame (median) | p90 | GN iters/frame | CG steps/frame | ms/iter | precompute s |",
+              "|---|---|---|---|---|---|---|"]
+    for pair, r in cmp.items():
+        lines.append(f"| {pair} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['iters']:g} | {r['inner']:g} | "
+                     f"{r['ms_iter']:.1f} | {r['precompute_s']:.2f} |")
+    lines += ["", f"## Chosen: {a.linear}/{detail[a.cells[0]]['backend']}", "",
+              "| cells/axis | cells | ms/frame (median) | p90 | GN iters/frame (median, max) | ms/iter | "
+              "max rel. energy error vs 1e-12 reference |", "|---|---|---|---|---|---|---|"]
+    for n, r in detail.items():
+        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['iters']:g}, "
+                     f"{r['iters_max']} | {r['ms_iter']:.1f} | {r['max_rel_err']:.1e} |")
+    lines += ["", "## Scaling", "", "| cells/axis | cells | ms/frame | GN iters/frame |", "|---|---|---|---|"]
+    for n, r in scaling.items():
+        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['iters']:g} |")
+    lines += ["", "![scaling](scaling.png)", ""]
+    _write_atomic(a.out / "bench.md", "\n".join(lines))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ns = [scaling[n]["n_cells"] for n in scaling]
+    ax.loglog(ns, [scaling[n]["ms_frame"] for n in scaling], "o-", label=f"{a.linear} (median ms/frame)")
+    ax.axhline(50, color="r", ls="--", lw=1, label="50 ms bar")
+    ax.axhline(1640, color="k", ls=":", lw=1, label="paper, 1.64 s")
+    ax.set_xlabel("cells")
+    ax.set_ylabel("ms per frame")
+    ax.set_title("PriMO solve, Armadillo arm raise")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    tmp = a.out / "scaling.tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, a.out / "scaling.png")
+    print("\n".join(lines))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(bench_main())
