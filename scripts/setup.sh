@@ -9,7 +9,11 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
     if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
         echo "setup: installing libusb-1.0-0 (needed by open3d)"
         export DEBIAN_FRONTEND=noninteractive
-        apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null
+        if ! { apt-get update -qq && apt-get install -y -qq libusb-1.0-0; } >/tmp/primo-apt.log 2>&1; then
+            cat /tmp/primo-apt.log >&2
+            echo "setup: could not install libusb-1.0-0; run: apt-get install libusb-1.0-0" >&2
+            exit 1
+        fi
     else
         echo "setup: open3d needs the system library libusb-1.0; run: sudo apt-get install libusb-1.0-0" >&2
         exit 1
@@ -22,9 +26,14 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.primo-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    echo "setup: installing primo and its dependencies into .venv"
-    .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
-    .venv/bin/python -m pip install -q -e '.[fast,geodesic,test]' 2>&1 | grep -v '^WARNING: Location' || true
-    .venv/bin/python -c "import primo, embedding, open3d, pymeshlab, nlopt, igl" 
+    echo "setup: installing primo and its dependencies into .venv (log: .venv/setup.log)"
+    log=.venv/setup.log
+    if ! { .venv/bin/python -m pip install --upgrade pip \
+           && .venv/bin/python -m pip install -e '.[fast,geodesic,test]'; } >"$log" 2>&1; then
+        tail -n 30 "$log" >&2
+        echo "setup: pip install failed; the whole log is in $log" >&2
+        exit 1
+    fi
+    .venv/bin/python -c "import primo, embedding, open3d, pymeshlab, nlopt, igl"
     touch "$stamp"
 fi
