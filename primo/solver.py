@@ -16,6 +16,8 @@ Linear steps (``linear``):
   and no refactorisation, ever.
 - ``"direct"``: assemble and factorise the Gauss-Newton matrix every iteration
   (the symbolic analysis is kept where the back-end allows it).
+- ``"frozen"``: the preconditioner alone as the step (no CG, no assembly);
+  cheap iterations but linear convergence, kept for comparison.
 
 Every accepted step passes a backtracking (Armijo) line search, so the energy
 never increases.
