@@ -11,6 +11,10 @@ from pathlib import Path
 #: name -> (module, one-line description)
 REPRODUCTIONS: dict[str, tuple[str, str]] = {
     "table1": ("primo.reproduce.table1", "init and per-frame time of single and multi-domain RBF vs samples"),
+    "fig2": ("primo.reproduce.fig2", "finger interplay: single Euclidean vs geodesic vs multi-domain RBF on the hand"),
+    "fig3": ("primo.reproduce.fig3", "elbow twist and knee bend: 0/3/5 smoothing iterations, trilinear, LBS, DQS, seam measure"),
+    "fig4": ("primo.reproduce.fig4", "Armadillo animation: volumetric PriMO + multi-domain embedding, time per stage"),
+    "elephant": ("primo.reproduce.elephant", "elephant animation timing study, cells x centres sweep"),
 }
 
 RESULTS = Path(__file__).resolve().parents[2] / "results"

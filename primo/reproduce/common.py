@@ -1,0 +1,164 @@
+"""Helpers shared by the figure reproductions: scenes with a built-in fallback, solving, close-ups, pictures."""
+from __future__ import annotations
+
+import copy
+import platform
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from primo.errors import InputError
+
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+
+
+def say(msg: str) -> None:
+    print(f"  {msg}", flush=True)
+
+
+def _missing_files(raw: dict, base: Path) -> list[str]:
+    out = []
+    for sec, keys in (("model", ("mesh", "skeleton", "weights")), ("animation", ("file",))):
+        for k in keys:
+            v = raw.get(sec, {}).get(k)
+            if v is not None and not (base / v).is_file():
+                out.append(str((base / v).resolve()))
+    return out
+
+
+def load_reproduction_scene(name: str, fallback: dict | None, overrides: dict | None = None):
+    """Load ``scenes/NAME.toml``; when its data files are absent, replace its sections by ``fallback``.
+
+    ``fallback`` maps section names to whole tables (e.g. ``{"model": {...},
+    "animation": {...}}``): the sections of a built-in model that need no file.
+
+    Returns
+    -------
+    scene : primo.scene.Scene
+    note : str or None
+        Why the fallback was used (``None`` when the scene's own data was there).
+    """
+    from primo.scene import load_scene
+
+    path = SCENES / f"{name}.toml"
+    if not path.is_file():
+        raise InputError(f"{path}: no such scene file")
+    raw = tomllib.loads(path.read_text())
+    missing = _missing_files(raw, path.parent)
+    if not missing:
+        return load_scene(path, overrides), None
+    if fallback is None:
+        raise InputError(f"{path}: data file {missing[0]} is absent and there is no built-in fallback")
+    raw = copy.deepcopy(raw)
+    raw.update(copy.deepcopy(fallback))
+    note = f"shared data absent ({Path(missing[0]).name}): built-in model used instead"
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / f"{name}.toml"
+        p.write_text(_to_toml(raw))
+        return load_scene(p, overrides), note
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(type(v))
+
+
+def _to_toml(raw: dict) -> str:
+    """A minimal TOML writer for scene tables (scalars, lists and arrays of tables)."""
+    lines = []
+    for sec, table in raw.items():
+        lines.append(f"[{sec}]")
+        subs = []
+        for k, v in table.items():
+            if isinstance(v, list) and v and isinstance(v[0], dict):
+                subs.append((k, v))
+            else:
+                lines.append(f"{k} = {_toml_value(v)}")
+        for k, items in subs:
+            for it in items:
+                lines.append(f"[[{sec}.{k}]]")
+                lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in it.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def solve_frames(pipe, frames=None, *, label: str = "frames"):
+    """Run the pipeline's frames in order (warm-started); return the FrameResults."""
+    from tqdm import tqdm
+
+    frames = range(pipe.n_frames) if frames is None else frames
+    out = []
+    bar = tqdm(list(frames), desc=f"  {label}", unit="frame", leave=False, mininterval=1.0)
+    for f in bar:
+        r = pipe.frame(f)
+        if not np.isfinite(r.V).all():
+            raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
+        out.append(r)
+        bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, {r.iterations} it")
+    bar.close()
+    return out
+
+
+def centre_displacements(pipe, result) -> np.ndarray:
+    """Displacements of the pipeline's RBF centres under a solved frame's cell motions."""
+    from primo.cage import rigid_transform_points
+
+    X = rigid_transform_points(pipe.cage, result.R, result.t, pipe.centres.C, pipe.centre_cells)
+    return X - pipe.centres.C
+
+
+def embedding_variant(pipe, **changes):
+    """The scene's embedding with some ``[embedding]`` keys changed, on the pipeline's centres; and its set-up ms."""
+    from primo.pipeline import build_embedding
+
+    e = dict(pipe.scene.embedding)
+    e.update(changes)
+    t = time.perf_counter()
+    emb = build_embedding(pipe.model, pipe.centres, e)
+    return emb, (time.perf_counter() - t) * 1e3
+
+
+def trilinear(pipe):
+    from primo.cage import TrilinearEmbedding
+
+    return TrilinearEmbedding(pipe.cage, pipe.model.V)
+
+
+def closeup(V, F, centre, radius):
+    """The faces whose three corners lie within ``radius`` of ``centre``, re-indexed: (V_sub, F_sub, vertex ids)."""
+    V = np.asarray(V)
+    near = np.linalg.norm(V - np.asarray(centre), axis=1) <= radius
+    keep = near[F].all(axis=1)
+    if not keep.any():
+        raise InputError("close-up: no face near the given centre")
+    Fs = F[keep]
+    ids = np.unique(Fs)
+    remap = -np.ones(len(V), dtype=np.int64)
+    remap[ids] = np.arange(len(ids))
+    return ids, remap[Fs]
+
+
+def displacement_colors(d: np.ndarray, vmax: float, grey_mask=None, cmap: str = "magma_r") -> np.ndarray:
+    """RGB per vertex: displacement ``d`` through ``cmap`` over [0, vmax]; ``grey_mask`` vertices light grey."""
+    from matplotlib import colormaps
+
+    c = colormaps[cmap](np.clip(np.asarray(d) / vmax, 0, 1) * 0.85)[:, :3]
+    if grey_mask is not None:
+        c[np.asarray(grey_mask, dtype=bool)] = (0.78, 0.78, 0.76)
+    return c
+
+
+def machine() -> str:
+    import os
+
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}"

@@ -1,0 +1,231 @@
+"""Figure 3 of the paper: elbow twist (5 smoothing iterations) and leg bend (3), with baselines.
+
+Two scenes: ``scenes/fig3_twist.toml`` (the libigl arm twists its forearm
+150 degrees) and ``scenes/fig3_bend.toml`` (the Stanford Armadillo bends its
+left knee 90 degrees). Each is solved once by the volumetric PriMO cage; the
+same cell motions then go through the multi-domain embedding with 0, 3 and 5
+seam-smoothing iterations and through the trilinear cage embedding; LBS and
+DQS pose the same skeleton directly.
+
+Measures (``measures.csv``, one row per case and method):
+
+* ``seam_*_deg``: change of the dihedral angles against the rest surface over
+  the band of 3 edge rings around the seam between the moving bones' domains
+  and the others (the largest is the crease, or the normal jump, across the
+  seam); ``volume_change_pct`` of the whole surface (the candy-wrapper of a
+  twist and the collapse of a bend lose volume);
+* ``deform_ms`` per frame and ``setup_ms`` of the embedding; the PriMO
+  solve's mean ms, largest iteration count and final energy (shared by the
+  rows of a case that use the cage).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from primo.output import atomic_dir, atomic_write_text
+from primo.reproduce.common import (closeup, embedding_variant, load_reproduction_scene, machine, say, solve_frames,
+                                    centre_displacements, trilinear)
+from primo.reproduce.measures import edge_dihedrals, frame_stats, seam_band, seam_measure, volume_change, write_table
+
+# The built-in Armadillo-like character's right forearm runs elbow (0.68, 1.585, -0.165) ->
+# wrist (0.88, 1.70, -0.40): unit axis (0.608, 0.350, -0.714); 150 degrees about it.
+TWIST_FALLBACK = {
+    "model": {"character": "armadillo"},
+    "cage": {"cells": 24},
+    "animation": {
+        "frames": 9,
+        "fixed": ["torso"],
+        "keys": [{"bone": "right_forearm", "frames": [0, 8], "rotations": [[0, 0, 0], [91.2, 52.5, -107.1]]}],
+    },
+}
+
+CASES = (
+    # scene, fallback, paper's smoothing iterations, title, view (None: perpendicular to the bone)
+    ("fig3_twist", TWIST_FALLBACK, 5, "elbow twist, 150 deg", None),
+    ("fig3_bend", None, 3, "knee bend, 90 deg", (-1.0, 0.0, 0.0)),  # the left leg (-X) seen from outside
+)
+SMOOTHING = (0, 3, 5)
+COLUMNS = ["case", "method", "smoothing_iterations", "seam_max_deg", "seam_p99_deg", "seam_mean_deg",
+           "volume_change_pct", "setup_ms", "deform_ms", "primo_ms", "iterations", "energy"]
+
+
+def vertex_crease(V0, V, F) -> np.ndarray:
+    """Per vertex, the largest dihedral-angle change (degrees) of its edges against the rest surface."""
+    E, t0 = edge_dihedrals(V0, F)
+    _, t1 = edge_dihedrals(V, F)
+    d = np.rad2deg(np.abs(np.angle(np.exp(1j * (t1 - t0)))))
+    out = np.zeros(len(V0))
+    np.maximum.at(out, E[:, 0], d)
+    np.maximum.at(out, E[:, 1], d)
+    return out
+
+
+def _view_dirs(model, bone):
+    """Two view directions perpendicular to the bone (so that the joint is seen from the side)."""
+    a = model.C[model.BE[bone, 1]] - model.C[model.BE[bone, 0]]
+    a /= np.linalg.norm(a)
+    v1 = np.cross(a, [0.0, 1.0, 0.0])
+    if np.linalg.norm(v1) < 0.3:
+        v1 = np.cross(a, [0.0, 0.0, 1.0])
+    v1 /= np.linalg.norm(v1)
+    v2 = np.cross(a, v1)
+    return [tuple(v1), tuple(-v1 if v2[1] < 0 else v2)]
+
+
+def run_case(scene_name, fallback, paper_iters, title, view, tmp):
+    from primo.pipeline import bone_index, pipeline_precompute
+    from primo.pose import descendants
+    from primo.render import render_meshes_grid
+    from primo.skinning import dqs, lbs
+
+    print(f"fig3: {title} (scene {scene_name})", flush=True)
+    scene, note = load_reproduction_scene(scene_name, fallback)
+    if note:
+        say(note)
+    pipe = pipeline_precompute(scene, progress=True)
+    m = pipe.model
+    keyed = [bone_index(m, k["bone"], scene_name) for k in scene.animation["keys"]]
+    moving = descendants(pipe.parents, keyed)
+    results = solve_frames(pipe, label="cage solve")
+    fs = frame_stats(results)
+    last = results[-1]
+    U = centre_displacements(pipe, last)
+    R, t = pipe.pose_R[-1], pipe.pose_t[-1]
+    band = seam_band(m.F, m.W, moving, [b for b in range(m.n_bones) if b not in moving], rings=3)
+
+    variants = []  # (method, iterations, label, V, setup_ms, deform_ms, uses_cage)
+    for it in SMOOTHING:
+        if it == scene.embedding["smoothing_iterations"]:
+            emb, setup = pipe.embedding, pipe.setup_ms["embedding"]
+        else:
+            emb, setup = embedding_variant(pipe, smoothing_iterations=it)
+        emb.deform(U)
+        t0 = time.perf_counter()
+        V = emb.deform(U).V
+        mark = " (paper)" if it == paper_iters else ""
+        variants.append(("multi", it, f"multi-domain, {it} it{mark}", V, setup, (time.perf_counter() - t0) * 1e3, True))
+    t0 = time.perf_counter()
+    tri = trilinear(pipe)
+    setup = (time.perf_counter() - t0) * 1e3
+    t0 = time.perf_counter()
+    V = tri(last.R, last.t)
+    variants.append(("trilinear", None, "trilinear cage", V, setup, (time.perf_counter() - t0) * 1e3, True))
+    for name, fn in (("lbs", lbs), ("dqs", dqs)):
+        t0 = time.perf_counter()
+        V = fn(m.V, m.W, R, t)
+        variants.append((name, None, name.upper(), V, None, (time.perf_counter() - t0) * 1e3, False))
+
+    rows = []
+    for meth, it, label, V, setup, dms, cage in variants:
+        sm = seam_measure(m.V, V, m.F, band)
+        row = {"case": scene_name.split("_", 1)[1], "method": meth, "smoothing_iterations": it,
+               "seam_max_deg": sm["max_deg"], "seam_p99_deg": sm["p99_deg"], "seam_mean_deg": sm["mean_deg"],
+               "volume_change_pct": 100 * volume_change(m.V, V, m.F), "setup_ms": setup, "deform_ms": dms,
+               "primo_ms": fs["primo_ms"] if cage else None, "iterations": fs["iterations_max"] if cage else None,
+               "energy": fs["energy_last"] if cage else None}
+        rows.append(row)
+        say(f"{label:28s} seam max {sm['max_deg']:6.1f} deg, p99 {sm['p99_deg']:5.1f}, volume {row['volume_change_pct']:+.2f} %")
+
+    # pictures: the whole model (three methods), and close-ups of the joint, shaded and coloured by crease
+    joint = m.C[m.BE[keyed[0], 0]]
+    bone_len = np.linalg.norm(m.C[m.BE[keyed[0], 1]] - joint)
+    views = _view_dirs(m, keyed[0]) if view is None else [view]
+    case = scene_name.split("_", 1)[1]
+    overview = [(v[3], m.F, {}, v[2]) for v in variants if v[0] in ("lbs", "dqs") or (v[0] == "multi" and v[1] == paper_iters)]
+    render_meshes_grid(tmp / f"fig3_{case}.png", overview, views=[views[0]], ncols=3, cell_size=(360, 360),
+                       title=f"fig3: {title} ({m.name})")
+    # only the two limb segments that meet at the joint, so that nothing else hides it
+    limb = set(moving) | {int(pipe.parents[keyed[0]])}
+    dom = m.W.argmax(1)
+    par = int(pipe.parents[keyed[0]])
+    par_len = np.linalg.norm(m.C[m.BE[par, 1]] - m.C[m.BE[par, 0]]) if par >= 0 else bone_len
+    ids, Fs = closeup(m.V, m.F, joint, 0.75 * max(bone_len, par_len))
+    keep = np.isin(dom[ids], list(limb))[Fs].all(1)
+    sub = np.unique(Fs[keep])
+    remap = -np.ones(len(ids), dtype=np.int64)
+    remap[sub] = np.arange(len(sub))
+    ids, Fs = ids[sub], remap[Fs[keep]]
+    items = [(v[3][ids], Fs, {}, v[2]) for v in variants]
+    items += [(v[3][ids], Fs, {"scalars": vertex_crease(m.V, v[3], m.F)[ids], "clim": (0.0, 45.0), "cmap": "inferno"},
+               "dihedral change 0..45 deg") for v in variants]
+    render_meshes_grid(tmp / f"fig3_{case}_seam.png", items, views=[views[0]], ncols=len(variants), cell_size=(230, 250),
+                       title=f"fig3: {title}, close-up of the seam: shaded (top), dihedral-angle change (bottom)")
+    facts = {"model": m, "note": note, "cells": pipe.cage.n_cells, "centres": len(pipe.centres), "fs": fs,
+             "frames": pipe.n_frames, "paper_iters": paper_iters, "title": title, "case": case}
+    return rows, facts
+
+
+def run(out_dir: Path) -> dict:
+    t_start = time.perf_counter()
+    out_dir = Path(out_dir)
+    rows, facts = [], []
+    with atomic_dir(out_dir) as tmp:
+        for scene_name, fallback, paper_iters, title, view in CASES:
+            r, f = run_case(scene_name, fallback, paper_iters, title, view, tmp)
+            rows += r
+            facts.append(f)
+        table = write_table(tmp, rows, COLUMNS)
+        atomic_write_text(tmp / "README.md", _readme(rows, facts, table, time.perf_counter() - t_start))
+    print(f"fig3: done in {time.perf_counter() - t_start:.1f} s -> {out_dir}", flush=True)
+    return {"rows": rows}
+
+
+def _readme(rows, facts, table, seconds) -> str:
+    def get(case, meth, it=None):
+        return next(r for r in rows if r["case"] == case and r["method"] == meth and r["smoothing_iterations"] == it)
+
+    parts = [f"""# Figure 3: elbow twist and leg bend
+
+`primo reproduce fig3` (scenes `scenes/fig3_twist.toml`, `scenes/fig3_bend.toml`; {seconds:.0f} s on {machine()}).
+
+One volumetric PriMO solve per case; the same cell motions feed the multi-domain embedding with
+0, 3 and 5 seam-smoothing iterations (cotangent Laplacian of the displacements, band 2 rings) and
+the trilinear cage embedding; LBS and DQS pose the same skeleton with the model's weights.
+Seam measure: change of the dihedral angles against the rest surface over the 3-ring band around
+the seam between the moving bones' domains and the rest (degrees). Volume: whole surface, %.
+
+{table}"""]
+    for f in facts:
+        m = f["model"]
+        parts.append(f"""
+## {f['title']}
+
+{m.name}: {m.n_vertices} vertices, {len(m.F)} triangles, {m.n_bones} bones{' — ' + f['note'] if f['note'] else ''};
+{f['cells']} cells, {f['centres']} centres, {f['frames']} frames (warm-started), PriMO {f['fs']['primo_ms']:.0f} ms a frame,
+at most {f['fs']['iterations_max']} Gauss-Newton iterations. The paper smooths {f['paper_iters']} iterations here.
+
+![{f['case']}](fig3_{f['case']}.png)
+
+![{f['case']} seam](fig3_{f['case']}_seam.png)
+""")
+    tw = {k: get("twist", "multi", k) for k in SMOOTHING}
+    be = {k: get("bend", "multi", k) for k in SMOOTHING}
+    lt, dt, tt = get("twist", "lbs"), get("twist", "dqs"), get("twist", "trilinear")
+    lb, db, tb = get("bend", "lbs"), get("bend", "dqs"), get("bend", "trilinear")
+
+    def trend(d):
+        return "falls" if d[5]["seam_max_deg"] < d[0]["seam_max_deg"] else "does not fall"
+
+    parts.append(f"""
+## Against the paper
+
+- Smoothing: the largest dihedral change across the seam {trend(tw)} from {tw[0]['seam_max_deg']:.1f} (0 it) to
+  {tw[3]['seam_max_deg']:.1f} (3) and {tw[5]['seam_max_deg']:.1f} deg (5) on the twist, and {trend(be)} from
+  {be[0]['seam_max_deg']:.1f} to {be[3]['seam_max_deg']:.1f} and {be[5]['seam_max_deg']:.1f} deg on the bend
+  (p99: twist {tw[0]['seam_p99_deg']:.1f} -> {tw[5]['seam_p99_deg']:.1f}, bend {be[0]['seam_p99_deg']:.1f} -> {be[5]['seam_p99_deg']:.1f}).
+  The paper shows the smoothed results only as pictures ("efficient even in complex motions"), so the
+  comparison is qualitative.
+- Twist: LBS loses {-lt['volume_change_pct']:.2f} % of the volume (the candy-wrapper), DQS {-dt['volume_change_pct']:.2f} %,
+  the multi-domain embedding of the PriMO cage {-tw[5]['volume_change_pct']:.2f} %, the trilinear cage
+  {-tt['volume_change_pct']:.2f} % (seam max {tt['seam_max_deg']:.1f} deg: its creases follow the cells, not the seams).
+- Bend: LBS {lb['volume_change_pct']:+.2f} %, DQS {db['volume_change_pct']:+.2f} %, multi-domain {be[3]['volume_change_pct']:+.2f} %,
+  trilinear {tb['volume_change_pct']:+.2f} %; seam max LBS {lb['seam_max_deg']:.1f}, DQS {db['seam_max_deg']:.1f},
+  multi (3 it) {be[3]['seam_max_deg']:.1f}, trilinear {tb['seam_max_deg']:.1f} deg.
+- The PriMO cage decides where the twist goes: only free cells between the handle cells of the two
+  bones carry it, so the transition is as narrow as the gap between handle regions; the embedding and
+  its smoothing act only on the surface band around the domain seam.
+""")
+    return "".join(parts)
