@@ -112,10 +112,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.scene is None:
-        from primo.bench import bench_main
-
-        return int(bench_main(args.solver_args) or 0)
     from primo.run import bench_scene, format_info
 
     scene = _load_scene(args)
@@ -195,12 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="timing studies: a scene's stages, or (no scene) the PriMO solver benchmark",
                        description="With a scene: time its frames REPEATS times and print medians per stage. "
-                                   "Without: the solver benchmark of primo.bench (arguments after --).")
-    p.add_argument("scene", type=Path, nargs="?", help="a scene file; omit for the solver benchmark")
+                                   "Without a scene: the PriMO solver benchmark (Armadillo arm raise at 24, 32 "
+                                   "and 40 cells, back-ends, scaling plot) into results/primo_bench; its options: "
+                                   "python -m primo.bench --help.")
+    p.add_argument("scene", type=Path, help="a scene file; omit it for the solver benchmark")
     _add_scene_args(p, out=False)
     p.add_argument("--repeats", type=int, default=3, help="passes over the frames (default 3)")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("solver_args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_bench)
 
     from primo.reproduce import REPRODUCTIONS
@@ -214,7 +211,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _is_solver_bench(argv: list[str]) -> bool:
+    """``primo bench`` with no scene file is the solver benchmark, whose options are its own."""
+    if not argv or argv[0] != "bench":
+        return False
+    rest = [a for a in argv[1:] if a not in ("--debug",)]
+    return not any(a.endswith(".toml") for a in rest) and not any(a in ("-h", "--help") for a in rest)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if _is_solver_bench(argv):
+        from primo.bench import bench_main
+
+        try:
+            return int(bench_main(argv[1:]) or 0)
+        except (InputError, ValueError, FileNotFoundError) as exc:
+            print(f"primo: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+            return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

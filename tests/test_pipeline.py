@@ -202,3 +202,19 @@ def test_cli_process_exit_status_without_traceback(bar_scene, tmp_path):
     r = subprocess.run([sys.executable, "-m", "primo.cli", "run", str(p)], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.strip() == f"primo: error: {p}: [animation] frames: must be an integer, got 'four'"
+
+
+def test_cli_bench_scene_reports_medians(bar_scene, capsys):
+    assert main(["bench", str(bar_scene()), "--repeats", "2", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["repeats"] == 2 and out["frames"] == 4
+    assert out["primo_ms"]["median"] > 0 and out["embed_ms"]["median"] > 0
+    assert out["iterations_per_frame"] >= 1
+
+
+def test_bench_without_scene_is_the_solver_benchmark():
+    from primo.cli import _is_solver_bench
+
+    assert _is_solver_bench(["bench"]) and _is_solver_bench(["bench", "--cells", "24"])
+    assert not _is_solver_bench(["bench", "scenes/default.toml"]) and not _is_solver_bench(["bench", "--help"])
+    assert not _is_solver_bench(["run", "x.toml"])
