@@ -115,3 +115,18 @@ def test_agreement_with_shipped_weights(name):
     W = bone_heat_weights(m.V, m.F, m.C, m.BE)
     assert W.min() >= 0 and np.allclose(W.sum(1), 1)
     assert dominant_bone_agreement(W, m.W) >= floor
+
+
+def test_builtin_hand_fingers_keep_their_weights():
+    from primo.models.characters import bone_parents, hand_like
+    from primo.reproduce.weights import finger_spill
+
+    m = hand_like()
+    W = bone_heat_weights(m.V, m.F, m.C, m.BE)
+    spill_max, spill_mean = finger_spill(m, W, parents=bone_parents(m), skip_root=False)
+    assert spill_mean < 0.05
+    # The middle finger's middle bone gives nothing to the neighbouring fingertips.
+    mid = W[:, m.bone_names.index("middle_2")]
+    for tip in ("index_3", "ring_3"):
+        on_tip = W.argmax(1) == m.bone_names.index(tip)
+        assert on_tip.sum() > 20 and mid[on_tip].max() < 1e-3

@@ -10,6 +10,7 @@ from pathlib import Path
 
 #: name -> (module, one-line description)
 REPRODUCTIONS: dict[str, tuple[str, str]] = {
+    "weights": ("primo.reproduce.weights", "automatic bone-heat weights: time on the Armadillo, agreement with shipped weights"),
     "table1": ("primo.reproduce.table1", "init and per-frame time of single and multi-domain RBF vs samples"),
     "fig2": ("primo.reproduce.fig2", "finger interplay: single Euclidean vs geodesic vs multi-domain RBF on the hand"),
     "fig3": ("primo.reproduce.fig3", "elbow twist and knee bend: 0/3/5 smoothing iterations, trilinear, LBS, DQS, seam measure"),
