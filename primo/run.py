@@ -44,10 +44,38 @@ def stats(x) -> dict:
             "max": float(x.max())}
 
 
+def frame_threads(scene: Scene):
+    """BLAS/MKL thread limit for the frame loop (``[scene] threads``; 0 leaves the libraries' default).
+
+    A frame's systems are small: on a shared laptop-class CPU, one thread ran
+    the default scene's frames 2 to 5 times faster than the default pool.
+    """
+    import contextlib
+
+    from threadpoolctl import threadpool_limits
+
+    n = scene.scene["threads"]
+    return contextlib.nullcontext() if n == 0 else threadpool_limits(n)
+
+
 def picture_frames(n_frames: int, wanted: list[int] | None) -> list[int]:
     if wanted:
         return sorted({f for f in wanted if 0 <= f < n_frames})
     return sorted({n_frames // 2, n_frames - 1} - {-1})
+
+
+def _run_frame(pipe: Pipeline, f: int, bar, tmp: Path, kind: str, shots: list[int], kept: dict) -> list:
+    r = pipe.frame(f)
+    if not np.isfinite(r.V).all():
+        raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
+    s = r.stages_ms
+    bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, embed {r.embed_ms:.1f} ms, {r.iterations} it")
+    if kind != "none":
+        write_mesh(tmp / "meshes" / f"frame_{f:04d}.{kind}", r.V, pipe.model.F)
+    if f in shots:
+        kept[f] = r.V
+    return [f, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
+            s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason]
 
 
 def run_scene(scene: Scene, *, progress: bool = True) -> dict:
@@ -79,18 +107,8 @@ def run_scene(scene: Scene, *, progress: bool = True) -> dict:
         if kind != "none":
             (tmp / "meshes").mkdir()
         bar = tqdm(range(n), desc="frames", unit="frame", disable=not progress, leave=True)
-        for f in bar:
-            r = pipe.frame(f)
-            if not np.isfinite(r.V).all():
-                raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
-            s = r.stages_ms
-            rows.append([f, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
-                         s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason])
-            bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, embed {r.embed_ms:.1f} ms, {r.iterations} it")
-            if kind != "none":
-                write_mesh(tmp / "meshes" / f"frame_{f:04d}.{kind}", r.V, m.F)
-            if f in shots:
-                kept[f] = r.V
+        with frame_threads(scene):
+            rows += [_run_frame(pipe, f, bar, tmp, kind, shots, kept) for f in bar]
         buf = io.StringIO()
         w = csv.writer(buf)
         w.writerow(TIMING_COLUMNS)
@@ -183,12 +201,13 @@ def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dic
     pipe = pipeline_precompute(scene, progress=progress)
     n = pipe.n_frames
     runs = []
-    for rep in range(repeats):
-        pipe.reset()
-        for f in tqdm(range(n), desc=f"pass {rep + 1}/{repeats}", unit="frame", disable=not progress):
-            r = pipe.frame(f)
-            runs.append([r.primo_ms, r.embed_ms, r.stages_ms["solve"], r.stages_ms.get("interpolate", 0.0),
-                         r.stages_ms.get("smooth", 0.0), r.iterations])
+    with frame_threads(scene):
+        for rep in range(repeats):
+            pipe.reset()
+            for f in tqdm(range(n), desc=f"pass {rep + 1}/{repeats}", unit="frame", disable=not progress):
+                r = pipe.frame(f)
+                runs.append([r.primo_ms, r.embed_ms, r.stages_ms["solve"], r.stages_ms.get("interpolate", 0.0),
+                             r.stages_ms.get("smooth", 0.0), r.iterations])
     A = np.asarray(runs)
     return {
         "scene": str(scene.path), "frames": n, "repeats": repeats, "cells": int(pipe.cage.n_cells),

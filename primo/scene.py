@@ -7,7 +7,7 @@ Paths resolve relative to the scene file.
 
 The schema (every key optional unless marked)::
 
-    [scene]      name, seed
+    [scene]      name, seed, threads (BLAS/MKL threads during frames; 0 = library default)
     [model]      character | mesh, vertices, skeleton, weights, weight_rows,
                  joints, bones, bone_names, normalise_weights, heat
     [cage]       cells | cell_size, solver, backend, tolerance, max_iterations,
@@ -39,7 +39,7 @@ SOLVERS = ("gauss-newton", "lbfgs")
 # "choice:a|b", "points" (list of [x,y,z]), "pairs" (list of [i,j]),
 # "list:str", "list:int", "bones" (list of names or indices).
 SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
-    "scene": {"name": ("str", None), "seed": ("int", 0)},
+    "scene": {"name": ("str", None), "seed": ("int", 0), "threads": ("int", 1)},
     "model": {
         "character": ("choice:" + "|".join(CHARACTERS), None),
         "mesh": ("path", None),
@@ -251,6 +251,8 @@ def _check_ranges(s: Scene, name: str) -> None:
         bad("[model] vertices", f"must lie in 500..100000, got {m['vertices']}")
     if m["heat"] <= 0:
         bad("[model] heat", f"must be positive, got {m['heat']}")
+    if s.scene["threads"] < 0:
+        bad("[scene] threads", f"must be 0 (library default) or more, got {s.scene['threads']}")
     c = s.cage
     if c["cells"] < 2:
         bad("[cage] cells", f"must be at least 2, got {c['cells']}")
