@@ -247,6 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("primo: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader (e.g. `head`) closed the pipe: not an error of ours.
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":
