@@ -218,3 +218,22 @@ def test_bench_without_scene_is_the_solver_benchmark():
     assert _is_solver_bench(["bench"]) and _is_solver_bench(["bench", "--cells", "24"])
     assert not _is_solver_bench(["bench", "scenes/default.toml"]) and not _is_solver_bench(["bench", "--help"])
     assert not _is_solver_bench(["run", "x.toml"])
+
+
+def test_drag_pulls_a_point_along_its_path(bar_scene):
+    extra = ("[[animation.drag]]\npoint = [3.9, 0.0, 0.0]\nframes = [0, 3]\n"
+             "targets = [[3.9, 0.0, 0.0], [3.9, 0.0, 1.0]]\nweight = 10.0\n")
+    p = bar_scene(extra=extra)
+    p.write_text(p.read_text().replace("[[animation.keys]]\nbone = \"lower\"\nframes = [0, 3]\n"
+                                       "rotations = [[0, 0, 0], [0, 0, 40]]\n", ""))
+    pipe = pipeline_precompute(load_scene(p))
+    assert pipe.soft_targets.shape == (4, 1, 3)
+    np.testing.assert_allclose(pipe.soft_targets[2, 0], [3.9, 0.0, 2 / 3])  # interpolated along the path
+    for f in range(4):
+        r = pipe.frame(f)
+    from primo.cage import rigid_transform_points
+
+    moved = rigid_transform_points(pipe.cage, r.R, r.t, np.array([[3.9, 0.0, 0.0]]))[0]
+    # Pulled most of the way (a soft constraint against a fixed upper half), never past the target.
+    assert 0.5 < moved[2] <= 1.0 + 1e-9
+    assert r.V[np.argmax(pipe.model.V[:, 0]), 2] > 0.5  # and the surface follows
