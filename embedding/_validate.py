@@ -36,8 +36,12 @@ def as_weights(W, n_vertices: int, name: str = "W") -> np.ndarray:
         raise ValueError(f"{name} has no columns (no bones)")
     if not np.isfinite(W).all():
         raise ValueError(f"{name} contains NaN or infinite values")
-    if (W.max(axis=1) <= 0).any():
-        bad = int(np.flatnonzero(W.max(axis=1) <= 0)[0])
+    # row maxima by a loop over the (few) columns: W.max(axis=1) on a narrow array is ~15x slower
+    wmax = W[:, 0].copy()
+    for j in range(1, W.shape[1]):
+        np.maximum(wmax, W[:, j], out=wmax)
+    if (wmax <= 0).any():
+        bad = int(np.flatnonzero(wmax <= 0)[0])
         raise ValueError(f"{name} row {bad} has no positive weight, so vertex {bad} has no dominant bone")
     return W
 

@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 from ._validate import as_faces, as_points, as_surface_points
-from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, gaussian_block, squared_distances
-from .rbf import RBFEmbedding, _assemble, _domain_operator
+from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances, vertex_values
+from .rbf import RBFEmbedding, _assemble
 from .sigma import SIGMA_FACTOR, sigma_rule
 from .smoothing import seam_smoothing_precompute
 
@@ -77,18 +77,20 @@ def single_rbf_precompute(
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(squared_distances(C, C), s), frame.P(C))
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
-    M = _domain_operator(gaussian_block(V - frame.shift, C - frame.shift, s), frame.P(V), fac)
+    K = vertex_values(V - frame.shift, C - frame.shift, s, frame.scale)
     t1 = time.perf_counter()
     smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
     t2 = time.perf_counter()
     allv, allc = np.arange(V.shape[0]), np.arange(C.shape[0])
-    return _assemble(
+    emb = _assemble(
         "single", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(C.shape[0], dtype=np.int64),
-        [(allc, allv, s, fac, frame, M)],
-        sigma_rule=rule, init_ms=(t2 - t0) * 1e3,
-        init_stages_ms={"systems": (t1 - t0) * 1e3, "smoothing": (t2 - t1) * 1e3},
-        partition=None, smoothing=smoother, loo=None,
+        [(allc, allv, s, fac, frame, K)],
+        sigma_rule=rule, init_ms=0.0, init_stages_ms={}, partition=None, smoothing=smoother, loo=None,
     )
+    t3 = time.perf_counter()
+    emb.init_stages_ms = {"systems": (t1 - t0) * 1e3, "smoothing": (t2 - t1) * 1e3, "assemble": (t3 - t2) * 1e3}
+    emb.init_ms = (t3 - t0) * 1e3
+    return emb
 
 
 def insert_surface_points(
@@ -242,14 +244,18 @@ def geodesic_rbf_precompute(
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(Dcc**2, s), frame.P(C))
     fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")
-    M = _domain_operator(gaussian(Dvc**2, s), frame.P(V), fac)
+    K = np.hstack([gaussian(Dvc**2, s), frame.P(V)])
     t2 = time.perf_counter()
     smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
     t3 = time.perf_counter()
-    return _assemble(
+    emb = _assemble(
         "geodesic", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(n, dtype=np.int64),
-        [(np.arange(n), np.arange(V.shape[0]), s, fac, frame, M)],
-        sigma_rule=rule, init_ms=(t3 - t0) * 1e3,
-        init_stages_ms={"geodesics": (t1 - t0) * 1e3, "systems": (t2 - t1) * 1e3, "smoothing": (t3 - t2) * 1e3},
-        partition=None, smoothing=smoother, loo=None,
+        [(np.arange(n), np.arange(V.shape[0]), s, fac, frame, K)],
+        sigma_rule=rule, init_ms=0.0, init_stages_ms={}, partition=None, smoothing=smoother, loo=None,
     )
+    t4 = time.perf_counter()
+    emb.init_stages_ms = {
+        "geodesics": (t1 - t0) * 1e3, "systems": (t2 - t1) * 1e3, "smoothing": (t3 - t2) * 1e3, "assemble": (t4 - t3) * 1e3,
+    }
+    emb.init_ms = (t4 - t0) * 1e3
+    return emb

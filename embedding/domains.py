@@ -250,8 +250,13 @@ def partition_domains(
     F = as_faces(F, m)
     W = as_weights(W, m)
     C = as_points(C, "C")
+    fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
+    return _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=rings, centre_bone=centre_bone, surface=surface)
+
+
+def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface) -> DomainPartition:
+    """:func:`partition_domains` on inputs already validated by the caller."""
     n = C.shape[0]
-    fid, B = as_surface_points(fid, B, F.shape[0], n)
     if not isinstance(min_centres, (int, np.integer)) or min_centres < 4:
         raise ValueError(f"min_centres must be an integer >= 4 (a linear polynomial needs 4 centres), got {min_centres}")
     if not isinstance(rings, (int, np.integer)) or rings < 0:

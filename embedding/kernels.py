@@ -32,14 +32,56 @@ def gaussian_block(X: np.ndarray, C: np.ndarray, sigma: float) -> np.ndarray:
     K *= 2.0
     K -= np.einsum("ij,ij->i", X, X)[:, None]
     K -= np.einsum("ij,ij->i", C, C)[None, :]
-    np.minimum(K, 0.0, out=K)
     K *= 1.0 / (sigma * sigma)
+    np.clip(K, EXP_FLOOR, 0.0, out=K)
     return np.exp(K, out=K)
 
 
+#: Smallest exponent fed to ``exp``: below about -708 the result underflows to a
+#: subnormal or zero, and numpy's vectorised ``exp`` then falls back to a path
+#: ~18x slower (measured: 0.65 ms instead of 0.035 ms for 54,000 values). Clamping
+#: changes a kernel value by less than exp(-700) ~ 1e-304.
+EXP_FLOOR = -700.0
+
+
+def vertex_values(Xc: np.ndarray, Cc: np.ndarray, sigma: float, scale: float) -> np.ndarray:
+    """``[Phi(X, C)  P(X)]``, (p, n + 4): Gaussian and linear-polynomial values at points, in one array.
+
+    ``Xc`` and ``Cc`` are already shifted by the polynomial frame's shift (``X - shift``,
+    ``C - shift``); ``scale`` is the frame's scale, so the last four columns are
+    ``[1, Xc / scale]`` as :meth:`PolyFrame.P` gives them. Row ``i`` times an
+    interpolant's coefficients ``[a; c]`` is its value at ``X[i]``.
+
+    The exponent ``-|x - c|^2 / sigma^2`` comes from one matmul of augmented
+    coordinates, ``[x, 1, |x|^2] . [2c, -|c|^2, -1] / sigma^2`` (the expansion
+    of :func:`gaussian_block`, same rounding), clamped to ``[EXP_FLOOR, 0]``.
+    """
+    p, n = Xc.shape[0], Cc.shape[0]
+    inv = 1.0 / (sigma * sigma)
+    XA = np.empty((p, 5))
+    XA[:, :3] = Xc
+    XA[:, 3] = 1.0
+    np.einsum("ij,ij->i", Xc, Xc, out=XA[:, 4])
+    CA = np.empty((n, 5))
+    np.multiply(Cc, 2.0 * inv, out=CA[:, :3])
+    np.einsum("ij,ij->i", Cc, Cc, out=CA[:, 3])
+    CA[:, 3] *= -inv
+    CA[:, 4] = -inv
+    G = XA @ CA.T
+    np.clip(G, EXP_FLOOR, 0.0, out=G)
+    np.exp(G, out=G)
+    K = np.empty((p, n + 4))
+    K[:, :n] = G
+    K[:, n] = 1.0
+    np.multiply(Xc, 1.0 / scale, out=K[:, n + 1 :])
+    return K
+
+
 def gaussian(R2: np.ndarray, sigma: float) -> np.ndarray:
-    """``exp(-r^2 / sigma^2)`` of squared distances ``R2`` (any shape)."""
-    return np.exp(R2 * (-1.0 / (sigma * sigma)))
+    """``exp(-r^2 / sigma^2)`` of squared distances ``R2`` (any shape); exponents below :data:`EXP_FLOOR` are clamped."""
+    E = R2 * (-1.0 / (sigma * sigma))
+    np.maximum(E, EXP_FLOOR, out=E)
+    return np.exp(E, out=E)
 
 
 @dataclass(frozen=True)
@@ -103,7 +145,9 @@ def condition_estimate(lu: np.ndarray, piv: np.ndarray, anorm: float) -> float:
     return float(1.0 / rcond)
 
 
-def factor_system(A: np.ndarray, n: int, *, cond_max: float = COND_MAX, label: str = "RBF system") -> Factored:
+def factor_system(
+    A: np.ndarray, n: int, *, cond_max: float = COND_MAX, label: str = "RBF system", overwrite: bool = False
+) -> Factored:
     """LU-factor an augmented system, refusing one too ill-conditioned to trust.
 
     Parameters
@@ -115,6 +159,8 @@ def factor_system(A: np.ndarray, n: int, *, cond_max: float = COND_MAX, label: s
         Largest accepted estimated condition number.
     label : str
         Names the system (domain, sigma) in the error message.
+    overwrite : bool
+        Let the factorisation reuse ``A``'s memory (``A`` is then destroyed).
 
     Raises
     ------
@@ -123,7 +169,7 @@ def factor_system(A: np.ndarray, n: int, *, cond_max: float = COND_MAX, label: s
     """
     anorm = float(np.abs(A).sum(axis=0).max())
     with np.errstate(all="ignore"):
-        lu, piv = sla.lu_factor(A, check_finite=False)
+        lu, piv = sla.lu_factor(A, check_finite=False, overwrite_a=overwrite)
     cond = condition_estimate(lu, piv, anorm)
     if not cond <= cond_max:
         raise ValueError(

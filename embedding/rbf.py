@@ -6,12 +6,20 @@ Per domain d, with centres ``c_k`` (k in d) and displacements ``u_k``,
 
 ``u_d(c_k) = u_k`` and ``sum_k a_k = 0``, ``sum_k a_k c_k = 0``: a dense
 (n_d + 4)-square system, LU-factored once. Only the right-hand side changes
-between frames, so the precompute also forms, per domain, the dense matrix
+between frames, so the precompute keeps, per domain, the LU factors of ``A_d``
+and the kernel and polynomial values at the domain's vertices,
 
-    M_d = [Phi(V_d, C_d)  P(V_d)] @ inv(A_d)[:, :n_d]       (m_d, n_d)
+    K_d = [Phi(V_d, C_d)  P(V_d)]                           (m_d, n_d + 4)
 
-that maps the domain's centre displacements straight to its vertex
-displacements; a frame is one small matmul per domain plus the band smoothing.
+and a frame is, per domain, one LU solve with three right-hand sides
+(``lu_solve``, O(n_d^2)) and one matmul ``K_d @ coef`` (O(m_d n_d)), plus the
+band smoothing. The algebra is that of the paper (solve, then evaluate); only
+the kernel values at the vertices are computed once instead of every frame.
+
+Forming the per-domain operator ``M_d = K_d @ inv(A_d)[:, :n_d]`` instead
+would make a frame one matmul of the same size, but costs an
+``m_d x (n_d + 4) x n_d`` product at init: it was most of the init time
+(~5 ms of ~12 at 350 centres on the Table 1 model) for no per-frame gain.
 """
 from __future__ import annotations
 
@@ -21,11 +29,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._validate import as_displacements, as_faces, as_points, as_surface_points, as_weights
-from .domains import MIN_CENTRES, DomainPartition, Merge, partition_domains
+from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
+import scipy.linalg as sla
+
 from .kernels import (
-    COND_MAX, Factored, PolyFrame, augmented_system, factor_system, gaussian, gaussian_block, squared_distances,
+    COND_MAX, Factored, PolyFrame, factor_system, gaussian, gaussian_block, squared_distances, vertex_values,
 )
-from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, sigma_rule
+from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, sigma_rule, spacing_from_sq_distances
 from .smoothing import SeamSmoothing, seam_smoothing_precompute
 from .surface import Surface, surface_precompute
 
@@ -54,9 +64,11 @@ class EmbeddingResult:
 
 @dataclass
 class _Block:
-    centres: slice      # rows of the domain-sorted centre array
+    rhs: slice          # rows of the stacked right-hand side (n_d centre rows, then 4 zero rows)
     vertices: slice     # rows of the domain-sorted vertex array
-    M: np.ndarray       # (m_d, n_d)
+    K: np.ndarray       # (m_d, n_d + 4) kernel and polynomial values at the domain's vertices
+    lu: np.ndarray      # LU factors of the domain's (n_d + 4)-square system
+    piv: np.ndarray
 
 
 @dataclass
@@ -98,6 +110,8 @@ class RBFEmbedding:
     loo: list[LooSigma] | None
     _blocks: list[_Block] = field(repr=False)
     _corder: np.ndarray = field(repr=False)   # centres sorted by domain
+    _rhs_row: np.ndarray = field(repr=False)  # row of every centre in the stacked right-hand side
+    _cslices: list[slice] = field(repr=False)  # each domain's rows of the domain-sorted centres
     _vinv: np.ndarray = field(repr=False)     # domain-sorted vertex row of each vertex
     _factors: list[Factored] = field(repr=False)
     _frames: list[PolyFrame] = field(repr=False)
@@ -117,10 +131,12 @@ class RBFEmbedding:
         return self._interpolate(U)
 
     def _interpolate(self, U: np.ndarray) -> np.ndarray:
-        Us = U[self._corder]
+        rhs = np.zeros((self._blocks[-1].rhs.stop, 3))
+        rhs[self._rhs_row] = U
         Ds = np.empty((self._vinv.shape[0], 3))
         for b in self._blocks:
-            np.matmul(b.M, Us[b.centres], out=Ds[b.vertices])
+            coef, _ = _getrs(b.lu, b.piv, rhs[b.rhs])
+            np.matmul(b.K, coef, out=Ds[b.vertices])
         return Ds[self._vinv]
 
     def deform(self, U: np.ndarray) -> EmbeddingResult:
@@ -167,8 +183,7 @@ class RBFEmbedding:
         X = as_points(X, "X")
         if not 0 <= domain < len(self._blocks):
             raise ValueError(f"domain must be in 0..{len(self._blocks) - 1}, got {domain}")
-        b = self._blocks[domain]
-        idx = self._corder[b.centres]
+        idx = self._corder[self._cslices[domain]]
         Cd = self.C[idx]
         rhs = np.zeros((idx.size + 4, 3))
         rhs[: idx.size] = U[idx]
@@ -177,10 +192,7 @@ class RBFEmbedding:
         return K @ coef[: idx.size] + self._frames[domain].P(X) @ coef[idx.size :]
 
 
-def _domain_operator(Kvc: np.ndarray, Pv: np.ndarray, fac: Factored) -> np.ndarray:
-    # [Phi_vc P_v] @ inv(A)[:, :n]: the kernel and polynomial parts of the map
-    Ainv = fac.inverse_columns()
-    return Kvc @ Ainv[: fac.n] + Pv @ Ainv[fac.n :]
+_getrs = sla.lapack.dgetrs  # lu_solve without its checks: ~3x less overhead on these small systems
 
 
 def _assemble(
@@ -190,17 +202,36 @@ def _assemble(
     vdom: np.ndarray,
     cdom: np.ndarray,
     systems: list[tuple[np.ndarray, np.ndarray, float, Factored, PolyFrame, np.ndarray]],
+    *,
+    orders: tuple[np.ndarray, np.ndarray] | None = None,
     **kw,
 ) -> RBFEmbedding:
-    """Sort vertices and centres by domain and pack the per-domain operators into blocks."""
-    corder = np.argsort(cdom, kind="stable")
-    vorder = np.argsort(vdom, kind="stable")
-    vinv = np.empty_like(vorder)
-    vinv[vorder] = np.arange(vorder.size)
-    cstart = np.searchsorted(cdom[corder], np.arange(len(systems) + 1))
-    vstart = np.searchsorted(vdom[vorder], np.arange(len(systems) + 1))
+    """Sort vertices and centres by domain and pack the per-domain factors and vertex values into blocks.
+
+    ``systems[d]`` is ``(centre indices, vertex indices, sigma, factors, frame, K)``
+    with ``K`` the domain's (m_d, n_d + 4) kernel and polynomial values at its vertices.
+    ``orders``: the stable argsorts of ``cdom`` and ``vdom``, when the caller has them.
+    """
+    nd = len(systems)
+    if nd == 1:  # one domain: no sorting
+        corder = np.arange(C.shape[0])
+        vinv = np.arange(V.shape[0])
+        cstart = np.array([0, C.shape[0]])
+        vstart = np.array([0, V.shape[0]])
+    else:
+        if orders is None:
+            orders = (np.argsort(cdom, kind="stable"), np.argsort(vdom, kind="stable"))
+        corder, vorder = orders
+        vinv = np.empty_like(vorder)
+        vinv[vorder] = np.arange(vorder.size)
+        cstart = np.searchsorted(cdom[corder], np.arange(nd + 1))
+        vstart = np.searchsorted(vdom[vorder], np.arange(nd + 1))
+    q = 4  # polynomial rows per domain (constant + linear)
+    rhs_row = np.empty(C.shape[0], dtype=np.int64)
+    rhs_row[corder] = np.arange(C.shape[0]) + q * np.repeat(np.arange(nd), np.diff(cstart))
     blocks = [
-        _Block(slice(cstart[d], cstart[d + 1]), slice(vstart[d], vstart[d + 1]), np.ascontiguousarray(s[5]))
+        _Block(slice(cstart[d] + q * d, cstart[d + 1] + q * (d + 1)), slice(vstart[d], vstart[d + 1]),
+               np.ascontiguousarray(s[5]), s[3].lu, s[3].piv)
         for d, s in enumerate(systems)
     ]
     return RBFEmbedding(
@@ -211,9 +242,11 @@ def _assemble(
         conds=np.array([s[3].cond for s in systems]),
         _blocks=blocks,
         _corder=corder,
+        _rhs_row=rhs_row,
         _vinv=vinv,
         _factors=[s[3] for s in systems],
         _frames=[s[4] for s in systems],
+        _cslices=[slice(cstart[d], cstart[d + 1]) for d in range(nd)],
         **kw,
     )
 
@@ -314,17 +347,23 @@ def multi_domain_rbf_precompute(
     elif not surface.matches(V, F):
         raise ValueError("surface was computed for another mesh than (V, F)")
     t_surface = time.perf_counter() - ts
-    part = partition_domains(
-        V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface
-    )
+    part = _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface)
     nd = part.n_domains
     t1 = time.perf_counter()
 
-    cidx = [np.flatnonzero(part.centre_domain == d) for d in range(nd)]
-    vidx = [np.flatnonzero(part.vertex_domain == d) for d in range(nd)]
+    # domain members by one stable sort instead of a flatnonzero per domain
+    corder = np.argsort(part.centre_domain, kind="stable")
+    vorder = np.argsort(part.vertex_domain, kind="stable")
+    cidx = np.split(corder, np.cumsum(part.centres_per_domain)[:-1])
+    vidx = np.split(vorder, np.cumsum(part.vertices_per_domain)[:-1])
+    Cds = [C[c] for c in cidx]
+    frames = [PolyFrame.of(Cd) for Cd in Cds]
+    # centred coordinates keep distances and the expansion's rounding at the domain's own scale
+    Cc = [Cd - f.shift for Cd, f in zip(Cds, frames)]
+    D2 = [squared_distances(c, c) for c in Cc]  # reused by the sigma rule and the system
     loo: list[LooSigma] | None = None
     if sigma is None:
-        sigmas = np.array([sigma_rule(C[c], sigma_factor) for c in cidx])
+        sigmas = np.array([sigma_factor * spacing_from_sq_distances(R2) for R2 in D2])
         rule = f"sigma = {sigma_factor:g} x mean nearest-neighbour distance between the domain's centres"
     elif isinstance(sigma, str):
         if sigma != "loo":
@@ -344,34 +383,38 @@ def multi_domain_rbf_precompute(
 
     systems = []
     for d in range(nd):
-        Cd = C[cidx[d]]
-        frame = PolyFrame.of(Cd)
-        A = augmented_system(gaussian(squared_distances(Cd, Cd), sigmas[d]), frame.P(Cd))
+        nc, frame, s = Cds[d].shape[0], frames[d], sigmas[d]
+        A = np.zeros((nc + 4, nc + 4))
+        A[:nc, :nc] = gaussian(D2[d], s)
+        A[:nc, nc:] = frame.P(Cds[d])
+        A[nc:, :nc] = A[:nc, nc:].T
         fac = factor_system(
-            A, Cd.shape[0], cond_max=cond_max,
-            label=f"domain {d} (bones {list(part.domain_bones[d])}, {Cd.shape[0]} centres, sigma={sigmas[d]:.4g})",
+            A, nc, cond_max=cond_max, overwrite=True,
+            label=f"domain {d} (bones {list(part.domain_bones[d])}, {nc} centres, sigma={s:.4g})",
         )
-        Vd = V[vidx[d]]
-        # centred coordinates keep the expansion's rounding at the domain's own scale
-        M = _domain_operator(gaussian_block(Vd - frame.shift, Cd - frame.shift, sigmas[d]), frame.P(Vd), fac)
-        systems.append((cidx[d], vidx[d], sigmas[d], fac, frame, M))
+        K = vertex_values(V[vidx[d]] - frame.shift, Cc[d], s, frame.scale)
+        systems.append((cidx[d], vidx[d], s, fac, frame, K))
     t3 = time.perf_counter()
 
     smoother = None
     if smooth is not None and smoothing_iterations > 0:
         smoother = seam_smoothing_precompute(
-            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, weights=surface.cot
+            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface
         )
     t4 = time.perf_counter()
-    stages = {
+    emb = _assemble(
+        "multi", V, C, part.vertex_domain, part.centre_domain, systems, orders=(corder, vorder),
+        sigma_rule=rule, init_ms=0.0, init_stages_ms={},
+        partition=part, smoothing=smoother, loo=loo,
+    )
+    t5 = time.perf_counter()
+    emb.init_stages_ms = {
         "surface": t_surface * 1e3,
         "domains": (t1 - t0 - t_surface) * 1e3,
         "sigma": (t2 - t1) * 1e3,
         "systems": (t3 - t2) * 1e3,
         "smoothing": (t4 - t3) * 1e3,
+        "assemble": (t5 - t4) * 1e3,
     }
-    return _assemble(
-        "multi", V, C, part.vertex_domain, part.centre_domain, systems,
-        sigma_rule=rule, init_ms=(t4 - t0) * 1e3, init_stages_ms=stages,
-        partition=part, smoothing=smoother, loo=loo,
-    )
+    emb.init_ms = (t5 - t0) * 1e3
+    return emb

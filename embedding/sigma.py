@@ -49,6 +49,23 @@ def mean_nn_distance(C: np.ndarray) -> float:
     return h
 
 
+def spacing_from_sq_distances(D2: np.ndarray) -> float:
+    """The mean nearest-neighbour distance (:func:`mean_nn_distance`) from the centres' squared distances (n, n).
+
+    Used when the centres' distance matrix is computed anyway (the RBF system
+    needs it): a row minimum off the diagonal is cheaper than a k-d tree.
+    """
+    n = D2.shape[0]
+    if n < 2:
+        raise ValueError(f"need at least 2 centres for a spacing, got {n}")
+    R = D2.copy()
+    R.flat[:: n + 1] = np.inf
+    h = float(np.sqrt(R.min(axis=1)).mean())
+    if not h > 0:
+        raise ValueError("centres coincide: their mean nearest-neighbour distance is 0")
+    return h
+
+
 def sigma_rule(C: np.ndarray, factor: float = SIGMA_FACTOR) -> float:
     """``factor * mean_nn_distance(C)``, the default Gaussian width of a set of centres."""
     if not (np.isfinite(factor) and factor > 0):

@@ -31,12 +31,16 @@ is reproduced exactly and the rest surface's detail is carried along.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
 from ._validate import as_faces, as_points
 from .kernels import PolyFrame
+
+if TYPE_CHECKING:
+    from .surface import Surface
 
 MODES = ("positions", "displacements")
 
@@ -77,6 +81,58 @@ def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: float | None = 1e-
         Wu.data = np.maximum(w, clamp)
     Wt = (Wu + Wu.T).tocsr()
     return Wt
+
+
+def normalise_rows(Wt: sp.csr_matrix) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Rows of a weight matrix divided by their sums, and the sums (rows summing to <= 0 are left as zeros).
+
+    Returns
+    -------
+    rows : CSR with the sparsity of ``Wt``
+    degree : (m,) float64
+    """
+    Wt = sp.csr_matrix(Wt)
+    m = Wt.shape[0]
+    row = np.repeat(np.arange(m), np.diff(Wt.indptr))
+    deg = np.bincount(row, weights=Wt.data, minlength=m).astype(np.float64)
+    inv = np.where(deg > 0, 1.0 / np.where(deg > 0, deg, 1.0), 0.0)
+    rows = sp.csr_matrix((Wt.data * inv[row], Wt.indices.copy(), Wt.indptr.copy()), shape=Wt.shape)
+    return rows, deg
+
+
+def band_rows(rows: sp.csr_matrix, band_idx: np.ndarray, inband: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+    """The band's rows of a row-normalised weight matrix, with columns renumbered to the band's support.
+
+    Plain index arithmetic on the CSR arrays (no COO round trip, no ``np.unique``).
+
+    Parameters
+    ----------
+    rows : (m, m) CSR
+    band_idx : (nb,) int64, sorted
+    inband : (m,) bool, true exactly at ``band_idx``
+
+    Returns
+    -------
+    support : (ns,) int64
+        ``band_idx`` followed by the vertices outside the band that its rows read.
+    S : (nb, ns) CSR
+    """
+    m = rows.shape[0]
+    start = rows.indptr[band_idx]
+    count = rows.indptr[band_idx + 1] - start
+    indptr = np.zeros(band_idx.size + 1, dtype=np.int64)
+    np.cumsum(count, out=indptr[1:])
+    pos = np.arange(indptr[-1]) + np.repeat(start - indptr[:-1], count)
+    cols = rows.indices[pos]
+    read = np.zeros(m, dtype=bool)
+    read[cols] = True
+    read &= ~inband
+    outside = np.flatnonzero(read)
+    support = np.concatenate([band_idx, outside])
+    col = np.empty(m, dtype=np.int64)
+    col[support] = np.arange(support.size)
+    S = sp.csr_matrix((rows.data[pos], col[cols], indptr), shape=(band_idx.size, support.size))
+    return support, S
 
 
 @dataclass
@@ -150,6 +206,7 @@ def seam_smoothing_precompute(
     C: np.ndarray | None = None,
     clamp: float | None = 1e-3,
     weights: sp.csr_matrix | None = None,
+    surface: "Surface | None" = None,
 ) -> SeamSmoothing:
     """Build the band-restricted smoothing operator.
 
@@ -169,6 +226,11 @@ def seam_smoothing_precompute(
         See :func:`cotangent_weights`.
     weights : (m, m) CSR, optional
         Edge weights of the whole surface computed beforehand (``clamp`` is then ignored).
+    surface : embedding.surface.Surface, optional
+        Mesh-only analysis of ``(V, F)`` (:func:`embedding.surface.surface_precompute`):
+        its row-normalised cotangent weights are used and only the band's rows
+        are picked here (``weights`` and ``clamp`` are then ignored). This is the
+        fast path of the multi-domain precompute.
 
     Returns
     -------
@@ -193,26 +255,24 @@ def seam_smoothing_precompute(
     # only faces touching the band carry weights the band rows need
     inband = np.zeros(m, dtype=bool)
     inband[band_idx] = True
-    if weights is not None:
-        if weights.shape != (m, m):
-            raise ValueError(f"weights must have shape ({m}, {m}), got {weights.shape}")
-        rows = weights[band_idx]
+    if surface is not None:
+        if surface.V.shape[0] != m:
+            raise ValueError(f"surface has {surface.V.shape[0]} vertices, V has {m}")
+        rows, deg = surface.cot_rows, surface.degree
     else:
-        Fb = F[inband[F].any(axis=1)]
-        Wt = sp.csr_matrix((m, m)) if Fb.shape[0] == 0 else cotangent_weights(V, Fb, clamp=clamp)
-        rows = Wt[band_idx]
-    deg = np.asarray(rows.sum(axis=1)).ravel()
-    if band_idx.size and not (deg > 0).all():
-        bad = int(band_idx[np.flatnonzero(~(deg > 0))[0]])
+        if weights is not None:
+            if weights.shape != (m, m):
+                raise ValueError(f"weights must have shape ({m}, {m}), got {weights.shape}")
+            Wt = weights
+        else:
+            Fb = F[inband[F].any(axis=1)]
+            Wt = sp.csr_matrix((m, m)) if Fb.shape[0] == 0 else cotangent_weights(V, Fb, clamp=clamp)
+        rows, deg = normalise_rows(Wt)
+    bdeg = deg[band_idx]
+    if band_idx.size and not (bdeg > 0).all():
+        bad = int(band_idx[np.flatnonzero(~(bdeg > 0))[0]])
         raise ValueError(f"band vertex {bad} has no positive-weight neighbour; pass clamp to keep weights positive")
-    rows = sp.diags(1.0 / np.where(deg > 0, deg, 1.0)) @ rows
-    nbrs = np.unique(rows.indices)
-    outside = nbrs[~inband[nbrs]]
-    support = np.concatenate([band_idx, outside])
-    col = np.full(m, -1, dtype=np.int64)
-    col[support] = np.arange(support.size)
-    rows = rows.tocoo()
-    S = sp.csr_matrix((rows.data, (rows.row, col[rows.col])), shape=(band_idx.size, support.size))
+    support, S = band_rows(rows, band_idx, inband)
     sm = SeamSmoothing(band=band_idx, support=support, S=S, iterations=int(iterations), mode=mode)
     if mode == "displacements":
         if C is None:

@@ -1,8 +1,12 @@
 """Per-surface analysis shared by every precompute on that surface: edges, adjacency, cotangent weights.
 
 It depends on the rest mesh only, not on the centres, so a character computes it
-once and passes it to each :func:`embedding.rbf.multi_domain_rbf_precompute`
-(e.g. when sweeping the number of centres).
+once, when the model is loaded, and passes it to each
+:func:`embedding.rbf.multi_domain_rbf_precompute` (e.g. when sweeping the number
+of centres). That includes the row-normalised cotangent weights of every vertex
+(the Jacobi step of formula (2) for any band), so the per-embedding smoothing
+precompute only picks the band's rows. A precompute not given a ``Surface``
+computes it and counts it in its init time (stage ``surface``).
 """
 from __future__ import annotations
 
@@ -14,7 +18,7 @@ import scipy.sparse as sp
 
 from ._validate import as_faces, as_points
 from .domains import adjacency, unique_edges
-from .smoothing import cotangent_weights
+from .smoothing import cotangent_weights, normalise_rows
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,11 @@ class Surface:
         Vertex adjacency.
     cot : (m, m) float64 CSR
         Cotangent weights, clamped to at least ``clamp``.
+    cot_rows : (m, m) float64 CSR
+        ``cot`` with every row divided by its sum (rows of vertices without a
+        positive-weight neighbour left zero): one Jacobi step of formula (2).
+    degree : (m,) float64
+        Row sums of ``cot``.
     clamp : float or None
     init_ms : float
     """
@@ -41,6 +50,8 @@ class Surface:
     edge_length: np.ndarray
     A: sp.csr_matrix
     cot: sp.csr_matrix
+    cot_rows: sp.csr_matrix
+    degree: np.ndarray
     clamp: float | None
     init_ms: float
 
@@ -70,4 +81,5 @@ def surface_precompute(V: np.ndarray, F: np.ndarray, *, clamp: float | None = 1e
     length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     A = adjacency(F, V.shape[0], E)
     cot = cotangent_weights(V, F, clamp=clamp)
-    return Surface(V, F, E, length, A, cot, clamp, (time.perf_counter() - t0) * 1e3)
+    rows, deg = normalise_rows(cot)
+    return Surface(V, F, E, length, A, cot, rows, deg, clamp, (time.perf_counter() - t0) * 1e3)
