@@ -177,9 +177,20 @@ def grow_rings(
     mask = np.asarray(mask, dtype=bool).copy()
     if rings == 0 or not mask.any():
         return mask
-    A = adjacency(F, mask.shape[0], E) if A is None else A
-    for _ in range(int(rings)):
-        mask |= (A @ mask.astype(np.int8)) > 0
+    if E is None and A is not None:
+        # a vertex joins when one of its neighbours is in the set: one gather per ring on the CSR arrays
+        A = sp.csr_matrix(A)
+        rows = np.repeat(np.arange(mask.shape[0]), np.diff(A.indptr))
+        for _ in range(int(rings)):
+            hit = mask[A.indices]
+            mask[rows[hit]] = True
+        return mask
+    E = unique_edges(F) if E is None else E
+    a, b = E[:, 0], E[:, 1]
+    for _ in range(int(rings)):  # one ring: both ends of every edge that touches the set
+        ma, mb = mask[a], mask[b]
+        mask[b[ma]] = True
+        mask[a[mb]] = True
     return mask
 
 
@@ -189,6 +200,28 @@ def _affine_rank_ok(C: np.ndarray, rtol: float = 1e-6) -> bool:
         return False
     s = np.linalg.svd(C - C.mean(axis=0), compute_uv=False)
     return bool(s[0] > 0 and s[2] > rtol * s[0])
+
+
+def _affine_rank_ok_groups(C: np.ndarray, labels: np.ndarray, groups: list[int], rtol: float = 1e-6) -> np.ndarray:
+    """:func:`_affine_rank_ok` for the centres of every label in ``groups`` at once.
+
+    The singular values of the centred coordinates are the square roots of the
+    eigenvalues of their 3x3 scatter matrix, so one batched ``eigvalsh`` replaces
+    an SVD per group; the test ``s3 > rtol s1`` becomes ``l3 > rtol^2 l1``
+    (eigenvalues of the scatter matrix are accurate to ~1e-16 l1, four orders
+    below the threshold).
+    """
+    if not groups:
+        return np.zeros(0, dtype=bool)
+    S = np.empty((len(groups), 3, 3))
+    enough = np.empty(len(groups), dtype=bool)
+    for k, g in enumerate(groups):
+        X = C[labels == g]
+        enough[k] = X.shape[0] >= 4
+        X = X - X.mean(axis=0) if X.shape[0] else np.zeros((1, 3))
+        S[k] = X.T @ X
+    ev = np.linalg.eigvalsh(S)  # ascending
+    return enough & (ev[:, 2] > 0) & (ev[:, 0] > rtol * rtol * ev[:, 2])
 
 
 def partition_domains(
@@ -298,13 +331,16 @@ def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface) 
         vl, cl = group[vbone], group[cbone]
         counts = np.bincount(cl, minlength=nb)
         small = []
+        check = []
         for d in members:
             if d in kept_small:
                 continue
-            sel = cl == d
             if counts[d] < min_centres:
                 small.append((counts[d], d, f"fewer than {min_centres}"))
-            elif not _affine_rank_ok(C[sel]):
+            else:
+                check.append(d)
+        for d, ok in zip(check, _affine_rank_ok_groups(C, cl, check)):
+            if not ok:
                 small.append((counts[d], d, "not affinely independent"))
         if not small:
             break

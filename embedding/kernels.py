@@ -55,6 +55,10 @@ def vertex_values(Xc: np.ndarray, Cc: np.ndarray, sigma: float, scale: float) ->
     The exponent ``-|x - c|^2 / sigma^2`` comes from one matmul of augmented
     coordinates, ``[x, 1, |x|^2] . [2c, -|c|^2, -1] / sigma^2`` (the expansion
     of :func:`gaussian_block`, same rounding), clamped to ``[EXP_FLOOR, 0]``.
+    The matmul writes the whole (p, n + 4) array with zeros in the last four
+    columns, so one ``exp`` over contiguous memory gives the kernel values and
+    the constant column at once (three times faster than ``exp`` on a strided
+    slice plus a copy; freshly allocated memory is touched once).
     """
     p, n = Xc.shape[0], Cc.shape[0]
     inv = 1.0 / (sigma * sigma)
@@ -62,17 +66,14 @@ def vertex_values(Xc: np.ndarray, Cc: np.ndarray, sigma: float, scale: float) ->
     XA[:, :3] = Xc
     XA[:, 3] = 1.0
     np.einsum("ij,ij->i", Xc, Xc, out=XA[:, 4])
-    CA = np.empty((n, 5))
-    np.multiply(Cc, 2.0 * inv, out=CA[:, :3])
-    np.einsum("ij,ij->i", Cc, Cc, out=CA[:, 3])
-    CA[:, 3] *= -inv
-    CA[:, 4] = -inv
-    G = XA @ CA.T
-    np.clip(G, EXP_FLOOR, 0.0, out=G)
-    np.exp(G, out=G)
-    K = np.empty((p, n + 4))
-    K[:, :n] = G
-    K[:, n] = 1.0
+    CA = np.zeros((n + 4, 5))
+    np.multiply(Cc, 2.0 * inv, out=CA[:n, :3])
+    np.einsum("ij,ij->i", Cc, Cc, out=CA[:n, 3])
+    CA[:n, 3] *= -inv
+    CA[:n, 4] = -inv
+    K = XA @ CA.T  # (p, n + 4); the polynomial columns are 0 here
+    np.clip(K, EXP_FLOOR, 0.0, out=K)
+    np.exp(K, out=K)  # ... and exp(0) = 1: the constant column
     np.multiply(Xc, 1.0 / scale, out=K[:, n + 1 :])
     return K
 
@@ -132,9 +133,11 @@ class Factored:
 
     def inverse_columns(self) -> np.ndarray:
         """``inv(A)[:, :n]``, (n + 4, n): maps centre values to kernel and polynomial coefficients."""
-        rhs = np.zeros((self.lu.shape[0], self.n))
-        rhs[np.arange(self.n), np.arange(self.n)] = 1.0
-        return self.solve(rhs)
+        x, _ = sla.lapack.dgetrs(self.lu, self.piv, np.eye(self.lu.shape[0], self.n, order="F"), overwrite_b=1)
+        return x
+
+
+_getrf = sla.lapack.dgetrf
 
 
 def condition_estimate(lu: np.ndarray, piv: np.ndarray, anorm: float) -> float:
@@ -168,9 +171,10 @@ def factor_system(
         When the estimated 1-norm condition number exceeds ``cond_max``.
     """
     anorm = float(np.abs(A).sum(axis=0).max())
-    with np.errstate(all="ignore"):
-        lu, piv = sla.lu_factor(A, check_finite=False, overwrite_a=overwrite)
-    cond = condition_estimate(lu, piv, anorm)
+    # LAPACK getrf directly: lu_factor's checks and wrapping cost about as much as the
+    # factorisation itself at n ~ 60. A singular factor (info > 0) has rcond 0 below.
+    lu, piv, info = _getrf(A, overwrite_a=overwrite)
+    cond = float("inf") if info != 0 else condition_estimate(lu, piv, anorm)
     if not cond <= cond_max:
         raise ValueError(
             f"{label} is too ill-conditioned to trust: estimated condition number {cond:.3g} > {cond_max:.3g}; "

@@ -6,20 +6,23 @@ Per domain d, with centres ``c_k`` (k in d) and displacements ``u_k``,
 
 ``u_d(c_k) = u_k`` and ``sum_k a_k = 0``, ``sum_k a_k c_k = 0``: a dense
 (n_d + 4)-square system, LU-factored once. Only the right-hand side changes
-between frames, so the precompute keeps, per domain, the LU factors of ``A_d``
-and the kernel and polynomial values at the domain's vertices,
+between frames, so the precompute keeps, per domain, the kernel and polynomial
+values at the domain's vertices and the centre-values-to-coefficients map,
 
     K_d = [Phi(V_d, C_d)  P(V_d)]                           (m_d, n_d + 4)
+    G_d = inv(A_d)[:, :n_d]      (from the LU factors)      (n_d + 4, n_d)
 
-and a frame is, per domain, one LU solve with three right-hand sides
-(``lu_solve``, O(n_d^2)) and one matmul ``K_d @ coef`` (O(m_d n_d)), plus the
-band smoothing. The algebra is that of the paper (solve, then evaluate); only
-the kernel values at the vertices are computed once instead of every frame.
+and a frame is, per domain, ``coef = G_d @ U_d`` (O(n_d^2)) and
+``D_d = K_d @ coef`` (O(m_d n_d)), plus the band smoothing: the paper's
+algebra (solve, then evaluate), with the kernel values at the vertices
+computed once instead of every frame.
 
-Forming the per-domain operator ``M_d = K_d @ inv(A_d)[:, :n_d]`` instead
-would make a frame one matmul of the same size, but costs an
-``m_d x (n_d + 4) x n_d`` product at init: it was most of the init time
-(~5 ms of ~12 at 350 centres on the Table 1 model) for no per-frame gain.
+Forming the product ``M_d = K_d @ G_d`` at init would make a frame one matmul
+of the same size, but costs an ``m_d x (n_d + 4) x n_d`` product: it was most
+of the init time (~5 ms of ~12 at 350 centres on the Table 1 model) for no
+per-frame gain. Solving with the LU factors per frame (three right-hand sides)
+instead of ``G_d`` was measured ~0.2 ms per frame slower at 350 centres (six
+LAPACK calls through f2py against six small matmuls).
 """
 from __future__ import annotations
 
@@ -30,8 +33,6 @@ import numpy as np
 
 from ._validate import as_displacements, as_faces, as_points, as_surface_points, as_weights
 from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
-import scipy.linalg as sla
-
 from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, gaussian_block, squared_distances, vertex_values,
 )
@@ -64,11 +65,10 @@ class EmbeddingResult:
 
 @dataclass
 class _Block:
-    rhs: slice          # rows of the stacked right-hand side (n_d centre rows, then 4 zero rows)
+    centres: slice      # rows of the domain-sorted centre array
     vertices: slice     # rows of the domain-sorted vertex array
     K: np.ndarray       # (m_d, n_d + 4) kernel and polynomial values at the domain's vertices
-    lu: np.ndarray      # LU factors of the domain's (n_d + 4)-square system
-    piv: np.ndarray
+    Ainv: np.ndarray    # (n_d + 4, n_d) = inv(A_d)[:, :n_d]: centre values to coefficients
 
 
 @dataclass
@@ -110,7 +110,6 @@ class RBFEmbedding:
     loo: list[LooSigma] | None
     _blocks: list[_Block] = field(repr=False)
     _corder: np.ndarray = field(repr=False)   # centres sorted by domain
-    _rhs_row: np.ndarray = field(repr=False)  # row of every centre in the stacked right-hand side
     _cslices: list[slice] = field(repr=False)  # each domain's rows of the domain-sorted centres
     _vinv: np.ndarray = field(repr=False)     # domain-sorted vertex row of each vertex
     _factors: list[Factored] = field(repr=False)
@@ -131,12 +130,10 @@ class RBFEmbedding:
         return self._interpolate(U)
 
     def _interpolate(self, U: np.ndarray) -> np.ndarray:
-        rhs = np.zeros((self._blocks[-1].rhs.stop, 3))
-        rhs[self._rhs_row] = U
+        Us = U[self._corder]
         Ds = np.empty((self._vinv.shape[0], 3))
         for b in self._blocks:
-            coef, _ = _getrs(b.lu, b.piv, rhs[b.rhs])
-            np.matmul(b.K, coef, out=Ds[b.vertices])
+            np.matmul(b.K, b.Ainv @ Us[b.centres], out=Ds[b.vertices])
         return Ds[self._vinv]
 
     def deform(self, U: np.ndarray) -> EmbeddingResult:
@@ -192,9 +189,6 @@ class RBFEmbedding:
         return K @ coef[: idx.size] + self._frames[domain].P(X) @ coef[idx.size :]
 
 
-_getrs = sla.lapack.dgetrs  # lu_solve without its checks: ~3x less overhead on these small systems
-
-
 def _assemble(
     method: str,
     V: np.ndarray,
@@ -208,8 +202,9 @@ def _assemble(
 ) -> RBFEmbedding:
     """Sort vertices and centres by domain and pack the per-domain factors and vertex values into blocks.
 
-    ``systems[d]`` is ``(centre indices, vertex indices, sigma, factors, frame, K)``
-    with ``K`` the domain's (m_d, n_d + 4) kernel and polynomial values at its vertices.
+    ``systems[d]`` is ``(centre indices, vertex indices, sigma, factors, frame, K[, G])``
+    with ``K`` the domain's (m_d, n_d + 4) kernel and polynomial values at its vertices
+    and ``G = inv(A_d)[:, :n_d]`` (computed from the factors when not given).
     ``orders``: the stable argsorts of ``cdom`` and ``vdom``, when the caller has them.
     """
     nd = len(systems)
@@ -226,12 +221,9 @@ def _assemble(
         vinv[vorder] = np.arange(vorder.size)
         cstart = np.searchsorted(cdom[corder], np.arange(nd + 1))
         vstart = np.searchsorted(vdom[vorder], np.arange(nd + 1))
-    q = 4  # polynomial rows per domain (constant + linear)
-    rhs_row = np.empty(C.shape[0], dtype=np.int64)
-    rhs_row[corder] = np.arange(C.shape[0]) + q * np.repeat(np.arange(nd), np.diff(cstart))
     blocks = [
-        _Block(slice(cstart[d] + q * d, cstart[d + 1] + q * (d + 1)), slice(vstart[d], vstart[d + 1]),
-               np.ascontiguousarray(s[5]), s[3].lu, s[3].piv)
+        _Block(slice(cstart[d], cstart[d + 1]), slice(vstart[d], vstart[d + 1]),
+               np.ascontiguousarray(s[5]), np.ascontiguousarray(s[6] if len(s) > 6 else s[3].inverse_columns()))
         for d, s in enumerate(systems)
     ]
     return RBFEmbedding(
@@ -242,7 +234,6 @@ def _assemble(
         conds=np.array([s[3].cond for s in systems]),
         _blocks=blocks,
         _corder=corder,
-        _rhs_row=rhs_row,
         _vinv=vinv,
         _factors=[s[3] for s in systems],
         _frames=[s[4] for s in systems],
@@ -384,7 +375,7 @@ def multi_domain_rbf_precompute(
     systems = []
     for d in range(nd):
         nc, frame, s = Cds[d].shape[0], frames[d], sigmas[d]
-        A = np.zeros((nc + 4, nc + 4))
+        A = np.zeros((nc + 4, nc + 4), order="F")  # LAPACK's order: factored in place
         A[:nc, :nc] = gaussian(D2[d], s)
         A[:nc, nc:] = frame.P(Cds[d])
         A[nc:, :nc] = A[:nc, nc:].T
@@ -393,7 +384,7 @@ def multi_domain_rbf_precompute(
             label=f"domain {d} (bones {list(part.domain_bones[d])}, {nc} centres, sigma={s:.4g})",
         )
         K = vertex_values(V[vidx[d]] - frame.shift, Cc[d], s, frame.scale)
-        systems.append((cidx[d], vidx[d], s, fac, frame, K))
+        systems.append((cidx[d], vidx[d], s, fac, frame, K, fac.inverse_columns()))
     t3 = time.perf_counter()
 
     smoother = None

@@ -131,7 +131,9 @@ def band_rows(rows: sp.csr_matrix, band_idx: np.ndarray, inband: np.ndarray) -> 
     support = np.concatenate([band_idx, outside])
     col = np.empty(m, dtype=np.int64)
     col[support] = np.arange(support.size)
-    S = sp.csr_matrix((rows.data[pos], col[cols], indptr), shape=(band_idx.size, support.size))
+    # int32 indices (what scipy would downcast to anyway) skip a conversion in the constructor
+    itype = np.int32 if max(support.size, indptr[-1]) < 2**31 else np.int64
+    S = sp.csr_matrix((rows.data[pos], col[cols].astype(itype), indptr.astype(itype)), shape=(band_idx.size, support.size))
     return support, S
 
 
