@@ -10,6 +10,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from meshes import capsule_bar
 from primo.cli import main
 from primo.pipeline import pipeline_precompute
 from primo.run import run_scene, write_mesh
@@ -18,22 +19,8 @@ from primo.scene import load_scene
 
 def bar_mesh(path, length=4.0, radius=0.5, n_around=16, n_along=40):
     """A closed tube along X with fan caps, written as OBJ."""
-    x = np.linspace(0, length, n_along)
-    a = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
-    ring = np.stack([np.zeros_like(a), radius * np.cos(a), radius * np.sin(a)], 1)
-    V = (ring[None] + x[:, None, None] * np.array([1.0, 0, 0])).reshape(-1, 3)
-    V = np.vstack([V, [[-radius / 2, 0, 0], [length + radius / 2, 0, 0]]])
-    F = []
-    for i in range(n_along - 1):
-        for j in range(n_around):
-            p, q = i * n_around + j, i * n_around + (j + 1) % n_around
-            F += [[p, q, p + n_around], [q, q + n_around, p + n_around]]
-    s, e = len(V) - 2, len(V) - 1
-    last = (n_along - 1) * n_around
-    for j in range(n_around):
-        F.append([s, (j + 1) % n_around, j])
-        F.append([e, last + j, last + (j + 1) % n_around])
-    write_mesh(path, V, np.array(F))
+    V, F = capsule_bar(length, radius, n_around, n_along)
+    write_mesh(path, V, F)
     return path
 
 

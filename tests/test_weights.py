@@ -7,6 +7,7 @@ import pytest
 from primo.data import shared_file
 from primo.errors import InputError
 from primo.models.io import read_model
+from meshes import capsule_bar
 from primo.models.weights import (
     bone_heat_weights,
     dominant_bone_agreement,
@@ -14,28 +15,8 @@ from primo.models.weights import (
 )
 
 
-def capsule_bar(length=4.0, radius=0.5, n_around=24, n_along=64):
-    """A closed tube along X with capped ends (a cylinder with two fans)."""
-    x = np.linspace(0, length, n_along)
-    a = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
-    ring = np.stack([np.zeros_like(a), radius * np.cos(a), radius * np.sin(a)], 1)
-    V = (ring[None] + x[:, None, None] * np.array([1.0, 0, 0])).reshape(-1, 3)
-    V = np.vstack([V, [[-radius / 2, 0, 0], [length + radius / 2, 0, 0]]])
-    F = []
-    for i in range(n_along - 1):
-        for j in range(n_around):
-            p, q = i * n_around + j, i * n_around + (j + 1) % n_around
-            F += [[p, q, p + n_around], [q, q + n_around, p + n_around]]
-    s, e = len(V) - 2, len(V) - 1
-    last = (n_along - 1) * n_around
-    for j in range(n_around):
-        F.append([s, (j + 1) % n_around, j])
-        F.append([e, last + j, last + (j + 1) % n_around])
-    return V, np.array(F)
-
-
 def two_fingers(gap=0.1):
-    """Two parallel bars joined by a bridge at one end, like two fingers on a palm."""
+    """Two parallel bars a small gap apart, like two neighbouring fingers (two separate surfaces)."""
     V1, F1 = capsule_bar()
     V2, F2 = capsule_bar()
     V2 = V2 + [0, 1.0 + gap, 0]
