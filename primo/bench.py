@@ -85,6 +85,7 @@ def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, pred
     """Solve every frame from the last; per-frame times (s), iterations, CG steps, energies."""
     prev = prev2 = None
     out = {k: [] for k in ("time", "iters", "inner", "energy", "assembly", "solve", "line_search", "stop")}
+    states = []
     for Rh, th in scene.frames:
         t0 = time.perf_counter()
         init = None if prev is None else (extrapolate(prev, prev2) if predict else prev)
@@ -97,20 +98,38 @@ def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, pred
         out["solve"].append(r.time_solve)
         out["line_search"].append(r.time_line_search)
         out["stop"].append(r.stop_reason)
+        states.append(r)
         prev2, prev = prev, r
-    return {k: np.array(v) for k, v in out.items()}
+    res = {k: np.array(v) for k, v in out.items()}
+    res["states"] = states
+    return res
 
 
-def reference_energies(scene: Scene, rel_tol: float = 1e-12, progress=None) -> np.ndarray:
-    """Energy of every frame solved to a relative decrease of ``rel_tol`` (direct Gauss-Newton)."""
-    s = PrimoSolver(scene.cage, scene.handles, linear="direct")
-    prev, E = None, []
-    for Rh, th in scene.frames:
-        prev = s.solve(Rh, th, init=prev, rel_tol=rel_tol, grad_tol=1e-14, max_iter=1000)
-        E.append(prev.energy)
+def reference_energies(scene: Scene, fast: list, rel_tol: float = 1e-12, progress=None) -> dict:
+    """Every frame re-solved to a relative decrease of ``rel_tol`` from the fast solve's result.
+
+    Exact Newton (Gauss-Newton plus geometric stiffness, fresh direct factorisation every iteration,
+    Levenberg-Marquardt shift where the Hessian is indefinite): quadratic convergence, so a 1e-12 solve
+    costs a few factorisations. Each end point is then certified a strict local minimum (Cholesky of
+    the exact Hessian succeeds). Warm-starting from the fast result measures how far the fast solve
+    stopped from the minimum it was converging to; a chain of references could instead follow another
+    branch past a snap, which says nothing about the stopping rule.
+
+    Returns energies, iterations, seconds and local-minimum flags per frame.
+    """
+    s = PrimoSolver(scene.cage, scene.handles, linear="direct", hessian="newton")
+    out = {"energy": [], "iters": [], "time": [], "minimum": [], "stop": []}
+    for (Rh, th), r0 in zip(scene.frames, fast):
+        t0 = time.perf_counter()
+        r = s.solve(Rh, th, init=r0, rel_tol=rel_tol, grad_tol=1e-13, max_iter=200)
+        out["time"].append(time.perf_counter() - t0)
+        out["energy"].append(r.energy)
+        out["iters"].append(r.iterations)
+        out["stop"].append(r.stop_reason)
+        out["minimum"].append(s.is_local_minimum(r))
         if progress is not None:
             progress.update(1)
-    return np.array(E)
+    return {k: np.array(v) for k, v in out.items()}
 
 
 def _median_runs(scene, make, repeats, rel_tol, progress=None):
@@ -127,7 +146,9 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
             "inner": float(np.median(r0["inner"])),
             "ms_iter": 1e3 * float(np.sum(t) / max(1, r0["iters"].sum())),
             "ms_assembly": 1e3 * float(np.median(r0["assembly"])), "ms_solve": 1e3 * float(np.median(r0["solve"])),
+            "iters_p90": float(np.percentile(r0["iters"], 90)),
             "precompute_s": s.time_precompute, "energy": r0["energy"], "stops": set(r0["stop"].tolist()),
+            "states": r0["states"],
             "backend": s.backend, "linear": s.linear}
 
 
@@ -181,10 +202,12 @@ def bench_main(argv: list[str] | None = None) -> int:
             res = _median_runs(sc, lambda: PrimoSolver(sc.cage, sc.handles, linear=a.linear, backend=a.backend),
                                a.repeats, a.rel_tol, bar)
             if not a.no_reference:
-                Eref = reference_energies(sc, progress=bar)
-                err = np.abs(res["energy"] - Eref) / Eref
-                res["max_rel_err"] = float(err.max())
-                ok &= bool(err.max() <= 1e-4)
+                ref = reference_energies(sc, res["states"], progress=bar)
+                Eref = ref["energy"]
+                err = (res["energy"] - Eref) / Eref
+                res["max_rel_err"] = float(np.abs(err).max())
+                res["ref"] = ref
+                ok &= bool(np.abs(err).max() <= 1e-4)
             else:
                 res["max_rel_err"] = float("nan")
         res["n_cells"] = sc.cage.n_cells

@@ -152,8 +152,19 @@ class CouplingEnergy:
             E += self.sscale * float(np.einsum("sa,sa->", r, r))
         return E
 
-    def value_and_gradient(self, R, t, targets=None) -> tuple[float, np.ndarray]:
-        """Energy and its gradient w.r.t. the linearised unknowns ``(w_i, v_i)``, (n, 6)."""
+    def value_and_gradient(self, R, t, targets=None, geometric: bool = False):
+        """Energy and its gradient w.r.t. the linearised unknowns ``(w_i, v_i)``, (n, 6).
+
+        With ``geometric`` also the rotation blocks of the geometric stiffness, (n, 3, 3): the part
+        of the exact Hessian in the chart ``R_i -> exp([w_i]_x) R_i`` that Gauss-Newton drops, from
+        the second-order term ``1/2 w x (w x b)`` of every rotated lever arm ``b`` acting on the
+        force ``u = dE/dX`` at that point::
+
+            K_i = sum_c  sym(u_c b_c^T) - (u_c . b_c) I
+
+        E is exactly quadratic in the points, so ``H_GN + blockdiag(K_i, 0)`` is the exact Hessian.
+        Returns ``(E, g)`` or ``(E, g, K)``.
+        """
         b = self._levers(R)
         d = self.residuals(R, t, b).reshape(-1, 12)
         Md = d @ self.Mk
@@ -165,7 +176,17 @@ class CouplingEnergy:
             bs = np.einsum("sab,sb->sa", R[self.sc], self.sq)
             E += self.sscale * float(np.einsum("sa,sa->", r, r))
             g += self.Ss @ (2 * self.sscale * np.concatenate([np.cross(bs, r), r], axis=1))
-        return E, g
+        if not geometric:
+            return E, g
+        K = np.einsum("nci,ncj->nij", U, b)
+        ub = np.einsum("nci,nci->n", U, b)
+        if len(self.sc):
+            us = 2 * self.sscale * r
+            K += (self.Ss @ (us[:, :, None] * bs[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
+            ub += self.Ss @ np.einsum("sa,sa->s", us, bs)
+        K = 0.5 * (K + K.transpose(0, 2, 1))
+        K[:, [0, 1, 2], [0, 1, 2]] -= ub[:, None]
+        return E, g, K
 
     # ------------------------------------------------------------------ Gauss-Newton
     @staticmethod

@@ -110,7 +110,8 @@ class PrimoSolver:
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0, *,
-                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50):
+                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
+                 hessian: str = "newton", forcing: bool = True):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -121,6 +122,8 @@ class PrimoSolver:
                              "(global rigid motions) makes the solve undefined")
         if linear not in ("pcg", "direct", "frozen"):
             raise ValueError(f"linear: expected 'pcg', 'direct' or 'frozen', got {linear!r}")
+        if hessian not in ("newton", "gn"):
+            raise ValueError(f"hessian: expected 'newton' or 'gn', got {hessian!r}")
         if not (0 < cg_tol < 1):
             raise ValueError(f"cg_tol: expected a value in (0, 1), got {cg_tol!r}")
         self.cage = cage
@@ -137,6 +140,7 @@ class PrimoSolver:
         self.ff = np.flatnonzero(is_free[fi] & is_free[fj])  # faces whose both cells are unknowns
         self.pattern = BlockPattern(len(self.free), np.stack([self.fmap[fi[self.ff]], self.fmap[fj[self.ff]]], 1))
         self.linear, self.cg_tol, self.cg_maxiter = linear, float(cg_tol), int(cg_maxiter)
+        self.hessian, self.forcing = hessian, bool(forcing)
         self.fac = make_factorization(self.pattern, backend)
         self.backend = self.fac.name
         self.time_factor_rest = 0.0
@@ -145,12 +149,15 @@ class PrimoSolver:
             tf = time.perf_counter()
             self.fac.factor(self._bsr(I, ridge=True))
             self.time_factor_rest = time.perf_counter() - tf
+        self._eta, self._mu = self.cg_tol, 0.0
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
-    def _bsr(self, R, ridge=False):
+    def _bsr(self, R, ridge=False, K=None):
         D, O = self.energy.hessian_blocks(R)
         D = D[self.free]
+        if K is not None:  # geometric stiffness: the exact Hessian's rotation-rotation diagonal blocks
+            D[:, :3, :3] += K
         if ridge:
             # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
             D = D + 1e-10 * np.mean(np.trace(D, axis1=1, axis2=2)) / 6 * np.eye(6)
@@ -225,10 +232,12 @@ class PrimoSolver:
             return self._lbfgs(R, t, y, rel_tol, max_iter, T0)
         en, free = self.energy, self.free
         nf = len(free)
+        newton = self.hessian == "newton"
+        self._mu = 0.0
         ta = ts = tl = 0.0
-        inner = 0
+        inner = n_neg = 0
         tic = time.perf_counter()
-        E, g = en.value_and_gradient(R, t, y)
+        E, g, K = self._eval(R, t, y, newton)
         ta += time.perf_counter() - tic
         energies = [E]
         stop = "max_iter"
@@ -244,18 +253,19 @@ class PrimoSolver:
             if self._grad_norm(gf) <= grad_tol:
                 stop = "gradient"
                 break
+            Kf = None if K is None else K[free]
             tic = time.perf_counter()
-            data = self._bsr(R) if self.linear != "frozen" else None
+            data = self._bsr(R, K=Kf) if self.linear != "frozen" else None
             ta += time.perf_counter() - tic
             tic = time.perf_counter()
-            if self.linear == "frozen":
-                d = -self._prec(R[free])(gf.reshape(-1))
-            elif self.linear == "direct":
-                self.fac.factor(data)
-                d = -self.fac.solve(gf.reshape(-1))
-            else:
-                d, k = self._pcg(data, -gf.reshape(-1), R[free])
-                inner += k
+            gnorm = float(np.linalg.norm(gf))
+            g0 = gnorm if it == 0 else g0
+            # inexact Newton forcing term: CG to cg_tol first, then tighter as the gradient falls
+            # (eta ~ sqrt(|g|/|g0|): superlinear instead of the linear rate a fixed tolerance gives)
+            self._eta = min(self.cg_tol, np.sqrt(gnorm / g0)) if self.forcing else self.cg_tol
+            d, k, neg = self._step(data, gf, R, Kf)
+            inner += k
+            n_neg += neg
             ts += time.perf_counter() - tic
             d = d.reshape(nf, 6)
             slope = float(np.dot(gf.reshape(-1), d.reshape(-1)))
@@ -267,13 +277,23 @@ class PrimoSolver:
                 Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
                 tn[free] = tf_ + alpha * d[:, 3:]
                 if trial == 0:  # the full step is usually taken: get its gradient in the same pass
-                    En, gn = en.value_and_gradient(Rn, tn, y)
+                    En, gn, Kn = self._eval(Rn, tn, y, newton)
                 else:
                     En, gn = en.value(Rn, tn, y), None
                 if En <= E + 1e-4 * alpha * slope and En <= E:
                     accepted = True
                     break
                 alpha *= 0.5
+            if accepted and neg and trial == 0:
+                # along negative curvature the full step is only a guess: go further while it pays
+                for _ in range(6):
+                    Rx, tx = R.copy(), t.copy()
+                    Rx[free] = rodrigues(2 * alpha * d[:, :3]) @ Rf
+                    tx[free] = tf_ + 2 * alpha * d[:, 3:]
+                    Ex = en.value(Rx, tx, y)
+                    if not Ex < En:
+                        break
+                    alpha, Rn, tn, En, gn = 2 * alpha, Rx, tx, Ex, None
             tl += time.perf_counter() - tic
             if not accepted:
                 stop = "line_search"
@@ -282,11 +302,11 @@ class PrimoSolver:
             R, t = Rn, tn
             dec = E - En
             tic = time.perf_counter()
-            E, g = (En, gn) if gn is not None else en.value_and_gradient(R, t, y)
+            E, g, K = (En, gn, Kn) if gn is not None else self._eval(R, t, y, newton)
             ta += time.perf_counter() - tic
             energies.append(E)
-            # GN converges linearly when residuals stay: with the last two decreases' ratio q the energy
-            # still to go is about dec q / (1 - q), so a slow tail does not stop early
+            # with the last two decreases' ratio q the energy still to go is about dec q / (1 - q)
+            # (Gauss-Newton's linear tail; for Newton's quadratic tail q -> 0 and this is dec)
             q = dec / prev_dec if prev_dec > 0 else 0.0
             togo = dec * q / (1.0 - q) if q < 1.0 else np.inf
             if max(dec, togo) <= rel_tol * E:
@@ -295,7 +315,74 @@ class PrimoSolver:
             prev_dec = dec
         return PrimoResult(R=R, t=t, energies=np.array(energies), iterations=it, stop_reason=stop,
                            inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
-                           time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear)
+                           time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear,
+                           extra={"hessian": self.hessian, "negative_curvature_steps": n_neg})
+
+    def is_local_minimum(self, result: "PrimoResult", soft_targets: np.ndarray | None = None) -> bool:
+        """True when the exact Hessian (Gauss-Newton plus geometric stiffness) at ``result`` is positive
+        definite, i.e. a Cholesky factorisation of it succeeds: together with a vanishing gradient, a
+        strict local minimum, not a saddle. Uses its own factorisation (the solver's is kept); needs a
+        Cholesky back-end (SuperLU factorises indefinite matrices too)."""
+        if self.backend == "splu":
+            raise ValueError("backend: 'splu' cannot tell a definite matrix; use pardiso, cholmod or cholespy")
+        if not len(self.free):
+            return True
+        _, _, K = self.energy.value_and_gradient(result.R, result.t, soft_targets, geometric=True)
+        if getattr(self, "_cert_fac", None) is None:
+            self._cert_fac = make_factorization(self.pattern, self.backend)
+        fac = self._cert_fac
+        try:
+            fac.factor(self._bsr(result.R, K=K[self.free]))
+            return bool(np.isfinite(fac.solve(np.ones(6 * len(self.free)))).all())
+        except (np.linalg.LinAlgError, ValueError, RuntimeError):
+            return False
+
+    def _eval(self, R, t, y, geometric):
+        if geometric:
+            return self.energy.value_and_gradient(R, t, y, geometric=True)
+        E, g = self.energy.value_and_gradient(R, t, y)
+        return E, g, None
+
+    def _step(self, data, gf, R, Kf):
+        """Newton (or Gauss-Newton) direction: (d, CG steps, True if d follows negative curvature).
+
+        Where the exact Hessian is indefinite (near a saddle: the deformation about to snap to a
+        lower branch), a positive definite model would crawl off the saddle; instead PCG returns its
+        iterate plus the negative-curvature direction it met, and the direct path shifts the matrix
+        by the smallest multiple of its mean diagonal that factorises (Levenberg-Marquardt), which
+        amplifies the negative directions. The line search then also tries longer steps.
+        """
+        b = -gf.reshape(-1)
+        if self.linear == "frozen":
+            return self._prec(R[self.free])(b), 0, False
+        if self.linear == "pcg":
+            return self._pcg(data, b, R[self.free])
+        try:
+            self.fac.factor(data)
+            d = self.fac.solve(b)
+            if np.isfinite(d).all() and float(b @ d) > 0:
+                return d, 0, False
+        except (np.linalg.LinAlgError, ValueError, RuntimeError):
+            if Kf is None:
+                raise
+        D = data[self.pattern.diag_slot]
+        scale = float(np.mean(np.trace(D, axis1=1, axis2=2))) / 6
+        # start from a tenth of the last shift that worked in this solve (Levenberg-Marquardt memory)
+        mu = max(1e-4 * scale, 0.1 * self._mu)
+        for _ in range(12):
+            shifted = data.copy()
+            shifted[self.pattern.diag_slot] += mu * np.eye(6)
+            try:
+                self.fac.factor(shifted)
+                d = self.fac.solve(b)
+                if np.isfinite(d).all() and float(b @ d) > 0:
+                    self._mu = mu
+                    return d, 0, True
+            except (np.linalg.LinAlgError, ValueError, RuntimeError):
+                pass
+            mu *= 10.0
+        self.fac.factor(self._bsr(R, K=_psd(Kf)))  # last resort: Gauss-Newton plus the PSD part of K
+        return self.fac.solve(b), 0, False
 
     def _prec(self, Rf):
         RfT = Rf.transpose(0, 2, 1)
@@ -320,16 +407,20 @@ class PrimoSolver:
         p = z.copy()
         rz = float(r @ z)
         bn = float(np.linalg.norm(b))
-        k = 0
+        k, neg = 0, False
         for k in range(1, self.cg_maxiter + 1):
             Ap = A @ p
             pAp = float(p @ Ap)
-            if pAp <= 0:
+            if pAp <= 1e-12 * rz:
+                # negative (or no) curvature along p: the model decreases without bound along it (b.p =
+                # r.z > 0). Add the step to where a curvature of the same size would put the minimum.
+                x += (rz / max(-pAp, 1e-2 * rz)) * p
+                neg = True
                 break
             a = rz / pAp
             x += a * p
             r -= a * Ap
-            if np.linalg.norm(r) <= self.cg_tol * bn:
+            if np.linalg.norm(r) <= self._eta * bn:
                 break
             z = prec(r)
             rz_new = float(r @ z)
@@ -337,7 +428,7 @@ class PrimoSolver:
             rz = rz_new
         if not x.any():
             x = prec(b)
-        return x, k
+        return x, k, neg
 
     # ------------------------------------------------------------------ L-BFGS cross-check
     def _lbfgs(self, R0, t0, y, rel_tol, max_iter, T0):
@@ -392,6 +483,12 @@ class PrimoSolver:
         mono = np.minimum.accumulate(np.array(hist)) if hist else np.array([E])
         return PrimoResult(R=R, t=t, energies=mono, iterations=opt.get_numevals(), stop_reason="lbfgs",
                            time_total=time.perf_counter() - T0, backend="nlopt", linear="lbfgs")
+
+
+def _psd(K: np.ndarray) -> np.ndarray:
+    """Per-block projection of symmetric (k, 3, 3) blocks onto the positive semidefinite cone."""
+    lam, Q = np.linalg.eigh(K)
+    return (Q * np.maximum(lam, 0.0)[:, None, :]) @ Q.transpose(0, 2, 1)
 
 
 def extrapolate(prev: PrimoResult, prev2: PrimoResult | None) -> tuple[np.ndarray, np.ndarray]:

@@ -107,3 +107,32 @@ def test_energy_is_scale_invariant(cage, s):
     big = box_cage((3, 3, 2), h=cage.h * s, origin=cage.origin * s,
                    mask=(cage.grid >= 0))
     assert np.isclose(coupling_energy(big, R, t * s), coupling_energy(cage, R, t), rtol=1e-10)
+
+
+def test_gauss_newton_plus_geometric_stiffness_is_the_exact_hessian(cage):
+    n = cage.n_cells
+    R, t = random_state(n, 3, ang=0.6)
+    q = cage.centers[[1, 4]] + 0.1
+    y = q + np.array([[0.3, -0.2, 0.5], [0.0, 0.4, 0.1]])
+    en = CouplingEnergy(cage, q, 0.7)
+    E, g, K = en.value_and_gradient(R, t, y, geometric=True)
+    E2, g2 = en.value_and_gradient(R, t, y)
+    assert E == E2 and np.array_equal(g, g2) and np.allclose(K, K.transpose(0, 2, 1))
+    D, O = en.hessian_blocks(R)
+    D[:, :3, :3] += K
+    P = BlockPattern(n, cage.faces)
+    H = P.bsr(P.fill_bsr(D, O)).toarray()
+
+    def f(x):
+        X = x.reshape(n, 6)
+        return en.value(rodrigues(X[:, :3]) @ R, t + X[:, 3:], y)
+
+    rng = np.random.default_rng(0)
+    idx = rng.choice(6 * n, 14, replace=False)
+    eps = 1e-4
+    for i in idx:
+        for j in idx:
+            ei, ej = np.zeros(6 * n), np.zeros(6 * n)
+            ei[i], ej[j] = eps, eps
+            fd = (f(ei + ej) - f(ei - ej) - f(ej - ei) + f(-ei - ej)) / (4 * eps * eps)
+            assert abs(fd - H[i, j]) < 1e-6 * np.abs(H).max()

@@ -108,8 +108,8 @@ def test_mirror_symmetric_constraints_give_a_mirror_symmetric_solution():
     assert np.allclose(r.t[mirror], r.t @ S, atol=1e-7)
 
 
-@pytest.mark.parametrize("kind", ["bend150", "twist180"])
-def test_large_deformation_converges_without_inversion(kind):
+def large_deformation(kind, **solver_kw):
+    """The 150-degree bend / 180-degree twist of a 12x2x2 bar in six warm-started frames."""
     c = bar(12, 2, 2)
     a, b = ends(c)
     axis = np.array([0, 0, 1.0]) if kind == "bend150" else np.array([1.0, 0, 0])
@@ -117,19 +117,33 @@ def test_large_deformation_converges_without_inversion(kind):
     pivot = c.centers[b].mean(0)
     x0 = c.centers[a, 0].max() + c.h / 2  # where the fixed end meets the free cells
     L = pivot[0] - x0
-    s = PrimoSolver(c, np.r_[a, b])
+    s = PrimoSolver(c, np.r_[a, b], **solver_kw)
     prev = prev2 = None
+    out = []
     for f in range(1, 7):  # animated in six frames, each warm-started from the last
         ang = total * f / 6
         Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(axis * ang)], [None, pivot])
         if kind == "bend150":  # carry the end along a circular arc of the bar's length, tangent at the fixed end
             rho = L / ang
             th[len(a):] += np.array([x0 + rho * np.sin(ang), rho * (1 - np.cos(ang)), 0]) - pivot
-        # GN converges only linearly near the 150-degree bend's soft mode: allow the iterations
         r = s.solve(Rh, th, init=None if prev is None else extrapolate(prev, prev2), rel_tol=1e-8, max_iter=300)
+        out.append(r)
+        prev2, prev = prev, r
+    return c, s, a, b, axis, out
+
+
+@pytest.mark.parametrize("linear", ["pcg", "direct"])
+@pytest.mark.parametrize("kind", ["bend150", "twist180"])
+def test_large_deformation_converges_fast_without_inversion(kind, linear):
+    c, s, a, b, axis, out = large_deformation(kind, linear=linear)
+    for r in out:
         assert r.converged and np.isfinite(r.R).all() and np.isfinite(r.t).all()
         assert (np.diff(r.energies) <= 0).all()
-        prev2, prev = prev, r
+        # exact Hessian (geometric stiffness): Newton's quadratic tail, not Gauss-Newton's linear one
+        # (measured: pcg 5-6, direct 3-6 iterations a frame; Gauss-Newton pcg 6-13)
+        assert r.iterations <= 8
+    r = out[-1]
+    assert s.is_local_minimum(r)
     assert (np.linalg.det(r.R) > 0.999999).all()
     emb = TrilinearEmbedding(c, c.centers)
     assert (emb.corner_jacobian_dets(r.R, r.t) > 0).all()
@@ -200,3 +214,27 @@ def test_one_shot_solve():
     a, b = ends(c)
     r = primo_solve(c, np.r_[a, b], np.eye(3), np.r_[np.zeros((4, 3)), np.tile([0.5, 0, 0], (4, 1))])
     assert r.converged and r.energy > 0
+
+
+def test_newton_beats_gauss_newton_on_the_bend_and_both_reach_the_same_minimum():
+    *_, newton = large_deformation("bend150", linear="direct")
+    *_, gn = large_deformation("bend150", linear="direct", hessian="gn")
+    assert sum(r.iterations for r in newton) < sum(r.iterations for r in gn)
+    assert abs(newton[-1].energy - gn[-1].energy) <= 1e-7 * gn[-1].energy
+
+
+def test_indefinite_hessian_is_escaped_downhill():
+    # a 12-cell bar whose ends are pushed together: the straight state is a saddle (it buckles)
+    c = bar(12, 1, 1)
+    a, b = ends(c)
+    Rh = np.tile(np.eye(3), (len(a) + len(b), 1, 1))
+    th = np.r_[np.zeros((len(a), 3)), np.tile([-4.0, 0, 0], (len(b), 1))]
+    R0 = rodrigues(np.random.default_rng(1).normal(size=(c.n_cells, 3)) * 1e-3)
+    for linear in ("pcg", "direct"):
+        s = PrimoSolver(c, np.r_[a, b], linear=linear)
+        straight = s.solve(Rh, th, max_iter=0)
+        assert not s.is_local_minimum(straight)
+        r = s.solve(Rh, th, init=(R0, np.zeros((c.n_cells, 3))), rel_tol=1e-12, max_iter=60)
+        assert r.converged and (np.diff(r.energies) <= 0).all()
+        assert r.extra["negative_curvature_steps"] > 0
+        assert r.energy < 0.02 * straight.energy
