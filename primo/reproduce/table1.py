@@ -36,6 +36,13 @@ from embedding.surface import surface_precompute
 
 SAMPLES = (50, 100, 150, 200, 250, 300, 350)
 
+#: Least centres per domain for the table. The library default (10,
+#: :data:`embedding.domains.MIN_CENTRES`) merges all six domains of the Table 1
+#: model into one at 50 samples (8 or 9 centres each), and the paper's table has
+#: six domains at every count; 5 keeps them (a linear part plus at least one
+#: kernel degree of freedom), and the condition guard still applies.
+TABLE_MIN_CENTRES = 5
+
 #: The paper's Table 1 (ms), model of 5,103 vertices, 10,202 triangles, six domains.
 PAPER = {
     "init": {"single": (1.02, 3.92, 13.63, 27.98, 52.34, 91.48, 144.99), "multi": (0.18, 0.43, 1.08, 1.90, 3.26, 5.53, 8.51)},
@@ -104,13 +111,19 @@ def _blas_one_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, sigma_factor, smooth, init_repeats):
+def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, sigma_factor, smooth, init_repeats,
+             min_centres):
     from scipy.interpolate import RBFInterpolator
 
+    load0 = os.getloadavg()[0]
     s = poisson_disk_centres(V, F, n, seed=seed)
     Us = lbs_centre_frames(V, F, W, s.C, s.fid, s.B, frames)
     kw = dict(sigma_factor=sigma_factor, band=band, smoothing_iterations=smoothing_iterations, smooth=smooth,
+              min_centres=min_centres,
               surface=surface)
+    # one untimed precompute each first (first-call costs: lazy imports, first-touch of buffers), then the repeats
+    multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, **kw)
+    single_rbf_precompute(V, s.C, sigma_factor=sigma_factor)
     multis = [multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, **kw) for _ in range(init_repeats)]
     singles = [single_rbf_precompute(V, s.C, sigma_factor=sigma_factor) for _ in range(init_repeats)]
     multi, single = multis[-1], singles[-1]
@@ -142,6 +155,92 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
         "sigmas": multi.sigmas.copy(),
         "conds": multi.conds.copy(),
         "band_vertices": int(multi.partition.band.sum()),
+        "n_domains": multi.partition.n_domains,
+        "load": (load0, os.getloadavg()[0]),
+    }
+
+
+def edge_strain(V0: np.ndarray, V1: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Per-vertex largest relative length change ``|l1 / l0 - 1|`` over the incident edges ``E``."""
+    l0 = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
+    l1 = np.linalg.norm(V1[E[:, 0]] - V1[E[:, 1]], axis=1)
+    r = np.abs(l1 / np.maximum(l0, 1e-300) - 1.0)
+    out = np.zeros(V0.shape[0])
+    np.maximum.at(out, E[:, 0], r)
+    np.maximum.at(out, E[:, 1], r)
+    return out
+
+
+def _crop(F: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Faces with all three corners in ``keep``, reindexed; and the kept vertex indices."""
+    Fk = F[keep[F].all(axis=1)]
+    idx = np.unique(Fk)
+    remap = np.full(keep.shape[0], -1, dtype=np.int64)
+    remap[idx] = np.arange(idx.size)
+    return remap[Fk], idx
+
+
+def smoothing_figure(
+    path: str | os.PathLike, V: np.ndarray, F: np.ndarray, W: np.ndarray, *, n: int = 350, seed: int = 0,
+    iterations: int = 5, band: int = 2, sigma_factor: float = SIGMA_FACTOR, max_angle: float = np.pi / 3,
+    radius: float | None = None, views: tuple = ("right", "front"), min_centres: int = TABLE_MIN_CENTRES,
+) -> dict:
+    """One deformation (the last frame of the Table 1 bend) with and without seam smoothing, close up on the bent seam.
+
+    Two rows of three panels, two views each: top, the per-vertex edge strain
+    (largest ``|l / l_rest - 1|`` over the incident edges) after 0 iterations,
+    ``iterations`` iterations on positions, and on displacements; bottom, the
+    rest surface with the smoothing band marked, then how far each smoothing
+    mode moved the surface away from the unsmoothed result. Returns the
+    numbers quoted in table1.md.
+    """
+    from primo.render import render_meshes_grid
+
+    s = poisson_disk_centres(V, F, n, seed=seed)
+    U = lbs_centre_frames(V, F, W, s.C, s.fid, s.B, 1, max_angle=max_angle)[0]
+    bone, pivot, axis = bend_pose(V, F, W)
+    surface = surface_precompute(V, F)
+    kw = dict(sigma_factor=sigma_factor, band=band, surface=surface, min_centres=min_centres)
+    e0 = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth=None, **kw)
+    ep = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="positions", smoothing_iterations=iterations, **kw)
+    ed = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="displacements", smoothing_iterations=iterations, **kw)
+    X0, Xp, Xd = e0.deform(U).V, ep.deform(U).V, ed.deform(U).V
+    E = surface.E
+    st = {k: edge_strain(V, X, E) for k, X in (("none", X0), ("positions", Xp), ("displacements", Xd))}
+    moved = {"positions": np.linalg.norm(Xp - X0, axis=1), "displacements": np.linalg.norm(Xd - X0, axis=1)}
+    # close-up: the bent bone's seam with the rest, within `radius` of the pivot
+    vb = e0.partition.vertex_domain
+    seam = e0.partition.seam
+    bent_dom = int(np.bincount(vb[dominant_bone(W) == bone]).argmax())
+    if radius is None:
+        radius = 2.0 * float(np.linalg.norm(V[seam & (vb == bent_dom)] - pivot, axis=1).max())
+    keep = np.linalg.norm(V - pivot, axis=1) <= radius
+    Fc, idx = _crop(F, keep)
+    local = np.zeros(V.shape[0], dtype=bool)
+    local[idx] = True
+    bandc = e0.partition.band[idx].astype(float)
+    slim = (0.0, float(max(np.percentile(st["none"][idx], 99.5), 1e-12)))
+    mlim = (0.0, float(max(moved["positions"][idx].max(), moved["displacements"][idx].max(), 1e-12)))
+    items = [
+        (X0[idx], Fc, {"scalars": st["none"][idx], "clim": slim, "cmap": "magma"}, "0 it.: strain"),
+        (Xp[idx], Fc, {"scalars": st["positions"][idx], "clim": slim, "cmap": "magma"}, f"{iterations} it. positions: strain"),
+        (Xd[idx], Fc, {"scalars": st["displacements"][idx], "clim": slim, "cmap": "magma"}, f"{iterations} it. displ.: strain"),
+        (V[idx], Fc, {"scalars": bandc, "clim": (0.0, 1.0), "cmap": "coolwarm"}, f"rest: band ({band} rings)"),
+        (Xp[idx], Fc, {"scalars": moved["positions"][idx], "clim": mlim, "cmap": "viridis"}, "positions: moved"),
+        (Xd[idx], Fc, {"scalars": moved["displacements"][idx], "clim": mlim, "cmap": "viridis"}, "displ.: moved"),
+    ]
+    render_meshes_grid(
+        path, items, views=views, ncols=3, cell_size=(260, 300),
+        title=f"{n} centres, bend {np.degrees(max_angle):.0f} deg: seam close-up, strain clim {slim[1]:.3f}, "
+        f"moved clim {mlim[1]:.3g}",
+    )
+    inb = e0.partition.band
+    return {
+        "strain_p99_band": {k: float(np.percentile(v[inb & local], 99)) for k, v in st.items()},
+        "strain_max_band": {k: float(v[inb & local].max()) for k, v in st.items()},
+        "moved_max": {k: float(v[local].max()) for k, v in moved.items()},
+        "moved_unbent_seams": {k: float(v[inb & ~local].max()) for k, v in moved.items()},
+        "radius": radius,
     }
 
 
@@ -164,8 +263,10 @@ def table1(
     band: int = 2,
     smooth: str = "positions",
     sigma_factor: float = SIGMA_FACTOR,
-    init_repeats: int = 9,
+    init_repeats: int = 21,
     model_name: str = "model",
+    figure: bool = True,
+    min_centres: int = TABLE_MIN_CENTRES,
 ) -> list[dict]:
     """Measure Table 1 on a skinned surface and write table1.csv, table1.md, table1.png to ``out_dir``.
 
@@ -190,6 +291,10 @@ def table1(
         Precomputes per method whose init times are medianed.
     model_name : str
         Names the model in the report.
+    min_centres : int
+        Domains with fewer centres are merged (see :data:`TABLE_MIN_CENTRES`).
+    figure : bool
+        Also write ``smoothing.png`` (:func:`smoothing_figure`, at the largest sample count).
 
     Returns
     -------
@@ -210,7 +315,7 @@ def table1(
         for n in samples:
             results[n] = _measure(
                 V, F, W, n, surface=surface, frames=frames, seed=seed, smoothing_iterations=smoothing_iterations, band=band,
-                sigma_factor=sigma_factor, smooth=smooth, init_repeats=init_repeats,
+                sigma_factor=sigma_factor, smooth=smooth, init_repeats=init_repeats, min_centres=min_centres,
             )
     rows = []
     for n in samples:
@@ -223,8 +328,14 @@ def table1(
     w.writeheader()
     w.writerows(rows)
     _atomic_write(out / "table1.csv", buf.getvalue().encode())
+    fig = None
+    if figure:
+        fig = smoothing_figure(out / "smoothing.png", V, F, W, n=max(samples), seed=seed,
+                               iterations=smoothing_iterations or 5, band=band, sigma_factor=sigma_factor,
+                               min_centres=min_centres)
     settings = dict(frames=frames, seed=seed, smoothing_iterations=smoothing_iterations, band=band, smooth=smooth,
-                    sigma_factor=sigma_factor, init_repeats=init_repeats, surface_ms=settings_surface_ms)
+                    sigma_factor=sigma_factor, init_repeats=init_repeats, surface_ms=settings_surface_ms, figure=fig,
+                    min_centres=min_centres)
     _atomic_write(out / "table1.md", _markdown(results, samples, V, F, W, model_name, settings).encode())
     _atomic_write(out / "table1.png", _plot(results, samples))
     return rows
@@ -234,6 +345,7 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
     import numpy as _np
     import scipy
 
+    loads = [x for n in samples for x in results[n]["load"]]
     L = [f"# Table 1: embedding timings ({model_name})", ""]
     L += [
         f"Model: {len(V)} vertices, {len(F)} triangles, {W.shape[1]} weight columns "
@@ -243,7 +355,10 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "",
         f"- Frames: {settings['frames']} of a progressive bend (one extremity bone rotated about its seam up to 60 degrees, "
         "centres moved by linear blend skinning); runtime = median per frame, init = median of "
-        f"{settings['init_repeats']} precomputes, each timed by the code with `time.perf_counter`.",
+        f"{settings['init_repeats']} precomputes (after one untimed warm-up), each timed by the code with `time.perf_counter`.",
+        f"- Domains: dominant bone; a domain with fewer than {settings['min_centres']} centres is merged into a neighbour "
+        "(the library default is 10; the table keeps the paper's six domains down to 50 samples); domains per sample "
+        "count in the stage table.",
         f"- Seam smoothing: {settings['smoothing_iterations']} cotangent Laplacian iterations on a band of "
         f"{settings['band']} rings around the seams, smoothing {settings['smooth']} (negative cotangents clamped to 1e-3).",
         f"- Sigma rule: sigma = {settings['sigma_factor']:g} x mean nearest-neighbour distance between the domain's centres "
@@ -257,10 +372,24 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "the init column. Everything that depends on the centres is (partition and merging, sigmas, LU, per-domain "
         "operators, band smoothing operator).",
         "",
+        "## What init and runtime include",
+        "",
+        "- init (ours, multi): validation, domain partition and merging, seam band, sigmas, per domain the Gaussian "
+        "system, its LU factors and condition estimate, inv(A)[:, :n] (centre values to coefficients), the kernel and "
+        "polynomial values at the domain's vertices, the band's smoothing operator, and packing; all of it depends on the "
+        "centres. Not in init: Poisson-disk sampling (the paper's init excludes it too) and the mesh-only analysis above.",
+        "- runtime (ours): per domain coef = inv(A)[:, :n] @ U_d and D_d = K_d @ coef, then the band smoothing.",
+        "- The paper's init most plausibly is building and factoring the per-domain interpolation systems only (its multi "
+        "init grows like the sum of n_d^3 over domains, 8.5 ms at 350) and its runtime evaluates the RBFs at every vertex "
+        "each frame (single runtime grows linearly with the centres, 19.5 to 103 ms). We evaluate the kernels at the "
+        "vertices once, in init, so our init does more than the paper's and our runtime less: compare totals as well.",
+        "",
         "## Machine",
         "",
         f"- {platform.platform()}, {platform.processor() or platform.machine()}, os.cpu_count() = {os.cpu_count()} "
         "(shared with other jobs: times are noisy)",
+        f"- 1-minute load average during the run: {min(loads):.2f} to {max(loads):.2f} (per sample count in the "
+        "stage table below); with more runnable jobs than cores, medians include time spent waiting for a core.",
         f"- Python {platform.python_version()}, numpy {_np.__version__}, scipy {scipy.__version__}",
         "",
         "## Ours beside the paper (ms)",
@@ -287,20 +416,45 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
     for kind in ("init", "runtime", "total"):
         for method in ("single", "multi"):
             L.append(f"| {kind}, {method} | " + " | ".join(f"{v:.2f}" for v in PAPER[kind][method]) + " |")
+    L += ["", "## Speed ratios", "",
+          "How many times faster we are (ratio > 1) or slower (< 1). Paper ratios compare different machines and "
+          "languages (the paper: C++ of 2008-era hardware, ours: Python/NumPy now) and a different split of work "
+          "between init and runtime (see above).", "",
+          "| samples | scipy / multi runtime | scipy / single runtime | paper / ours, multi init | "
+          "paper / ours, multi runtime | paper / ours, multi total | paper / ours, single total |",
+          "|---|---|---|---|---|---|---|"]
+    for n in samples:
+        r = results[n]
+        mi, mr = r["multi"]
+        si, sr = r["single"]
+        cells = [f"{r['scipy'][1] / max(mr, 1e-12):.1f}x", f"{r['scipy'][1] / max(sr, 1e-12):.1f}x"]
+        if n in paper_idx:
+            k = paper_idx[n]
+            cells += [f"{PAPER['init']['multi'][k] / mi:.2f}x", f"{PAPER['runtime']['multi'][k] / mr:.0f}x",
+                      f"{PAPER['total']['multi'][k] / (mi + mr):.1f}x", f"{PAPER['total']['single'][k] / (si + sr):.1f}x"]
+        else:
+            cells += ["-"] * 4
+        L.append(f"| {n} | " + " | ".join(cells) + " |")
     L += ["", "## Where the multi-domain time goes (ms, medians)", ""]
     keys = list(results[samples[0]]["stages"])
-    L.append("| samples | " + " | ".join(keys) + " | scipy / multi runtime |")
-    L.append("|---|" + "---|" * (len(keys) + 1))
+    L.append("| samples | domains | " + " | ".join(keys) + " | scipy / multi runtime | load avg |")
+    L.append("|---|" + "---|" * (len(keys) + 3))
     for n in samples:
         st = results[n]["stages"]
         ratio = results[n]["scipy"][1] / max(results[n]["multi"][1], 1e-12)
-        L.append(f"| {n} | " + " | ".join(f"{st[k]:.3f}" for k in keys) + f" | {ratio:.1f}x |")
+        la = results[n]["load"]
+        L.append(f"| {n} | {results[n]['n_domains']} | " + " | ".join(f"{st[k]:.3f}" for k in keys)
+                 + f" | {ratio:.1f}x | {la[0]:.1f}-{la[1]:.1f} |")
     last = samples[-1]
     res = results[last]
     L += [
         "",
         "`interpolate` is the per-domain matmuls (centre displacements to vertex displacements), `smooth` the band iterations; "
-        "`init:*` are the precompute stages (partition and merging, sigma, LU + per-domain operator, smoothing operator).",
+        "`init:*` are the precompute stages: `surface` the mesh-only analysis when not shared (0 here), `domains` "
+        "validation + partition + merging + seam band, `sigma` centre distances and the sigma rule, `systems` per-domain "
+        "Gaussian system, LU, condition estimate, inv(A)[:, :n] and the vertex kernel values, `smoothing` the band "
+        "operator, `assemble` packing. Stage medians need not add up to the init median: a pause for a core lands in "
+        "one stage of one repeat.",
         "",
         f"## Speed bar at {last} centres",
         "",
@@ -317,6 +471,34 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "```",
         "",
     ]
+    fig = settings.get("figure")
+    if fig:
+        L += [
+            "## Seam smoothing, one deformation",
+            "",
+            "![smoothing](smoothing.png)",
+            "",
+            f"`smoothing.png`: the last frame of the bend at {last} centres, close-up within {fig['radius']:.3g} of the "
+            "bent bone's seam, two views per panel. Top: per-vertex edge strain (largest |l / l_rest - 1| over the incident "
+            f"edges) with 0 and {settings['smoothing_iterations']} iterations, smoothing positions (the paper) and "
+            "displacements. Bottom: the rest surface with the band, and how far each smoothing mode moved the surface.",
+            "",
+            "| | 0 iterations | positions | displacements |",
+            "|---|---|---|---|",
+            "| edge strain, 99th percentile in the band (close-up) | "
+            + " | ".join(f"{fig['strain_p99_band'][k]:.3f}" for k in ("none", "positions", "displacements")) + " |",
+            "| edge strain, max in the band (close-up) | "
+            + " | ".join(f"{fig['strain_max_band'][k]:.3f}" for k in ("none", "positions", "displacements")) + " |",
+            "| largest move by smoothing, close-up | - | "
+            + " | ".join(f"{fig['moved_max'][k]:.3g}" for k in ("positions", "displacements")) + " |",
+            "| largest move by smoothing, seams that did not bend | - | "
+            + " | ".join(f"{fig['moved_unbent_seams'][k]:.3g}" for k in ("positions", "displacements")) + " |",
+            "",
+            "Both modes spread the seam's strain over the band. At seams whose sides did not move, smoothing positions "
+            "still moves the surface (it flattens the rest shape's own detail there); smoothing displacements moves it "
+            "less, but not zero: its affine reference is fitted to all centres and is not zero when one limb moves.",
+            "",
+        ]
     return "\n".join(L)
 
 
@@ -327,16 +509,21 @@ def _plot(results, samples) -> bytes:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, idx, title in ((axes[0], 0, "init"), (axes[1], 1, "runtime per frame")):
-        for method, style in (("single", "o-"), ("multi", "s-"), ("scipy", "^-")):
+    colour = {"single": "tab:blue", "multi": "tab:orange", "scipy": "tab:green"}
+    for ax, idx, title, bar in ((axes[0], 0, "init", 10.0), (axes[1], 1, "runtime per frame", 1.0)):
+        for method, marker in (("single", "o"), ("multi", "s"), ("scipy", "^")):
             if method == "scipy" and idx == 0:
                 continue
-            ax.plot(samples, [results[n][method][idx] for n in samples], style, label=f"{method} (ours)")
-        for method, style in (("single", "o--"), ("multi", "s--")):
+            ax.plot(samples, [results[n][method][idx] for n in samples], marker + "-", color=colour[method],
+                    label=f"{method} (ours)")
+        for method, marker in (("single", "o"), ("multi", "s")):
             kind = "init" if idx == 0 else "runtime"
             pts = [(n, PAPER[kind][method][SAMPLES.index(n)]) for n in samples if n in SAMPLES]
             if pts:
-                ax.plot(*zip(*pts), style, alpha=0.5, label=f"{method} (paper)")
+                ax.plot(*zip(*pts), marker + "--", color=colour[method], alpha=0.45, mfc="none",
+                        label=f"{method} (paper)")
+        ax.axhline(bar, color="grey", ls=":", lw=1)
+        ax.text(samples[0], bar * 1.08, f"bar for multi at 350: {bar:g} ms", fontsize=7, color="grey")
         ax.set_yscale("log")
         ax.set_xlabel("RBF centres")
         ax.set_ylabel("ms")
