@@ -124,7 +124,11 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
     # one untimed precompute each first (first-call costs: lazy imports, first-touch of buffers), then the repeats
     multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, **kw)
     single_rbf_precompute(V, s.C, sigma_factor=sigma_factor)
-    multis = [multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, **kw) for _ in range(init_repeats)]
+    multis, cpu = [], []
+    for _ in range(init_repeats):
+        c0 = time.process_time()
+        multis.append(multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, **kw))
+        cpu.append((time.process_time() - c0) * 1e3)
     singles = [single_rbf_precompute(V, s.C, sigma_factor=sigma_factor) for _ in range(init_repeats)]
     multi, single = multis[-1], singles[-1]
     multi.deform(Us[0]), single.deform(Us[0])  # warm caches before timing
@@ -143,6 +147,7 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
         "multi": (med([e.init_ms for e in multis]), med([r.runtime_ms for r in rm])),
         "single": (med([e.init_ms for e in singles]), med([r.runtime_ms for r in rs])),
         "init_min": {"multi": min(e.init_ms for e in multis), "single": min(e.init_ms for e in singles)},
+        "init_cpu": float(np.median(cpu)),
         "scipy": (0.0, med(sc)),
         "stages": {
             "interpolate": med([r.stages_ms["interpolate"] for r in rm]),
@@ -437,13 +442,14 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         L.append(f"| {n} | " + " | ".join(cells) + " |")
     L += ["", "## Where the multi-domain time goes (ms, medians)", ""]
     keys = list(results[samples[0]]["stages"])
-    L.append("| samples | domains | " + " | ".join(keys) + " | scipy / multi runtime | load avg |")
-    L.append("|---|" + "---|" * (len(keys) + 3))
+    L.append("| samples | domains | " + " | ".join(keys) + " | init wall (min) | init CPU | scipy / multi runtime | load avg |")
+    L.append("|---|" + "---|" * (len(keys) + 5))
     for n in samples:
         st = results[n]["stages"]
         ratio = results[n]["scipy"][1] / max(results[n]["multi"][1], 1e-12)
         la = results[n]["load"]
         L.append(f"| {n} | {results[n]['n_domains']} | " + " | ".join(f"{st[k]:.3f}" for k in keys)
+                 + f" | {results[n]['multi'][0]:.2f} ({results[n]['init_min']['multi']:.2f}) | {results[n]['init_cpu']:.2f}"
                  + f" | {ratio:.1f}x | {la[0]:.1f}-{la[1]:.1f} |")
     last = samples[-1]
     res = results[last]
@@ -454,12 +460,16 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "validation + partition + merging + seam band, `sigma` centre distances and the sigma rule, `systems` per-domain "
         "Gaussian system, LU, condition estimate, inv(A)[:, :n] and the vertex kernel values, `smoothing` the band "
         "operator, `assemble` packing. Stage medians need not add up to the init median: a pause for a core lands in "
-        "one stage of one repeat.",
+        "one stage of one repeat. `init CPU` is the median process CPU time of a multi init (`time.process_time`): the "
+        "init's own work, without the waits for a core that the wall time includes when the machine is loaded; about a "
+        "third of it is first-touch page faults of the ~2.5 MB of vertex kernel values at 350 centres (a fresh 2.5 MB "
+        "array costs ~1.1 ms to fill here, ~0.1 ms when reused).",
         "",
         f"## Speed bar at {last} centres",
         "",
         f"- multi runtime {res['multi'][1]:.3f} ms (bar 1 ms), init {res['multi'][0]:.3f} ms median, "
-        f"{res['init_min']['multi']:.3f} ms fastest of {settings['init_repeats']} (bar 10 ms), "
+        f"{res['init_min']['multi']:.3f} ms fastest of {settings['init_repeats']}, {res['init_cpu']:.3f} ms CPU time "
+        f"median (bar 10 ms, wall), "
         f"{res['scipy'][1] / max(res['multi'][1], 1e-12):.1f}x faster than scipy (bar 20x).",
         f"- largest centre displacement {res['max_disp']:.4g}; scipy and our single RBF agree to {res['scipy_vs_single']:.2e} "
         "(relative to the largest displacement).",
