@@ -129,7 +129,8 @@ class Factored:
     n: int
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        return sla.lu_solve((self.lu, self.piv), rhs, check_finite=False)
+        x, _ = sla.lapack.dgetrs(self.lu, self.piv, rhs)  # lu_solve without its checks and wrapping
+        return x
 
     def inverse_columns(self) -> np.ndarray:
         """``inv(A)[:, :n]``, (n + 4, n): maps centre values to kernel and polynomial coefficients."""

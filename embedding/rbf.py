@@ -22,7 +22,10 @@ of the same size, but costs an ``m_d x (n_d + 4) x n_d`` product: it was most
 of the init time (~5 ms of ~12 at 350 centres on the Table 1 model) for no
 per-frame gain. Solving with the LU factors per frame (three right-hand sides)
 instead of ``G_d`` was measured ~0.2 ms per frame slower at 350 centres (six
-LAPACK calls through f2py against six small matmuls).
+LAPACK calls through f2py against six small matmuls). For one large system
+(the single-RBF baseline, :data:`LU_SOLVE_MIN` centres or more) it is the other
+way round: ``G`` costs O(n^3) at init and one per-frame solve is cheap, so such
+blocks keep only the LU factors.
 """
 from __future__ import annotations
 
@@ -68,7 +71,21 @@ class _Block:
     centres: slice      # rows of the domain-sorted centre array
     vertices: slice     # rows of the domain-sorted vertex array
     K: np.ndarray       # (m_d, n_d + 4) kernel and polynomial values at the domain's vertices
-    Ainv: np.ndarray    # (n_d + 4, n_d) = inv(A_d)[:, :n_d]: centre values to coefficients
+    Ainv: np.ndarray | None  # (n_d + 4, n_d) = inv(A_d)[:, :n_d], or None: solve with ``fac`` per frame
+    fac: Factored
+
+
+#: From this many centres on, a block solves with its LU factors every frame
+#: (one LAPACK getrs, three right-hand sides) instead of keeping inv(A)[:, :n]:
+#: forming that costs O(n^3) at init (~9 ms for one RBF of 350 centres), while
+#: below it the per-call overhead of getrs (~20 us, six domains a frame) is what
+#: counts.
+LU_SOLVE_MIN = 128
+
+
+def coefficient_map(fac: Factored) -> np.ndarray | None:
+    """``inv(A)[:, :n]`` for a small system, ``None`` from :data:`LU_SOLVE_MIN` centres on."""
+    return fac.inverse_columns() if fac.n < LU_SOLVE_MIN else None
 
 
 @dataclass
@@ -133,7 +150,13 @@ class RBFEmbedding:
         Us = U[self._corder]
         Ds = np.empty((self._vinv.shape[0], 3))
         for b in self._blocks:
-            np.matmul(b.K, b.Ainv @ Us[b.centres], out=Ds[b.vertices])
+            if b.Ainv is not None:
+                coef = b.Ainv @ Us[b.centres]
+            else:
+                coef = np.zeros((b.fac.n + 4, 3))
+                coef[: b.fac.n] = Us[b.centres]
+                coef = b.fac.solve(coef)
+            np.matmul(b.K, coef, out=Ds[b.vertices])
         return Ds[self._vinv]
 
     def deform(self, U: np.ndarray) -> EmbeddingResult:
@@ -204,7 +227,7 @@ def _assemble(
 
     ``systems[d]`` is ``(centre indices, vertex indices, sigma, factors, frame, K[, G])``
     with ``K`` the domain's (m_d, n_d + 4) kernel and polynomial values at its vertices
-    and ``G = inv(A_d)[:, :n_d]`` (computed from the factors when not given).
+    and ``G = inv(A_d)[:, :n_d]`` or None (:func:`coefficient_map` of the factors when not given).
     ``orders``: the stable argsorts of ``cdom`` and ``vdom``, when the caller has them.
     """
     nd = len(systems)
@@ -223,7 +246,7 @@ def _assemble(
         vstart = np.searchsorted(vdom[vorder], np.arange(nd + 1))
     blocks = [
         _Block(slice(cstart[d], cstart[d + 1]), slice(vstart[d], vstart[d + 1]),
-               np.ascontiguousarray(s[5]), np.ascontiguousarray(s[6] if len(s) > 6 else s[3].inverse_columns()))
+               np.ascontiguousarray(s[5]), s[6] if len(s) > 6 else coefficient_map(s[3]), s[3])
         for d, s in enumerate(systems)
     ]
     return RBFEmbedding(
@@ -384,7 +407,7 @@ def multi_domain_rbf_precompute(
             label=f"domain {d} (bones {list(part.domain_bones[d])}, {nc} centres, sigma={s:.4g})",
         )
         K = vertex_values(V[vidx[d]] - frame.shift, Cc[d], s, frame.scale)
-        systems.append((cidx[d], vidx[d], s, fac, frame, K, fac.inverse_columns()))
+        systems.append((cidx[d], vidx[d], s, fac, frame, K, coefficient_map(fac)))
     t3 = time.perf_counter()
 
     smoother = None

@@ -383,7 +383,10 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "system, its LU factors and condition estimate, inv(A)[:, :n] (centre values to coefficients), the kernel and "
         "polynomial values at the domain's vertices, the band's smoothing operator, and packing; all of it depends on the "
         "centres. Not in init: Poisson-disk sampling (the paper's init excludes it too) and the mesh-only analysis above.",
-        "- runtime (ours): per domain coef = inv(A)[:, :n] @ U_d and D_d = K_d @ coef, then the band smoothing.",
+        "- runtime (ours): per domain coef = inv(A)[:, :n] @ U_d and D_d = K_d @ coef, then the band smoothing. "
+        "single (one system of n + 4 >= 128 unknowns) keeps only its LU factors and solves per frame instead: "
+        "forming inv(A)[:, :n] would cost O(n^3) at init. single's init is mostly memory: filling a fresh "
+        "5103 x (n + 4) kernel array (14 MB at 350 centres).",
         "- The paper's init most plausibly is building and factoring the per-domain interpolation systems only (its multi "
         "init grows like the sum of n_d^3 over domains, 8.5 ms at 350) and its runtime evaluates the RBFs at every vertex "
         "each frame (single runtime grows linearly with the centres, 19.5 to 103 ms). We evaluate the kernels at the "
