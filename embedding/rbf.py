@@ -37,9 +37,9 @@ import numpy as np
 from ._validate import as_displacements, as_faces, as_points, as_surface_points, as_weights
 from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
 from .kernels import (
-    COND_MAX, Factored, PolyFrame, factor_system, gaussian, gaussian_block, squared_distances, vertex_values,
+    COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
 )
-from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, sigma_rule, spacing_from_sq_distances
+from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, spacing_from_sq_distances
 from .smoothing import SeamSmoothing, seam_smoothing_precompute
 from .surface import Surface, surface_precompute
 

@@ -372,9 +372,10 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "- single: one Gaussian + linear RBF over all centres, precomputed like multi (no smoothing, as in the paper). "
         "scipy: `RBFInterpolator(kernel='gaussian', epsilon=1/sigma, degree=1)` fitted and evaluated every frame (init 0).",
         "- BLAS limited to one thread for every method (threadpoolctl).",
-        f"- The mesh-only analysis (edges, adjacency, clamped cotangent weights; `embedding.surface.surface_precompute`) "
-        f"is done once per model, {settings['surface_ms']:.2f} ms, and shared by every multi-domain init; it is not in "
-        "the init column. Everything that depends on the centres is (partition and merging, sigmas, LU, per-domain "
+        "- The mesh-only analysis (edges, their lengths, adjacency, clamped cotangent weights and their row-normalised "
+        "Jacobi rows; `embedding.surface.surface_precompute`) is done once per model, like loading it, "
+        f"{settings['surface_ms']:.2f} ms, and shared by every multi-domain init; it is not in the init column (a "
+        "precompute not given it computes it and counts it, stage `surface`). Everything that depends on the centres is (partition and merging, sigmas, LU, per-domain "
         "operators, band smoothing operator).",
         "",
         "## What init and runtime include",
