@@ -98,7 +98,7 @@ def solve_frames(pipe, frames=None, *, label: str = "frames"):
 
     frames = range(pipe.n_frames) if frames is None else frames
     out = []
-    bar = tqdm(list(frames), desc=f"  {label}", unit="frame", leave=False, mininterval=1.0)
+    bar = tqdm(list(frames), desc=f"  {label}", unit="frame", leave=False, mininterval=5.0)
     for f in bar:
         r = pipe.frame(f)
         if not np.isfinite(r.V).all():
@@ -158,7 +158,20 @@ def displacement_colors(d: np.ndarray, vmax: float, grey_mask=None, cmap: str = 
     return c
 
 
+def numpy_blas_one_thread():
+    """numpy's OpenBLAS limited to one thread (a context manager); MKL (the Pardiso solve) keeps its threads.
+
+    The embedding's products are small: on a 2-core machine shared with other work, BLAS threads hand
+    work back and forth for longer than the product takes (we saw 1.7 ms become 60 ms under load).
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits={"openblas": 1})
+
+
 def machine() -> str:
     import os
 
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores shared with other work "
+            f"(1-minute load {load:.1f} at the end of the run), Python {platform.python_version()}")

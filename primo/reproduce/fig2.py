@@ -106,6 +106,13 @@ def run(out_dir: Path) -> dict:
         t0 = time.perf_counter()
         V = emb.deform(U).V
         surfaces.append((meth, label, V, setup, (time.perf_counter() - t0) * 1e3))
+    # the multi-domain embedding with more smoothing: does the knuckle crease go?
+    say("embedding multi, 10 smoothing iterations in a 4-ring band: precompute")
+    emb, setup = embedding_variant(pipe, method="multi", smoothing_iterations=10, band=4)
+    emb.deform(U)
+    t0 = time.perf_counter()
+    V = emb.deform(U).V
+    surfaces.append(("multi_10it_band4", "multi-domain, 10 it, band 4", V, setup, (time.perf_counter() - t0) * 1e3))
 
     rows = []
     for meth, label, V, setup, dms in surfaces:
@@ -130,7 +137,7 @@ def run(out_dir: Path) -> dict:
         vmax = 0.02 * diag
         moving_v = ~static
         items = []
-        for meth, label, V, _, _ in surfaces:
+        for meth, label, V, _, _ in surfaces[:4]:
             d = np.linalg.norm(V - m.V, axis=1)
             items.append((V, m.F, {"vertex_colors": displacement_colors(d, vmax, grey_mask=moving_v)}, label))
         front = (0.0, 0.0, 1.0)  # the palm faces +Z
@@ -181,7 +188,24 @@ def _readme(scene, m, note, table, r, centre_drag, diag, n_centres, pipe, fs, se
             "and beyond the last centres, the residue shows whatever the distance. Per-domain systems have their "
             "own linear term, so a still domain stays still. The paper's hand, centres and sigma are unknown; a "
             "denser sampling at the tips, or a geodesic RBF without the global linear term, would behave differently")
-    smooth = ("lower than" if mu["contact_seam_max_deg"] < g["contact_seam_max_deg"] else "not lower than")
+    if mu["contact_seam_p99_deg"] < g["contact_seam_p99_deg"]:
+        smooth_text = (
+            f"agrees with the paper: in the knuckle band the multi-domain embedding changes the dihedral angles less "
+            f"(p99 {mu['contact_seam_p99_deg']:.1f} deg, max {mu['contact_seam_max_deg']:.1f}) than the geodesic RBF "
+            f"(p99 {g['contact_seam_p99_deg']:.1f}, max {g['contact_seam_max_deg']:.1f}).")
+    else:
+        smooth_text = (
+            f"disagrees with the paper. In the knuckle band the multi-domain embedding is the least smooth "
+            f"(dihedral change p99 {mu['contact_seam_p99_deg']:.1f} deg, max {mu['contact_seam_max_deg']:.1f}) against the "
+            f"geodesic RBF (p99 {g['contact_seam_p99_deg']:.1f}, max {g['contact_seam_max_deg']:.1f}) and the Euclidean one "
+            f"(p99 {s['contact_seam_p99_deg']:.1f}); LBS, {r['lbs']['contact_seam_p99_deg']:.1f}, has the skeleton's own crease. "
+            "The knuckle is a domain seam: the finger's and the palm's RBFs are fitted separately, each is "
+            "nearly rigid, and the 60-degree bend between them is left to the seam smoothing, which with "
+            f"{scene.embedding['smoothing_iterations']} iterations in a {scene.embedding['band']}-ring band cannot spread it "
+            "smoothly; a single RBF spans the seam with one smooth field. The interplay and the contact "
+            "smoothness trade against each other here. With 10 iterations in a 4-ring band (row "
+            f"`multi_10it_band4`) the multi-domain p99 becomes {r['multi_10it_band4']['contact_seam_p99_deg']:.1f} deg "
+            f"and its interplay max {r['multi_10it_band4']['interplay_max']:.3g}.")
     return f"""# Figure 2: finger interplay
 
 `primo reproduce fig2` (scene `scenes/fig2.toml`, {seconds:.0f} s on {machine()}).
@@ -209,11 +233,7 @@ Colour: displacement of the still vertices (dark = dragged); the bent finger's v
 ## Against the paper
 
 - Interplay: {verdict_interplay}.
-- Smoothness at the contact regions: the multi-domain embedding's largest dihedral-angle change in
-  the knuckle band ({mu['contact_seam_max_deg']:.1f} deg) is {smooth} the geodesic RBF's
-  ({g['contact_seam_max_deg']:.1f} deg); the paper says the geodesic RBF is "less smooth" there without
-  a number, so this is our measure of it, not theirs. LBS ({r['lbs']['contact_seam_max_deg']:.1f} deg) shows
-  the skeleton's own crease at the knuckle.
+- Smoothness at the contact regions: {smooth_text}
 - The paper's figure is a picture only (no numbers, no model size); its hand, weights and rotation
   are unknown, so only the qualitative contrast can be compared.
 """

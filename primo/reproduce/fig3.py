@@ -212,20 +212,25 @@ at most {f['fs']['iterations_max']} Gauss-Newton iterations. The paper smooths {
     parts.append(f"""
 ## Against the paper
 
-- Smoothing: the largest dihedral change across the seam {trend(tw)} from {tw[0]['seam_max_deg']:.1f} (0 it) to
-  {tw[3]['seam_max_deg']:.1f} (3) and {tw[5]['seam_max_deg']:.1f} deg (5) on the twist, and {trend(be)} from
-  {be[0]['seam_max_deg']:.1f} to {be[3]['seam_max_deg']:.1f} and {be[5]['seam_max_deg']:.1f} deg on the bend
-  (p99: twist {tw[0]['seam_p99_deg']:.1f} -> {tw[5]['seam_p99_deg']:.1f}, bend {be[0]['seam_p99_deg']:.1f} -> {be[5]['seam_p99_deg']:.1f}).
-  The paper shows the smoothed results only as pictures ("efficient even in complex motions"), so the
-  comparison is qualitative.
-- Twist: LBS loses {-lt['volume_change_pct']:.2f} % of the volume (the candy-wrapper), DQS {-dt['volume_change_pct']:.2f} %,
-  the multi-domain embedding of the PriMO cage {-tw[5]['volume_change_pct']:.2f} %, the trilinear cage
-  {-tt['volume_change_pct']:.2f} % (seam max {tt['seam_max_deg']:.1f} deg: its creases follow the cells, not the seams).
-- Bend: LBS {lb['volume_change_pct']:+.2f} %, DQS {db['volume_change_pct']:+.2f} %, multi-domain {be[3]['volume_change_pct']:+.2f} %,
-  trilinear {tb['volume_change_pct']:+.2f} %; seam max LBS {lb['seam_max_deg']:.1f}, DQS {db['seam_max_deg']:.1f},
-  multi (3 it) {be[3]['seam_max_deg']:.1f}, trilinear {tb['seam_max_deg']:.1f} deg.
-- The PriMO cage decides where the twist goes: only free cells between the handle cells of the two
-  bones carry it, so the transition is as narrow as the gap between handle regions; the embedding and
-  its smoothing act only on the surface band around the domain seam.
+- Smoothing reduces the seam crease, as in the paper's figure, but does not remove it: the 99th percentile of the dihedral
+  change in the seam band falls from {tw[0]['seam_p99_deg']:.1f} (0 iterations) to {tw[3]['seam_p99_deg']:.1f} (3) and
+  {tw[5]['seam_p99_deg']:.1f} deg (5) on the twist, and from {be[0]['seam_p99_deg']:.1f} to {be[3]['seam_p99_deg']:.1f} and
+  {be[5]['seam_p99_deg']:.1f} deg on the bend; the close-ups show the open crack of the unsmoothed seam at the knee
+  closing. On the bend the paper's 3 iterations leave a p99 about that of LBS ({lb['seam_p99_deg']:.1f}). The
+  largest change (`seam_max_deg`) is above 160 deg on the bend for every method, LBS and DQS included:
+  the skin at the back of a 90-degree knee is squeezed together whatever the embedding, so the p99
+  and the mean are the informative numbers there. The paper gives pictures only.
+- Twist: LBS loses {-lt['volume_change_pct']:.2f} % of the volume (the candy-wrapper, plainly visible), DQS
+  {-dt['volume_change_pct']:.2f} %, the multi-domain embedding of the PriMO cage {-tw[5]['volume_change_pct']:.2f} %, the trilinear
+  cage {-tt['volume_change_pct']:.2f} %. No candy-wrapper in the PriMO results: only the shoulder is fixed, so the
+  cage spreads the twist over the free upper arm as rigidly as the coupling energy allows.
+- Against the paper's claim of no seam artefacts: with 5 iterations a faint ridge remains at the elbow
+  seam (p99 {tw[5]['seam_p99_deg']:.1f} deg against the trilinear cage's {tt['seam_p99_deg']:.1f}). Per-domain RBFs each fit
+  their own side of a twisted field, and 5 cotangent iterations in a 2-ring band do not fully blend a
+  150-degree twist; the trilinear cage, being continuous across cells, has no seam, but its own creases
+  follow the cell faces where cells rotate most (visible as faint bands in the twist close-up).
+- Bend: volume LBS {lb['volume_change_pct']:+.2f} %, DQS {db['volume_change_pct']:+.2f} %, multi-domain (3 it)
+  {be[3]['volume_change_pct']:+.2f} %, trilinear {tb['volume_change_pct']:+.2f} %: a 90-degree knee bend changes the volume little
+  for all of them; LBS's collapse shows as the pinched back of the knee in the close-up rather than in the total.
 """)
     return "".join(parts)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import centre_displacements, load_reproduction_scene, machine, say, trilinear
+from primo.reproduce.common import numpy_blas_one_thread, centre_displacements, load_reproduction_scene, machine, say, trilinear
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 
 PAPER_PRIMO_MS = 1640.0
@@ -32,6 +32,12 @@ COLUMNS = ["method", "primo_ms_mean", "primo_ms_median", "embed_ms_mean", "embed
 
 
 def run(out_dir: Path) -> dict:
+    """Run the reproduction into ``out_dir`` (numpy's BLAS on one thread, see :func:`numpy_blas_one_thread`)."""
+    with numpy_blas_one_thread():
+        return _run(out_dir)
+
+
+def _run(out_dir: Path) -> dict:
     from tqdm import tqdm
 
     from embedding.domains import dominant_bone, grow_rings, seam_vertices
@@ -158,8 +164,9 @@ Times are per frame, in ms; volume in % of the rest volume; seam in degrees at f
 ## Against the paper
 
 - Embedding: {mu['embed_ms_mean']:.2f} ms a frame against the paper's 70 ms — it agrees that the embedding is a
-  negligible part of a frame. Ours is faster because everything that does not change between frames is
-  precomputed (per-domain operators, smoothing matrix), leaving small matrix products a frame.
+  negligible part of a frame. The paper does not say what it precomputes; ours keeps everything that
+  does not change between frames (per-domain vertex-by-centre operators, the smoothing matrix), so a
+  frame is a few small matrix products, and numpy's BLAS runs on one thread here.
 - Volumetric solve: {mu['primo_ms_mean']:.0f} ms a frame (median {mu['primo_ms_median']:.0f}) against the paper's 1,640 ms, with
   {fs['iterations_mean']:.1f} Gauss-Newton iterations on average. The paper gives neither its cell count nor its
   solver; ours is a sparse direct solve (6x6 blocks, fixed pattern) of {pipe.cage.n_cells} cells, warm-started from
