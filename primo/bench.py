@@ -146,7 +146,8 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
             "inner": float(np.median(r0["inner"])),
             "ms_iter": 1e3 * float(np.sum(t) / max(1, r0["iters"].sum())),
             "ms_assembly": 1e3 * float(np.median(r0["assembly"])), "ms_solve": 1e3 * float(np.median(r0["solve"])),
-            "iters_p90": float(np.percentile(r0["iters"], 90)),
+            "iters_p90": float(np.percentile(r0["iters"], 90)), "iters_mean": float(np.mean(r0["iters"])),
+            "ms_frame_max": 1e3 * float(np.max(t)),
             "precompute_s": s.time_precompute, "energy": r0["energy"], "stops": set(r0["stop"].tolist()),
             "states": r0["states"],
             "backend": s.backend, "linear": s.linear}
@@ -163,8 +164,8 @@ def bench_main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="primo bench", description="PriMO solver benchmark (Armadillo arm raise)")
     p.add_argument("--cells", type=int, nargs="+", default=[24, 32, 40],
                    help="cells along the longest axis for the detailed table (default 24 32 40)")
-    p.add_argument("--scaling", type=int, nargs="*", default=[16, 20, 24, 32, 40, 48, 56],
-                   help="cells along the axis for the scaling plot (default 16..56: ~500 to ~25,000 cells)")
+    p.add_argument("--scaling", type=int, nargs="*", default=[16, 20, 24, 28, 32, 40, 48, 56, 60],
+                   help="cells along the axis for the scaling plot (default 16..60: ~650 to ~20,000 cells)")
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--angle", type=float, default=90.0, help="arm rotation over the animation, degrees")
     p.add_argument("--repeats", type=int, default=3, help="runs per configuration; per-frame medians")
@@ -177,6 +178,9 @@ def bench_main(argv: list[str] | None = None) -> int:
     p.add_argument("--linear", default="pcg", help="linear step of the chosen configuration")
     p.add_argument("--backend", default="auto", help="back-end of the chosen configuration")
     a = p.parse_args(argv)
+    command = "python -m primo.bench" + ("" if argv is None else "".join(f" {x}" for x in argv)) \
+        if argv is not None or len(sys.argv) <= 1 else "python -m primo.bench " + " ".join(sys.argv[1:])
+    T_start = time.perf_counter()
     from tqdm import tqdm
 
     V, F, source = load_armadillo()
@@ -227,14 +231,18 @@ def bench_main(argv: list[str] | None = None) -> int:
 
     # outputs
     hdr = ["table", "cells_per_axis", "n_cells", "linear", "backend", "ms_frame_median", "ms_frame_p90",
-           "iters_median", "iters_max", "cg_median", "ms_iter", "ms_assembly_median", "ms_solve_median",
-           "precompute_s", "max_rel_energy_err"]
+           "ms_frame_max", "iters_median", "iters_p90", "iters_max", "cg_median", "ms_iter", "ms_assembly_median",
+           "ms_solve_median", "precompute_s", "max_rel_energy_err", "ref_iters_median", "ref_iters_max",
+           "ref_certified_minima", "ref_s_frame_median"]
 
     def row(tab, n, r):
+        ref = r.get("ref")
+        rr = [f"{np.median(ref['iters']):g}", int(ref["iters"].max()), f"{int(ref['minimum'].sum())}/{len(ref['minimum'])}",
+              f"{np.median(ref['time']):.3f}"] if ref is not None else ["", "", "", ""]
         return [tab, n, r.get("n_cells", base.cage.n_cells), r["linear"], r["backend"], f"{r['ms_frame']:.2f}",
-                f"{r['ms_frame_p90']:.2f}", f"{r['iters']:g}", r["iters_max"], f"{r['inner']:g}",
-                f"{r['ms_iter']:.2f}", f"{r['ms_assembly']:.2f}", f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}",
-                f"{r.get('max_rel_err', float('nan')):.2e}"]
+                f"{r['ms_frame_p90']:.2f}", f"{r['ms_frame_max']:.2f}", f"{r['iters']:g}", f"{r['iters_p90']:g}",
+                r["iters_max"], f"{r['inner']:g}", f"{r['ms_iter']:.2f}", f"{r['ms_assembly']:.2f}",
+                f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}", f"{r.get('max_rel_err', float('nan')):.2e}"] + rr
 
     for pair, r in cmp.items():
         rows.append(row("backends", a.cells[0], r))
@@ -244,29 +252,69 @@ def bench_main(argv: list[str] | None = None) -> int:
         rows.append(row("scaling", n, r))
     _write_atomic(a.out / "bench.csv", "\n".join(",".join(str(x) for x in r) for r in [hdr] + rows) + "\n")
 
+    # power-law fits on the log-log scaling data: cost ~ cells^k
+    ns = np.array([scaling[n]["n_cells"] for n in scaling], float)
+    ms_f = np.array([scaling[n]["ms_frame"] for n in scaling])
+    ms_i = np.array([scaling[n]["ms_iter"] for n in scaling])
+    its = np.array([scaling[n]["iters_mean"] for n in scaling])
+    big = ns >= 2000  # above the size where fixed per-call overheads dominate
+
+    def slope(x, y, m=None):
+        m = np.ones(len(x), bool) if m is None else m
+        return float(np.polyfit(np.log(x[m]), np.log(y[m]), 1)[0]) if m.sum() >= 2 else float("nan")
+
+    k_frame, k_iter, k_its = slope(ns, ms_f), slope(ns, ms_i), slope(ns, its)
+    k_frame_big, k_iter_big = slope(ns, ms_f, big), slope(ns, ms_i, big)
+    total_min = (time.perf_counter() - T_start) / 60
+
+    b0 = detail[a.cells[0]]
     lines += ["# PriMO solver benchmark", "",
+              f"Command: `{command}` ({total_min:.1f} min wall-clock, this run).", "",
               f"Model: {source} ({len(V)} vertices). Feet fixed (bottom 8 % of height), right arm "
               f"(x > 0.55 max x) rotated {a.angle:g} degrees about z through the shoulder over {a.frames} frames; "
               f"each frame warm-started from the last two, stopping at a relative energy decrease of {a.rel_tol:g}. "
-              f"Median over {a.repeats} runs of the per-frame time. Machine: {os.cpu_count()} cores, shared. "
-              "The paper: 1.64 s per frame.", "",
+              f"Median over {a.repeats} runs of the per-frame time. Machine: {os.cpu_count()} cores, shared with "
+              "other jobs (times are noisy; variants were compared within one process). The paper: 1.64 s per frame.",
+              "",
+              "Solver: Newton on the exact Hessian (Gauss-Newton matrix plus the geometric stiffness of the "
+              "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|))) preconditioned by the "
+              "rest-state factorisation rotated into each cell's frame; where the Hessian is indefinite (the arm "
+              "about to snap to a lower branch) the step follows the negative curvature CG met and the line "
+              "search also tries longer steps. The energy never increases.", "",
               f"## Back-ends at {a.cells[0]} cells along the axis ({base.cage.n_cells} cells, "
               f"{6 * (base.cage.n_cells - len(base.handles))} unknowns)", "",
-              "| linear / back-end | ms/frame (median) | p90 | GN iters/frame | CG steps/frame | ms/iter | precompute s |",
+              "| linear / back-end | ms/frame (median) | p90 | Newton iters/frame | CG steps/frame | ms/iter | precompute s |",
               "|---|---|---|---|---|---|---|"]
     for pair, r in cmp.items():
         lines.append(f"| {pair} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['iters']:g} | {r['inner']:g} | "
                      f"{r['ms_iter']:.1f} | {r['precompute_s']:.2f} |")
-    lines += ["", f"## Chosen: {a.linear}/{detail[a.cells[0]]['backend']}", "",
-              "| cells/axis | cells | ms/frame (median) | p90 | GN iters/frame (median, max) | ms/iter | "
-              "max rel. energy error vs 1e-12 reference |", "|---|---|---|---|---|---|---|"]
+    lines += ["", f"## Chosen: {a.linear}/{b0['backend']}", "",
+              "| cells/axis | cells | ms/frame median | p90 | max | iters/frame median, p90, max | ms/iter | "
+              "max rel. energy error vs 1e-12 reference | reference iters/frame (median, max) | certified minima |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in detail.items():
-        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['iters']:g}, "
-                     f"{r['iters_max']} | {r['ms_iter']:.1f} | {r['max_rel_err']:.1e} |")
-    lines += ["", "## Scaling", "", "| cells/axis | cells | ms/frame | GN iters/frame |", "|---|---|---|---|"]
+        ref = r.get("ref")
+        rs = (f"{np.median(ref['iters']):g}, {ref['iters'].max()} | {int(ref['minimum'].sum())}/{len(ref['minimum'])}"
+              if ref is not None else "- | -")
+        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['ms_frame_max']:.0f} | "
+                     f"{r['iters']:g}, {r['iters_p90']:g}, {r['iters_max']} | {r['ms_iter']:.1f} | "
+                     f"{r['max_rel_err']:.1e} | {rs} |")
+    bar_ok = b0["ms_frame"] <= 50 and b0.get("max_rel_err", np.inf) <= 1e-4
+    lines += ["", f"Bar at {a.cells[0]} cells (median <= 50 ms/frame and every frame within 1e-4 of the reference): "
+              f"{'met' if bar_ok else 'NOT met'} ({b0['ms_frame']:.1f} ms, max error {b0['max_rel_err']:.1e}).", "",
+              "Reference: every frame re-solved from the fast result by exact Newton with a fresh direct "
+              "factorisation per iteration (Levenberg-Marquardt shift where indefinite) to a relative decrease of "
+              "1e-12 or a scaled gradient of 1e-13; each end point certified a strict local minimum by a successful "
+              "Cholesky factorisation of the exact Hessian. Error = (E_fast - E_ref) / E_ref.", "",
+              "## Scaling", "", "| cells/axis | cells | ms/frame (median) | p90 | iters/frame (mean, max) | ms/iter |",
+              "|---|---|---|---|---|---|"]
     for n, r in scaling.items():
-        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['iters']:g} |")
-    lines += ["", "![scaling](scaling.png)", ""]
+        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | "
+                     f"{r['iters_mean']:.2f}, {r['iters_max']} | {r['ms_iter']:.1f} |")
+    lines += ["", f"Power-law fits (least squares on log-log, all sizes {int(ns.min())}-{int(ns.max())} cells): "
+              f"time/frame ~ cells^{k_frame:.2f}, time/iteration ~ cells^{k_iter:.2f}, iterations/frame ~ "
+              f"cells^{k_its:.2f}; from 2,000 cells up: time/frame ~ cells^{k_frame_big:.2f}, "
+              f"time/iteration ~ cells^{k_iter_big:.2f}.", "", "![scaling](scaling.png)", ""]
     _write_atomic(a.out / "bench.md", "\n".join(lines))
 
     import matplotlib
@@ -274,16 +322,17 @@ def bench_main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ns = [scaling[n]["n_cells"] for n in scaling]
-    ax.loglog(ns, [scaling[n]["ms_frame"] for n in scaling], "o-", label=f"{a.linear} (median ms/frame)")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    ax.loglog(ns, ms_f, "o-", label=f"ms/frame (median), ~cells^{k_frame:.2f}")
+    ax.loglog(ns, ms_i, "s--", label=f"ms/iteration, ~cells^{k_iter:.2f}")
+    ax.loglog(ns, ms_f[0] * (ns / ns[0]), ":", color="gray", lw=1, label="linear reference")
     ax.axhline(50, color="r", ls="--", lw=1, label="50 ms bar")
     ax.axhline(1640, color="k", ls=":", lw=1, label="paper, 1.64 s")
     ax.set_xlabel("cells")
-    ax.set_ylabel("ms per frame")
-    ax.set_title("PriMO solve, Armadillo arm raise")
+    ax.set_ylabel("ms")
+    ax.set_title("PriMO solve, Armadillo arm raise (60 frames)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     tmp = a.out / "scaling.tmp.png"
     fig.savefig(tmp, dpi=120)

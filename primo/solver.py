@@ -19,6 +19,28 @@ Linear steps (``linear``):
 - ``"frozen"``: the preconditioner alone as the step (no CG, no assembly);
   cheap iterations but linear convergence, kept for comparison.
 
+Matrix (``hessian``): ``"newton"`` (default) is the exact Hessian in the chart
+``R_i -> exp([w_i]_x) R_i``, the Gauss-Newton matrix plus the geometric stiffness
+(:meth:`primo.energy.CouplingEnergy.value_and_gradient` with ``geometric=True``),
+which gives Newton's quadratic convergence where Gauss-Newton's is linear (large
+rotations leave large residuals); ``"gn"`` is plain Gauss-Newton. The exact
+Hessian can be indefinite near a saddle (a deformation about to snap to a lower
+branch): PCG then returns the negative-curvature direction it met (Newton-CG),
+the direct path shifts the matrix until it factorises (Levenberg-Marquardt).
+PCG's tolerance is a forcing term ``min(cg_tol, sqrt(|g| / |g0|))``.
+
+Stopping: when an iteration's decrease and the estimate of the decrease still to
+come (from the ratio of the last two decreases) are below ``rel_tol`` times the
+energy. An optional saddle probe (``probe=True``, off by default) first runs a
+few warm-started LOBPCG steps for the exact Hessian's softest mode (tracked from
+frame to frame) and steps along it when its curvature is negative or the energy
+left along it exceeds the tolerance. Measured on the Armadillo arm raise at 40
+cells/axis it never fired, at about 30 % more time per frame: the frames there
+that stop short of the reference (up to 4e-4) end at points with a positive
+definite Hessian and a small gradient, at the head of a long, flat, curved valley
+next to the arm's snap (Gauss-Newton needs 237 iterations to follow one of them
+down), which no local test sees; a tighter ``rel_tol`` is the remedy.
+
 Every accepted step passes a backtracking (Armijo) line search, so the energy
 never increases.
 """
@@ -107,11 +129,18 @@ class PrimoSolver:
         Relative residual at which CG stops (inexact Newton).
     cg_maxiter : int
         CG iteration cap per Gauss-Newton step.
+    hessian : {"newton", "gn"}
+        Exact Hessian (Gauss-Newton plus geometric stiffness) or Gauss-Newton (module doc).
+    forcing : bool
+        Tighten the CG tolerance as the gradient falls (superlinear inexact Newton).
+    probe, probe_iter : bool, int
+        Saddle probe before stopping (module doc) and its LOBPCG iterations.
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0, *,
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
-                 hessian: str = "newton", forcing: bool = True):
+                 hessian: str = "newton", forcing: bool = True, probe: bool = False,
+                 probe_iter: int = 4):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -141,6 +170,8 @@ class PrimoSolver:
         self.pattern = BlockPattern(len(self.free), np.stack([self.fmap[fi[self.ff]], self.fmap[fj[self.ff]]], 1))
         self.linear, self.cg_tol, self.cg_maxiter = linear, float(cg_tol), int(cg_maxiter)
         self.hessian, self.forcing = hessian, bool(forcing)
+        self.probe, self.probe_iter = bool(probe), int(probe_iter)
+        self._soft = None  # softest mode of the exact Hessian, tracked from frame to frame
         self.fac = make_factorization(self.pattern, backend)
         self.backend = self.fac.name
         self.time_factor_rest = 0.0
@@ -212,7 +243,8 @@ class PrimoSolver:
             Gauss-Newton, or nlopt's L-BFGS on the same energy (cross-check).
         rel_tol : float
             Stop when an iteration lowers the energy by less than ``rel_tol`` times its value and the
-            geometric estimate of the decrease still to come (from the last two decreases) is as small.
+            geometric estimate of the decrease still to come (from the last two decreases) is as small,
+            and (``probe``, Newton only) the saddle probe finds no negative curvature.
         grad_tol : float
             Stop when the scaled gradient's largest entry is below this.
         zero_tol : float
@@ -235,7 +267,7 @@ class PrimoSolver:
         newton = self.hessian == "newton"
         self._mu = 0.0
         ta = ts = tl = 0.0
-        inner = n_neg = 0
+        inner = n_neg = n_escape = 0
         tic = time.perf_counter()
         E, g, K = self._eval(R, t, y, newton)
         ta += time.perf_counter() - tic
@@ -310,13 +342,28 @@ class PrimoSolver:
             q = dec / prev_dec if prev_dec > 0 else 0.0
             togo = dec * q / (1.0 - q) if q < 1.0 else np.inf
             if max(dec, togo) <= rel_tol * E:
+                if newton and self.probe and self.linear != "frozen" and it < max_iter:
+                    # small decreases also happen on the way to a saddle (the arm about to snap), where the
+                    # gradient barely sees the unstable mode: probe the exact Hessian's softest mode and,
+                    # if its curvature is negative, step along it and carry on
+                    tic = time.perf_counter()
+                    moved = self._escape(R, t, y, E, K, g, rel_tol)
+                    ts += time.perf_counter() - tic
+                    if moved is not None:
+                        R, t, E, g, K = moved
+                        energies.append(E)
+                        it += 1
+                        n_escape += 1
+                        prev_dec = 0.0
+                        continue
                 stop = "rel_decrease"
                 break
             prev_dec = dec
         return PrimoResult(R=R, t=t, energies=np.array(energies), iterations=it, stop_reason=stop,
                            inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
                            time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear,
-                           extra={"hessian": self.hessian, "negative_curvature_steps": n_neg})
+                           extra={"hessian": self.hessian, "negative_curvature_steps": n_neg,
+                                  "saddle_escapes": n_escape})
 
     def is_local_minimum(self, result: "PrimoResult", soft_targets: np.ndarray | None = None) -> bool:
         """True when the exact Hessian (Gauss-Newton plus geometric stiffness) at ``result`` is positive
@@ -336,6 +383,70 @@ class PrimoSolver:
             return bool(np.isfinite(fac.solve(np.ones(6 * len(self.free)))).all())
         except (np.linalg.LinAlgError, ValueError, RuntimeError):
             return False
+
+    def _escape(self, R, t, y, E, K, g=None, rel_tol=0.0):
+        """Saddle test at a would-be end point: a few warm-started LOBPCG steps (preconditioned by the
+        rotated rest factor) for the smallest eigenpair of the exact Hessian in scale-free unknowns
+        ``(w, v / h)``. Negative curvature: a line search along that mode (both signs, growing or
+        shrinking the step), returning the new ``(R, t, E, g, K)``; else None."""
+        import scipy.sparse.linalg as spla
+
+        free, nf, h = self.free, len(self.free), self.cage.h
+        Rf = R[free]
+        data = self._bsr(R, K=K[free])
+        A = self.pattern.bsr(data)
+        sc = np.tile(np.r_[np.ones(3), np.full(3, h)], nf)  # d = S u
+        prec = self._prec(Rf)
+        Hs = spla.LinearOperator(A.shape, matvec=lambda u: sc * (A @ (sc * np.ravel(u))), dtype=np.float64)
+        Ps = spla.LinearOperator(A.shape, matvec=lambda u: prec(np.ravel(u) / sc) / sc, dtype=np.float64)
+        u0 = self._soft if self._soft is not None and len(self._soft) == 6 * nf else \
+            np.random.default_rng(0).standard_normal(6 * nf)
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lam, U = spla.lobpcg(Hs, u0[:, None], M=Ps, largest=False, maxiter=self.probe_iter, tol=1e-3)
+        u = U[:, 0] / np.linalg.norm(U[:, 0])
+        self._soft = u
+        lam = float(lam[0])
+        diag = float(np.mean(sc * sc * A.diagonal()))
+        d = (sc * u).reshape(nf, 6)
+        gu = 0.0 if g is None else float(np.dot(g[free].reshape(-1), d.reshape(-1)))
+        if lam >= -1e-6 * diag:
+            # positive but soft: inexact CG steps hardly move along this mode, yet the energy still to
+            # gain along it is (g.u)^2 / (2 lambda); take the Newton step along it if that matters
+            if lam <= 0 or gu * gu / (2 * lam) <= rel_tol * E:
+                return None
+            a0 = abs(gu) / lam
+            sgns = (-np.sign(gu),)
+        else:
+            # step where the quadratic model along u would have lost 1e-3 E, then grow or shrink it
+            a0 = np.sqrt(2e-3 * E / -lam)
+            sgns = (-np.sign(gu), np.sign(gu)) if gu != 0 else (1.0, -1.0)
+        en, tf_ = self.energy, t[free]
+        best = None
+        for sgn in sgns:
+            a = a0
+            for trial in range(16):
+                Rn, tn = R.copy(), t.copy()
+                Rn[free] = rodrigues(sgn * a * d[:, :3]) @ Rf
+                tn[free] = tf_ + sgn * a * d[:, 3:]
+                En = en.value(Rn, tn, y)
+                if best is not None and En >= best[2]:
+                    break
+                if En < E and (best is None or En < best[2]):
+                    best = (Rn, tn, En)
+                    a *= 2.0
+                elif best is None:
+                    a *= 0.5
+                else:
+                    break
+            if best is not None:
+                break
+        if best is None:
+            return None
+        Rn, tn, En = best
+        return (Rn, tn, *self._eval(Rn, tn, y, True))
 
     def _eval(self, R, t, y, geometric):
         if geometric:

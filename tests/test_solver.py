@@ -230,8 +230,8 @@ def test_indefinite_hessian_is_escaped_downhill():
     Rh = np.tile(np.eye(3), (len(a) + len(b), 1, 1))
     th = np.r_[np.zeros((len(a), 3)), np.tile([-4.0, 0, 0], (len(b), 1))]
     R0 = rodrigues(np.random.default_rng(1).normal(size=(c.n_cells, 3)) * 1e-3)
-    for linear in ("pcg", "direct"):
-        s = PrimoSolver(c, np.r_[a, b], linear=linear)
+    for linear, probe in (("pcg", False), ("direct", False), ("pcg", True)):
+        s = PrimoSolver(c, np.r_[a, b], linear=linear, probe=probe)
         straight = s.solve(Rh, th, max_iter=0)
         assert not s.is_local_minimum(straight)
         r = s.solve(Rh, th, init=(R0, np.zeros((c.n_cells, 3))), rel_tol=1e-12, max_iter=60)
