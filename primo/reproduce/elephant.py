@@ -193,7 +193,7 @@ def _sweep_plot(path, sweep):
     cells = sorted({r["cells"] for r in sweep})
     for k in sorted({r["centres"] for r in sweep}):
         rs = sorted([r for r in sweep if r["centres"] == k], key=lambda r: r["cells"])
-        a2.plot([r["n_cells"] for r in rs], [r["embed_ms_mean"] for r in rs], "o-", label=f"{k} centres")
+        a2.plot([r["n_cells"] for r in rs], [r["embed_ms_median"] for r in rs], "o-", label=f"{k} centres")
     rs = sorted([r for r in sweep if r["centres"] == max(x["centres"] for x in sweep)], key=lambda r: r["cells"])
     a1.plot([r["n_cells"] for r in rs], [r["primo_ms_mean"] for r in rs], "o-", color="C3")
     for r in rs:
@@ -201,7 +201,7 @@ def _sweep_plot(path, sweep):
     a1.set_xlabel("cells")
     a1.set_ylabel("PriMO ms / frame")
     a2.set_xlabel("cells")
-    a2.set_ylabel("embedding ms / frame")
+    a2.set_ylabel("embedding ms / frame (median)")
     a2.legend(fontsize=8)
     for a in (a1, a2):
         a.grid(alpha=0.3)
@@ -215,6 +215,16 @@ def _readme(scene, pipe, note, table, rows, fs, peak, seconds) -> str:
     sw = [r for r in rows if r["run"] == "sweep"]
     big = max(sw, key=lambda r: r["n_cells"]) if sw else main
     small = min(sw, key=lambda r: r["n_cells"]) if sw else main
+    by_k = {}
+    for r in sw:
+        by_k.setdefault(r["centres"], []).append(r["embed_ms_median"])
+    emb_text = "; ".join(f"{k} centres {min(v):.2f}-{max(v):.2f} ms (median a frame)" for k, v in sorted(by_k.items()))
+    if len(by_k) == 2:
+        lo, hi = sorted(by_k)
+        if np.median(by_k[hi]) > 5 * np.median(by_k[lo]):
+            emb_text += (f". The jump from {lo} to {hi} centres is larger than the centre count explains: with {hi} centres "
+                         "the body's domain holds more than 128 of them, and embedding/rbf.py solves domains that large "
+                         "with their LU factors each frame instead of a precomputed operator (LU_SOLVE_MIN)")
     anim = (f"`{Path(scene.animation['file']).name}`, every {scene.animation['file_step']}th of its frames"
             if scene.animation["file"] else "a keyframed animation")
     return f"""# Timing study: the elephant
@@ -245,10 +255,18 @@ they carry the noise of the shared machine).
   {big['primo_ms_mean']:.0f} ms) and with how far a frame moves (frames with fast motion need more iterations; with all 24
   bones prescribed the handle motions are not mutually rigid, the energy never reaches 0 and
   {main['max_iter_frames']} of {main['frames']} frames stop at the iteration cap).
-- The embedding's cost grows with the centres, little with the cells (the cells only place the centres).
-- Volume: the PriMO-driven multi-domain surface changes its volume by at most {main['volume_change_max_abs_pct']:.2f} %;
-  LBS {rows[1]['volume_change_max_abs_pct']:.2f} %, DQS {rows[2]['volume_change_max_abs_pct']:.2f} % over the same frames.
+- The embedding's cost is set by the centres (the cells only place them):
+  {emb_text}
+- Volume: the PriMO-driven multi-domain surface changes its volume by up to {main['volume_change_max_abs_pct']:.2f} %,
+  more than LBS ({rows[1]['volume_change_max_abs_pct']:.2f} %) and DQS ({rows[2]['volume_change_max_abs_pct']:.2f} %) over the same frames. Most
+  likely the cage, not the embedding: with every bone prescribed and the solve capped at
+  {scene.cage['max_iterations']} iterations, the free cells (belly, ears: the ears have no bone) are not converged on the
+  fast frames and swing (see frame 342). The paper's figures use a few driven bones, not a full
+  motion-capture-like animation.
 - Not in the paper: it has no elephant and no per-frame timing plot; this is an extra study. Frames were
   subsampled (every {scene.animation['file_step']}th) so that the run stays a few minutes on 2 shared cores; at a
   tolerance of 1e-6 a frame takes 30-50 iterations (about 6 s), which is why the scene uses 1e-4.
+- The times were taken while other work kept the machine's 1-minute load between about 3 and 7 on its
+  2 cores: the same scene gave a mean PriMO time of 0.8 s to 3.5 s a frame in different runs, and
+  single embedding timings of a few ms jump by 10x. Read the ratios, not the absolute numbers.
 """
