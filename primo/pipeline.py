@@ -258,14 +258,22 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False) -> Pipeline:
     nearest = D.argmin(axis=1)
     close = D[np.arange(cage.n_cells), nearest] <= c["handle_radius"] * cage.h
     is_handle = close & np.isin(nearest, driving)
+    # A short bone in a coarse cage may have no cell centre within the radius:
+    # it still drives the cells it is nearest to, the closest of them (within
+    # half a cell of the closest), so that every driving bone holds something.
+    for b in driving:
+        if is_handle[nearest == b].any():
+            continue
+        own = np.flatnonzero(nearest == b)
+        if len(own) == 0:
+            raise InputError(
+                f"{scene.path}: [cage] cells: no cell is nearer to bone {model.bone_names[b]!r} than to any other "
+                f"bone; use smaller cells"
+            )
+        d = D[own, b]
+        is_handle[own[d <= d.min() + 0.5 * cage.h]] = True
     handle_cells = np.flatnonzero(is_handle)
     handle_bone = nearest[handle_cells]
-    missing = [model.bone_names[b] for b in driving if not (handle_bone == b).any()]
-    if missing:
-        raise InputError(
-            f"{scene.path}: [cage] handle_radius: no cell lies within {c['handle_radius']} cell sizes of bone "
-            f"{missing[0]!r}; raise handle_radius or use smaller cells"
-        )
 
     # Soft drags: a rest point (or vertex) pulled to targets interpolated between key frames.
     a = scene.animation

@@ -224,3 +224,19 @@ def test_drag_pulls_a_point_along_its_path(bar_scene):
     # Pulled most of the way (a soft constraint against a fixed upper half), never past the target.
     assert 0.5 < moved[2] <= 1.0 + 1e-9
     assert r.V[np.argmax(pipe.model.V[:, 0]), 2] > 0.5  # and the surface follows
+
+
+def test_short_bone_in_a_coarse_cage_still_drives_cells(bar_scene):
+    # A third bone of length 0.2 at the tip: with cells of size ~0.36 and a tiny
+    # radius, no cell centre lies within reach, yet the bone gets its nearest cells.
+    p = bar_scene()
+    text = p.read_text().replace("[4.0, 0.0, 0.0]]", "[3.8, 0.0, 0.0], [4.0, 0.0, 0.0]]")
+    text = text.replace("bones = [[0, 1], [1, 2]]", "bones = [[0, 1], [1, 2], [2, 3]]")
+    text = text.replace('bone_names = ["upper", "lower"]', 'bone_names = ["upper", "lower", "tip"]')
+    text = text.replace("[cage]\ncells = 12", "[cage]\ncells = 12\nhandle_radius = 0.05")
+    p.write_text(text)
+    pipe = pipeline_precompute(load_scene(p))
+    tip = pipe.model.bone_names.index("tip")
+    assert (pipe.handle_bone == tip).sum() >= 1
+    r = [pipe.frame(f) for f in range(pipe.n_frames)][-1]
+    assert np.isfinite(r.V).all()
