@@ -7,8 +7,9 @@ fixed (the feet); the cells beyond ``x > 0.55 max x`` above 30 % of the height
 (the right arm beyond the shoulder) are a handle rotated about the z axis
 through a shoulder point, by 90 degrees over 60 frames. Every frame is solved
 from the last (warm start extrapolated from the last two) to the solver's
-stopping rule; a reference chain solved to a relative decrease of 1e-12 gives
-the energy every frame is compared with.
+stopping rule; every frame is then re-solved from its fast result by exact Newton
+with direct factorisations to a relative decrease of 1e-12 (the reference, each end
+point certified a local minimum), and the energies are compared.
 
 Entry point: :func:`bench_main` (``argv`` as for a command line); it writes
 ``bench.csv``, ``bench.md`` and ``scaling.png`` to ``results/primo_bench``.
