@@ -151,7 +151,7 @@ def _convert(kind: str, value: Any, where: str, base: Path):
         if not isinstance(value, str):
             fail("a path (string)")
         p = Path(os.path.expanduser(value))
-        return p if p.is_absolute() else (base / p)
+        return (p if p.is_absolute() else base / p).resolve()
     if kind.startswith("choice:"):
         options = kind[7:].split("|")
         if value not in options:

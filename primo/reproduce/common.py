@@ -96,15 +96,19 @@ def solve_frames(pipe, frames=None, *, label: str = "frames"):
     """Run the pipeline's frames in order (warm-started); return the FrameResults."""
     from tqdm import tqdm
 
+    from primo.run import frame_threads
+
     frames = range(pipe.n_frames) if frames is None else frames
     out = []
     bar = tqdm(list(frames), desc=f"  {label}", unit="frame", leave=False, mininterval=5.0)
-    for f in bar:
-        r = pipe.frame(f)
-        if not np.isfinite(r.V).all():
-            raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
-        out.append(r)
-        bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, {r.iterations} it")
+    # The scene's thread limit (one BLAS/MKL thread by default), as in `primo run`.
+    with frame_threads(pipe.scene):
+        for f in bar:
+            r = pipe.frame(f)
+            if not np.isfinite(r.V).all():
+                raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
+            out.append(r)
+            bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, {r.iterations} it")
     bar.close()
     return out
 

@@ -1,10 +1,10 @@
 """Timing study: the elephant's animation through the whole pipeline, and a sweep of cells x centres.
 
 Scene ``scenes/elephant.toml``: the libigl elephant (6,034 vertices, 24
-bones) plays ``elephant-anim.dmat`` (every 6th of its 457 frames; every bone
+bones) plays ``elephant-anim.dmat`` (all of its 457 frames by default; every bone
 is driven). Per frame: the PriMO solve and the embedding stage (centres from
 the cells, multi-domain RBF, seam smoothing), timed separately. The sweep
-re-solves every 40th frame with 24, 28 and 32 cells along the longest axis
+re-solves a window of 60 consecutive frames with 24, 28 and 32 cells along the longest axis
 and embeds each solved frame with 150 and 300 centres (the centres do not
 change the solve, so one solve serves both).
 
@@ -35,7 +35,8 @@ FALLBACK = {
 }
 SWEEP_CELLS = (24, 28, 32)  # fewer than ~22 cells leave some of the elephant's short bones without a handle cell
 SWEEP_CENTRES = (150, 300)
-SWEEP_STEP = 40
+SWEEP_START = 150  # the sweep re-solves a window of consecutive frames of the animation
+SWEEP_FRAMES = 60
 COLUMNS = ["run", "method", "cells", "n_cells", "centres", "frames", "primo_ms_mean", "primo_ms_median", "primo_ms_p95",
            "embed_ms_mean", "embed_ms_median", "iterations_mean", "iterations_max", "max_iter_frames", "energy_mean",
            "setup_ms", "volume_change_max_abs_pct", "seam_max_deg", "seam_p99_deg"]
@@ -125,7 +126,8 @@ def _run(out_dir: Path) -> dict:
     # the sweep
     sweep = []
     if scene.animation["file"] is not None:
-        base = {"animation.file_step": SWEEP_STEP, "output.dir": str(out_dir)}
+        base = {"animation.file_step": 1, "animation.file_start": SWEEP_START, "animation.frames": SWEEP_FRAMES,
+                "output.dir": str(out_dir)}
     else:
         base = {"animation.frames": 8}
     for cells in SWEEP_CELLS:
@@ -235,7 +237,7 @@ def _readme(scene, pipe, note, table, rows, fs, peak, seconds) -> str:
 {pipe.n_frames} frames, every bone driven ({len(pipe.handle_cells)} handle cells of {pipe.cage.n_cells}).
 PriMO tolerance {scene.cage['tolerance']:g} (relative energy decrease), at most {scene.cage['max_iterations']} Gauss-Newton
 iterations a frame, warm-started. Times in ms a frame; volume in %; seams in degrees at the most deformed frame.
-Sweep: every {SWEEP_STEP}th frame, solved with each cell count, embedded with each centre count
+Sweep: frames {SWEEP_START}-{SWEEP_START + SWEEP_FRAMES - 1}, solved with each cell count, embedded with each centre count
 (the sweep's embedding times are the best of 3 a frame; the main run's are single measurements, so
 they carry the noise of the shared machine).
 
@@ -253,20 +255,19 @@ they carry the noise of the shared machine).
   small overhead beside the nonlinear solve holds on this animation as on the Armadillo (fig4).
 - The solve's cost grows with the cells ({small['n_cells']} cells: {small['primo_ms_mean']:.0f} ms; {big['n_cells']} cells:
   {big['primo_ms_mean']:.0f} ms) and with how far a frame moves (frames with fast motion need more iterations; with all 24
-  bones prescribed the handle motions are not mutually rigid, the energy never reaches 0 and
-  {main['max_iter_frames']} of {main['frames']} frames stop at the iteration cap).
+  bones prescribed the handle motions are not mutually rigid and the energy never reaches 0;
+  {main['max_iter_frames']} of {main['frames']} frames stop at the iteration cap of {scene.cage['max_iterations']}).
 - The embedding's cost is set by the centres (the cells only place them):
   {emb_text}
 - Volume: the PriMO-driven multi-domain surface changes its volume by up to {main['volume_change_max_abs_pct']:.2f} %,
   more than LBS ({rows[1]['volume_change_max_abs_pct']:.2f} %) and DQS ({rows[2]['volume_change_max_abs_pct']:.2f} %) over the same frames. Most
-  likely the cage, not the embedding: with every bone prescribed and the solve capped at
-  {scene.cage['max_iterations']} iterations, the free cells (belly, ears: the ears have no bone) are not converged on the
-  fast frames and swing (see frame 342). The paper's figures use a few driven bones, not a full
+  likely the cage, not the embedding: with every bone prescribed, the free cells (belly, ears: the ears have
+  no bone) follow only the coupling energy, and the handle motions, which are LBS transforms rather than a
+  volume-preserving rig, squeeze them. The paper's figures use a few driven bones, not a full
   motion-capture-like animation.
-- Not in the paper: it has no elephant and no per-frame timing plot; this is an extra study. Frames were
-  subsampled (every {scene.animation['file_step']}th) so that the run stays a few minutes on 2 shared cores; at a
-  tolerance of 1e-6 a frame takes 30-50 iterations (about 6 s), which is why the scene uses 1e-4.
-- The times were taken while other work kept the machine's 1-minute load between about 3 and 7 on its
-  2 cores: the same scene gave a mean PriMO time of 0.8 s to 3.5 s a frame in different runs, and
-  single embedding timings of a few ms jump by 10x. Read the ratios, not the absolute numbers.
+- Not in the paper: it has no elephant and no per-frame timing plot; this is an extra study. Every frame of
+  the animation is solved, warm-started from the one before: consecutive frames move little, so a frame
+  takes a few Newton iterations. (Subsampling the animation makes each step large, and then frames need
+  tens of iterations: every 6th frame took 1.3 s a frame at the cap of 15 iterations in an earlier run.)
+- The machine is a shared 2-core one: read the 1-minute load in the first line beside the absolute times.
 """
