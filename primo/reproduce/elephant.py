@@ -69,16 +69,19 @@ def _embed_with(pipe, results, n_centres):
     C = poisson_disk_centres(m.V, m.F, n_centres, seed=pipe.scene.embedding["seed"])
     cells = point_cells(pipe.cage, C.C)
     emb = build_embedding(m, C, pipe.scene.embedding)
+    from primo.run import frame_threads
+
     emb.deform(np.zeros_like(C.C))  # warm-up
     out = []
-    for r in results:  # best of 3 a frame: the machine is shared, the stage takes milliseconds
-        best = np.inf
-        for _ in range(3):
-            t0 = time.perf_counter()
-            X = rigid_transform_points(pipe.cage, r.R, r.t, C.C, cells)
-            emb.deform(X - C.C)
-            best = min(best, (time.perf_counter() - t0) * 1e3)
-        out.append(best)
+    with frame_threads(pipe.scene):  # the thread limit of the frames it stands in for
+        for r in results:  # best of 3 a frame: the machine is shared, the stage takes milliseconds
+            best = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                X = rigid_transform_points(pipe.cage, r.R, r.t, C.C, cells)
+                emb.deform(X - C.C)
+                best = min(best, (time.perf_counter() - t0) * 1e3)
+            out.append(best)
     return out
 
 
@@ -227,7 +230,8 @@ def _readme(scene, pipe, note, table, rows, fs, peak, seconds) -> str:
             emb_text += (f". The jump from {lo} to {hi} centres is larger than the centre count explains: with {hi} centres "
                          "the body's domain holds more than 128 of them, and embedding/rbf.py solves domains that large "
                          "with their LU factors each frame instead of a precomputed operator (LU_SOLVE_MIN)")
-    anim = (f"`{Path(scene.animation['file']).name}`, every {scene.animation['file_step']}th of its frames"
+    step = scene.animation["file_step"]
+    anim = (f"`{Path(scene.animation['file']).name}`, " + ("every one of its frames" if step == 1 else f"every {step}th of its frames")
             if scene.animation["file"] else "a keyframed animation")
     return f"""# Timing study: the elephant
 
