@@ -8,7 +8,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(PRIMO) demo --out results/demo
+	$(PRIMO) run scenes/default.toml
 
 test: setup
 	.venv/bin/python -m pytest -q

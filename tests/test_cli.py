@@ -53,3 +53,20 @@ def test_rig_report_on_shared_hand(tmp_path):
     assert sum(facts["domain_sizes"].values()) == 4780
     assert (out / "model.png").stat().st_size > 10_000
     assert not list(tmp_path.glob(".rig.*"))  # no temporary folder left behind
+
+
+def test_make_demo_runs_the_default_scene():
+    """The README's first command: `make demo` must name a real command on a real scene."""
+    import re
+    from pathlib import Path
+
+    from primo.cli import build_parser
+    from primo.scene import load_scene
+
+    root = Path(__file__).resolve().parents[1]
+    recipe = re.search(r"^demo:.*\n((?:\t.*\n)+)", (root / "Makefile").read_text(), re.M).group(1)
+    words = recipe.split("$(PRIMO)", 1)[1].split()
+    args = build_parser().parse_args(words)
+    assert args.command == "run"
+    scene = load_scene(root / args.scene)
+    assert scene.model["character"] == "armadillo" and scene.model["mesh"] is None  # needs no external file
