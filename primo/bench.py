@@ -179,6 +179,8 @@ def bench_main(argv: list[str] | None = None) -> int:
     p.add_argument("--linear", default="pcg", help="linear step of the chosen configuration")
     p.add_argument("--backend", default="auto", help="back-end of the chosen configuration")
     a = p.parse_args(argv)
+    if len(a.scaling) < 2:
+        p.error("--scaling: give at least two sizes (the scaling fit needs them)")
     command = "python -m primo.bench" + ("" if argv is None else "".join(f" {x}" for x in argv)) \
         if argv is not None or len(sys.argv) <= 1 else "python -m primo.bench " + " ".join(sys.argv[1:])
     T_start = time.perf_counter()
