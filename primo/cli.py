@@ -12,7 +12,7 @@ from pathlib import Path
 
 from primo.errors import InputError
 
-BUILT_IN = ("armadillo", "armadillo-paper", "hand", "stanford-armadillo", "table1")
+from primo.models.catalogue import CHARACTERS as BUILT_IN
 
 
 def load_model_from_args(args: argparse.Namespace):
@@ -26,24 +26,12 @@ def load_model_from_args(args: argparse.Namespace):
             raise InputError(f"{args.mesh}: a mesh alone has no domains; give --skeleton (and optionally --weights)")
         model = read_model(args.mesh, args.skeleton, args.weights, normalise_weights=args.normalise_weights)
         return rigged(model)
-    name = args.character
-    if name in ("armadillo", "armadillo-paper"):
-        from primo.models.paper import builtin_armadillo
+    from primo.models.catalogue import character_model
 
-        return builtin_armadillo(args.vertices, bones="paper" if name.endswith("paper") else "full")
-    if name == "hand":
-        from primo.models.characters import hand_like
-
-        return rigged(hand_like(args.vertices))
-    if name == "stanford-armadillo":
-        from primo.models.paper import paper_armadillo
-
-        return paper_armadillo(args.vertices, bones="full")
-    if name == "table1":
-        from primo.models.paper import table1_model
-
-        return table1_model()
-    raise InputError(f"--character: unknown character {name!r}; choose one of {', '.join(BUILT_IN)}")
+    try:
+        return character_model(args.character, args.vertices)
+    except InputError as exc:
+        raise InputError(f"--character: {exc}") from None
 
 
 def cmd_rig(args: argparse.Namespace) -> int:

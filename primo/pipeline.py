@@ -63,19 +63,9 @@ def load_scene_model(scene: Scene) -> Model:
 
     m = scene.model
     if m["character"] is not None:
-        name = m["character"]
-        if name in ("armadillo", "armadillo-paper"):
-            from primo.models.paper import builtin_armadillo
+        from primo.models.catalogue import character_model
 
-            model = builtin_armadillo(m["vertices"], bones="paper" if name.endswith("paper") else "full")
-        elif name == "hand":
-            from primo.models.characters import hand_like
-
-            model = hand_like(m["vertices"])
-        else:
-            from primo.models.paper import paper_armadillo
-
-            model = paper_armadillo(m["vertices"], bones="paper" if name.endswith("paper") else "full")
+        model = character_model(m["character"], m["vertices"])
     else:
         from primo.models.io import check_skeleton, check_weights, read_dmat, read_mesh, read_tgf
 

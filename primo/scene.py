@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from primo.errors import InputError
+from primo.models.catalogue import CHARACTERS
 
-CHARACTERS = ("armadillo", "armadillo-paper", "hand", "stanford-armadillo", "stanford-armadillo-paper")
 METHODS = ("multi", "single", "geodesic", "trilinear")
 SOLVERS = ("gauss-newton", "lbfgs")
 
