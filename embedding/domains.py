@@ -224,6 +224,23 @@ def _affine_rank_ok_groups(C: np.ndarray, labels: np.ndarray, groups: list[int],
     return enough & (ev[:, 2] > 0) & (ev[:, 0] > rtol * rtol * ev[:, 2])
 
 
+def seam_band(F: np.ndarray, W: np.ndarray, rings: int) -> np.ndarray:
+    """Vertices within ``rings`` one-rings of a seam between dominant-bone domains.
+
+    Parameters
+    ----------
+    F : (f, 3) int array
+    W : (m, b) float array
+        Skinning weights; a vertex's domain is its dominant bone.
+    rings : int, >= 0
+
+    Returns
+    -------
+    (m,) bool
+    """
+    return grow_rings(F, seam_vertices(F, dominant_bone(W)), rings)
+
+
 def partition_domains(
     V: np.ndarray,
     F: np.ndarray,

@@ -332,9 +332,9 @@ def build_embedding(model: Model, centres, e: dict):
                                            sigma="loo" if e["loo_sigma"] else None, band=e["band"], **common)
     # The single-RBF baselines have no domains; they smooth the same seam band
     # as the multi-domain method would, so that the comparison is like for like.
-    from embedding.domains import dominant_bone, grow_rings, seam_vertices
+    from embedding.domains import seam_band
 
-    band = grow_rings(model.F, seam_vertices(model.F, dominant_bone(model.W)), e["band"])
+    band = seam_band(model.F, model.W, e["band"])
     if e["method"] == "single":
         from embedding.baselines import single_rbf_precompute
 

@@ -212,7 +212,6 @@ def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, poin
     pc = PolyCollection(polys, facecolors=fc, edgecolors=ec, linewidths=lw, antialiaseds=False)
     ax.add_collection(pc)
 
-    allp = [P2]
     if skeleton is not None:
         C, BE = skeleton
         C2 = np.stack([C @ r, C @ s], axis=1)

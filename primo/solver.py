@@ -275,6 +275,7 @@ class PrimoSolver:
         stop = "max_iter"
         it = 0
         prev_dec = 0.0
+        g0 = float(np.linalg.norm(g[free]))  # the first gradient, for the CG forcing term
         if nf == 0:
             stop = "no_free_cells"
         while nf and it < max_iter:
@@ -291,7 +292,6 @@ class PrimoSolver:
             ta += time.perf_counter() - tic
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))
-            g0 = gnorm if it == 0 else g0
             # inexact Newton forcing term: CG to cg_tol first, then tighter as the gradient falls
             # (eta ~ sqrt(|g|/|g0|): superlinear instead of the linear rate a fixed tolerance gives)
             self._eta = min(self.cg_tol, np.sqrt(gnorm / g0)) if self.forcing else self.cg_tol

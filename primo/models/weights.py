@@ -144,7 +144,7 @@ def bone_heat_weights(
         raise InputError(f"bone_heat_weights: BE refers to joints outside 0..{len(C) - 1}")
     if heat <= 0 or not np.isfinite(heat):
         raise InputError(f"bone_heat_weights: heat must be positive, got {heat}")
-    m, b = len(V), len(BE)
+    b = len(BE)
 
     D, Q = point_segment_distances(V, C[BE[:, 0]], C[BE[:, 1]])
     visible = bone_visibility(V, F, Q)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import numpy_blas_one_thread, centre_displacements, load_reproduction_scene, machine, say, solve_frames
+from primo.reproduce.common import numpy_blas_one_thread, load_reproduction_scene, machine, say, solve_frames
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 
 #: Built-in Armadillo-like character with a keyframed animation when ../shared/data is absent.
@@ -92,7 +92,7 @@ def run(out_dir: Path) -> dict:
 
 
 def _run(out_dir: Path) -> dict:
-    from embedding.domains import dominant_bone, grow_rings, seam_vertices
+    from embedding.domains import seam_band
     from primo.pipeline import pipeline_precompute
     from primo.render import render_meshes_grid
     from primo.skinning import dqs, lbs
@@ -112,7 +112,7 @@ def _run(out_dir: Path) -> dict:
     say(f"main: PriMO {rows[0]['primo_ms_mean']:.0f} ms, embedding {rows[0]['embed_ms_mean']:.2f} ms a frame")
 
     # volume and seams of the whole animation, against LBS and DQS of the same poses
-    band = grow_rings(m.F, seam_vertices(m.F, dominant_bone(m.W)), 3)
+    band = seam_band(m.F, m.W, 3)
     peak = int(np.argmax([np.linalg.norm(r.V - m.V, axis=1).mean() for r in results]))
     surf = {"multi": [r.V for r in results],
             "lbs": [lbs(m.V, m.W, pipe.pose_R[f], pipe.pose_t[f]) for f in range(pipe.n_frames)],

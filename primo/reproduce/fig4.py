@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import numpy_blas_one_thread, centre_displacements, load_reproduction_scene, machine, say, trilinear
+from primo.reproduce.common import numpy_blas_one_thread, load_reproduction_scene, machine, say, trilinear
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 
 PAPER_PRIMO_MS = 1640.0
@@ -40,7 +40,7 @@ def run(out_dir: Path) -> dict:
 def _run(out_dir: Path) -> dict:
     from tqdm import tqdm
 
-    from embedding.domains import dominant_bone, grow_rings, seam_vertices
+    from embedding.domains import seam_band
     from primo.pipeline import pipeline_precompute
     from primo.render import render_meshes_grid
     from primo.skinning import dqs, lbs
@@ -82,7 +82,7 @@ def _run(out_dir: Path) -> dict:
     primo = np.array([r.primo_ms for r in results])
     # the most deformed frame: largest mean displacement of the multi-domain surface
     peak = int(np.argmax([np.linalg.norm(X - m.V, axis=1).mean() for X in V["multi"]]))
-    band = grow_rings(m.F, seam_vertices(m.F, dominant_bone(m.W)), 3)
+    band = seam_band(m.F, m.W, 3)
     rows = []
     for name in ("multi", "trilinear", "lbs", "dqs"):
         vol = np.array([volume_change(m.V, X, m.F) for X in V[name]]) * 100

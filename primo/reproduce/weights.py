@@ -14,7 +14,6 @@ import io
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -181,7 +180,7 @@ def _markdown(rows, notes, pics, source, load, repeats) -> str:
         out += ["", f"Locality on the built-in hand, whose fingers are a tenth of a finger width apart: over the "
                     f"vertices a finger bone dominates, the weight on other fingers' bones is at most "
                     f"{hand[0]['spill_max']:.2g} (mean {hand[0]['spill_mean']:.2g})."]
-    out += [f"", f"The first row is the {source}, rigged with the hand-placed 11-bone skeleton of `primo.models.paper`.", ""]
+    out += ["", f"The first row is the {source}, rigged with the hand-placed 11-bone skeleton of `primo.models.paper`.", ""]
     out += [
         "## Agreement with the shipped weights",
         "",
