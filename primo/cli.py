@@ -1,11 +1,20 @@
 """The ``primo`` command line.
 
-Every command validates its input before any work starts; bad input ends in
-one line on standard error and exit status 2 (``--debug`` shows the traceback).
+Every command validates its input, and its output folder, before any work
+starts. Exit statuses: 0 success; 2 bad input or an unusable output location
+(one line on standard error naming the file, key or path); 1 an internal error
+(a bug: one line, the traceback in a log file whose path is printed, or on the
+terminal with ``--debug``); 3 ``run --strict`` with frames that did not
+converge; 128 + n when stopped by signal n (SIGINT, SIGTERM, SIGHUP), after
+removing the unfinished output.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -35,6 +44,11 @@ def load_model_from_args(args: argparse.Namespace):
 
 
 def cmd_rig(args: argparse.Namespace) -> int:
+    with _output_folder(args.out, args.force, "rig"):
+        return _rig(args)
+
+
+def _rig(args: argparse.Namespace) -> int:
     from primo.rig_report import write_rig_report
 
     t0 = time.perf_counter()
@@ -49,7 +63,7 @@ def cmd_rig(args: argparse.Namespace) -> int:
         extra["bone_heat_seconds"] = round(time.perf_counter() - t1, 3)
         extra["bone_heat_dominant_agreement"] = round(dominant_bone_agreement(W, model.W), 4)
     out = Path(args.out)
-    facts = write_rig_report(model, out, extra=extra)
+    facts = write_rig_report(model, out, extra=extra, force=args.force)
     print(f"{facts['name']}: {facts['vertices']} vertices, {facts['triangles']} triangles, "
           f"{facts['bones']} bones, closed={facts['closed']}, genus {facts['genus']} "
           f"(loaded and rigged in {seconds:.2f} s)")
@@ -67,17 +81,34 @@ def _load_scene(args: argparse.Namespace):
     if getattr(args, "frames", None) is not None:
         overrides["animation.frames"] = args.frames
     if getattr(args, "out", None) is not None:
-        overrides["output.dir"] = str(Path(args.out).resolve())
+        overrides["output.dir"] = os.path.abspath(args.out)  # a link stays a link: check_output_dir decides
     return load_scene(args.scene, overrides)
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from primo.run import run_scene
+@contextlib.contextmanager
+def _output_folder(out, force: bool, what: str):
+    """Check ``out`` (fast, before any set-up work) and hold its lock for the whole command."""
+    from primo.output import allow_replace, check_output_dir, output_lock, run_identity
 
+    out = check_output_dir(out, force=force)
+    if force:
+        allow_replace(out)
+    run_identity({"command": what})
+    with output_lock(out, wait=False):
+        yield out
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from primo.output import check_output_dir, portable_path
+
+    if args.out is not None:
+        check_output_dir(args.out, force=args.force)  # a bad --out fails before the scene is even read
     scene = _load_scene(args)
-    t0 = time.perf_counter()
-    s = run_scene(scene, progress=not args.quiet)
-    out = Path(scene.output["dir"])
+    with _output_folder(scene.output["dir"], args.force, f"run {portable_path(scene.path)}") as out:
+        from primo.run import convergence_line, run_scene
+
+        t0 = time.perf_counter()
+        s = run_scene(scene, progress=not args.quiet, force=args.force)
     print(f"{s['name']}: {s['frames']} frames, {s['vertices']} vertices, {s['cells']} cells, "
           f"{s['centres']} centres, {s['domains']['count']} domains in {time.perf_counter() - t0:.1f} s")
     print(f"  PriMO solve  median {s['primo_ms']['median']:8.2f} ms  p95 {s['primo_ms']['p95']:8.2f} ms "
@@ -87,6 +118,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"  {mg}")
     print(f"wrote {out}/ (summary.json, timings.csv, frames.png, timings.png"
           f"{', meshes/' if scene.output['meshes'] != 'none' else ''})")
+    print(f"primo: {convergence_line(s)}")
+    if args.strict and not s["converged"]:
+        print(f"primo: error: --strict: {len(s['unconverged_frames'])} frame(s) did not converge", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -110,27 +145,47 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from primo.reproduce import REPRODUCTIONS, run_reproduction
 
+    from primo.reproduce import RESULTS
+
     names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
     if args.name != "all" and args.name not in REPRODUCTIONS:
         raise InputError(f"reproduce: unknown reproduction {args.name!r}; choose one of all, {', '.join(REPRODUCTIONS)}")
+    outs = {}
+    for name in names:
+        if args.out is None:
+            outs[name] = RESULTS / name
+        else:
+            outs[name] = Path(args.out) / name if args.name == "all" else Path(args.out)
+    from primo.output import check_output_dir
+
+    for name in names:  # every folder checked before the first reproduction starts
+        check_output_dir(outs[name], force=args.force, into=name in _WRITES_INTO)
     t_all = time.perf_counter()
     for name in names:
         t0 = time.perf_counter()
         print(f"primo: reproducing {name}: {REPRODUCTIONS[name][1]}", flush=True)
-        out = None
-        if args.out is not None:
-            out = Path(args.out) / name if args.name == "all" else Path(args.out)
-        run_reproduction(name, out)
+        with _output_folder(outs[name], args.force, f"reproduce {name}"):
+            run_reproduction(name, outs[name])
         print(f"primo: {name} done in {time.perf_counter() - t0:.1f} s", flush=True)
     if len(names) > 1:
         print(f"primo: reproduce all done in {time.perf_counter() - t_all:.1f} s")
     return 0
 
 
+#: reproductions that write their files into the folder (keeping others) instead of replacing it
+_WRITES_INTO = ("table1",)
+
+FORCE_HELP = ("replace the output folder even if primo did not write it: DELETES EVERYTHING IN IT; "
+              "if it is a symbolic link, the link (never its target) is replaced by a new folder. "
+              "Files and devices are never replaced")
+
+
 def _add_scene_args(p: argparse.ArgumentParser, *, out: bool = True) -> None:
     p.add_argument("--frames", type=int, help="number of frames (overrides [animation] frames)")
     if out:
-        p.add_argument("--out", help="output folder (overrides [output] dir)")
+        p.add_argument("--out", help="output folder (overrides [output] dir); primo replaces only a folder it "
+                                     "wrote itself (marked by .primo-output.json), see --force")
+        p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override any scene key, e.g. --set embedding.centres=200 (repeatable)")
 
@@ -152,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="primo",
         description="Volumetric PriMO deformation with multi-domain RBF surface embedding.",
     )
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors (internal errors "
+                                                              "otherwise write theirs to a log file)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("rig", help="load a model, rig it, write a picture coloured by domain and a report",
@@ -161,7 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_args(p)
     p.add_argument("--compare-weights", action="store_true",
                    help="with --weights: also compute bone-heat weights and report how often the dominant bone agrees")
-    p.add_argument("--out", default="results/rig", help="output folder (default: results/rig)")
+    p.add_argument("--out", default="results/rig", help="output folder (default: results/rig); primo replaces "
+                                                        "only a folder it wrote itself, see --force")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_rig)
 
     p = sub.add_parser("run", help="run a scene: deformed meshes, timings.csv, summary.json, pictures",
@@ -170,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", type=Path, help="the scene file (TOML), e.g. scenes/default.toml")
     _add_scene_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 3 when a frame's solve did not converge (the outputs are still written)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("info", help="what a scene would build (cells, domains, centres, merges), without solving")
@@ -195,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description=f"Reproductions: {listing}. 'all' runs every one.")
     p.add_argument("name", help="a reproduction name, or 'all'")
     p.add_argument("--out", help="output folder (default results/NAME; with 'all', one subfolder each)")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_reproduce)
     return parser
 
@@ -207,38 +268,126 @@ def _is_solver_bench(argv: list[str]) -> bool:
     return not any(a.endswith(".toml") for a in rest) and not any(a in ("-h", "--help") for a in rest)
 
 
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP, raised like KeyboardInterrupt so that unfinished outputs are removed."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum, frame):
+    for s in (signal.SIGTERM, signal.SIGHUP):  # a second signal must not interrupt the clean-up
+        signal.signal(s, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+#: operating-system errors that are the environment's, not primo's: one line naming the path
+_ENVIRONMENT_ERRNOS = {errno.ENOENT, errno.EACCES, errno.EPERM, errno.EISDIR, errno.ENOTDIR, errno.ENOSPC,
+                       errno.EDQUOT, errno.EROFS, errno.ENAMETOOLONG, errno.EFBIG, errno.ELOOP, errno.EIO,
+                       errno.EEXIST, errno.ENOTEMPTY, errno.EMFILE, errno.ENFILE}
+
+
+def _internal_error(exc: BaseException, argv: list[str]) -> int:
+    """A bug: say so in one line, with the traceback in a log file."""
+    import datetime
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    first = (str(exc).splitlines() or [""])[0][:300]
+    try:
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        fd, log = tempfile.mkstemp(prefix=f"primo-internal-error-{stamp}-", suffix=".log")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"primo {' '.join(argv)}\npython {sys.version.split()[0]}\n\n{text}")
+        where = f"traceback in {log}"
+    except OSError:
+        sys.stderr.write(text)
+        where = "traceback above"
+    print(f"primo: internal error: {type(exc).__name__}: {first} (this is a bug; {where}; "
+          f"--debug shows it here)", file=sys.stderr)
+    return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and not isinstance(exc, InputError):
+        name = exc.filename if exc.filename is not None else ""
+        return f"{name}: {exc.strerror or type(exc).__name__}" if name else (exc.strerror or str(exc))
+    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return msg
+
+
+def _dispatch(func, argv: list[str], debug: bool) -> int:
+    """Run ``func()`` with primo's error taxonomy and signal handling (module doc)."""
+    old = {}
+    if threading_is_main():
+        for s in (signal.SIGTERM, signal.SIGHUP):
+            old[s] = signal.signal(s, _on_signal)
+    try:
+        return int(func() or 0)
+    except InputError as exc:
+        if debug:
+            raise
+        print(f"primo: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("primo: interrupted; unfinished output removed", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Terminated as t:
+        print(f"primo: stopped by {signal.Signals(t.signum).name}; unfinished output removed", file=sys.stderr)
+        return 128 + t.signum
+    except BrokenPipeError:
+        # The reader (e.g. `head`) closed the pipe: not an error of ours.
+        with contextlib.suppress(Exception):
+            sys.stderr.close()
+        return 0
+    except OSError as exc:
+        if debug:
+            raise
+        if exc.errno in _ENVIRONMENT_ERRNOS and exc.filename is not None:
+            print(f"primo: error: {_one_line(exc)}", file=sys.stderr)
+            return 2
+        return _internal_error(exc, argv)
+    except Exception as exc:  # noqa: BLE001 - everything else is a bug, and says so
+        if debug:
+            raise
+        return _internal_error(exc, argv)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def threading_is_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if _is_solver_bench(argv):
-        from primo.bench import bench_main
-
-        try:
-            return int(bench_main(argv[1:]) or 0)
-        except (InputError, ValueError, FileNotFoundError) as exc:
-            print(f"primo: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-            return 2
+        rest = [a for a in argv[1:] if a != "--debug"]
+        return _dispatch(lambda: _solver_bench(rest), argv, "--debug" in argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 0
-    try:
-        return int(args.func(args) or 0)
-    except (InputError, ValueError, FileNotFoundError) as exc:
-        # Library code validates at the door with one-line ValueErrors naming
-        # the argument; anything else is a bug and keeps its traceback.
-        if args.debug:
-            raise
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"primo: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("primo: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        # The reader (e.g. `head`) closed the pipe: not an error of ours.
-        sys.stderr.close()
-        return 0
+    return _dispatch(lambda: args.func(args), argv, args.debug)
+
+
+def _solver_bench(argv: list[str]) -> int:
+    """``primo bench`` without a scene: check its --out (it writes files into the folder), then run it."""
+    from primo.bench import bench_main
+    from primo.output import check_output_dir
+
+    for i, a in enumerate(argv):
+        if a == "--out" and i + 1 < len(argv):
+            check_output_dir(argv[i + 1], into=True)
+        elif a.startswith("--out="):
+            check_output_dir(a.split("=", 1)[1], into=True)
+    return int(bench_main(argv) or 0)
 
 
 if __name__ == "__main__":

@@ -1,47 +1,509 @@
-"""Writing results so that an interrupted run never leaves something that looks complete."""
+"""Output folders that never destroy what primo did not write.
+
+An output folder is written whole into a hidden temporary folder beside it
+(``.NAME.PID-TOKEN.tmp``) and published by one atomic exchange of names, so an
+interrupted run leaves the previous result as it was and nothing that looks
+complete. primo replaces only a folder it wrote itself: every published folder
+holds a marker, ``.primo-output.json``, naming the run and the entries it
+wrote. A folder without a marker (or holding entries the marker does not name)
+is refused unless the user passes ``--force``; files, devices, FIFOs and
+sockets are always refused; a symbolic link is refused unless ``--force``,
+which replaces the link (never its target).
+
+Concurrency: a lock file ``.NAME.lock`` beside the folder. The command line
+holds it for a whole run (a second run into the same folder refuses at once);
+the publish step takes it, waiting, for the few renames, so simultaneous
+publishes from several processes are serialised. The temporary folder of a
+live writer is locked too, so the leftovers of a killed run (``.NAME.*.tmp``,
+``.NAME.old-*``) are recognised as dead and removed by the next publish into
+the same place.
+"""
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import datetime
+import errno
+import fcntl
 import json
+import math
 import os
+import re
+import secrets
 import shutil
-import tempfile
+import signal
+import stat
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+from primo.errors import InputError
+
+#: the marker file of a folder primo wrote
+MARKER = ".primo-output.json"
+#: characters a temporary name adds to the folder's name: ".", ".", PID (<= 10), "-", TOKEN (8), ".tmp"
+_TMP_EXTRA = 1 + 1 + 10 + 1 + 8 + 4
+_PATH_MAX = 4096
+
+#: folders for which the user passed ``--force`` (see :func:`allow_replace`)
+_FORCED: set[str] = set()
+#: what the marker of a folder says wrote it, when the writer does not say (see :func:`run_identity`)
+_IDENTITY: dict = {}
+
+
+class OutputError(InputError):
+    """An output location that cannot be written: one line naming the path."""
+
+
+def _key(out: str | os.PathLike) -> str:
+    return os.path.abspath(os.fspath(out))
+
+
+def allow_replace(out: str | os.PathLike) -> None:
+    """Record the user's ``--force`` for ``out``: its contents (or the link ``out`` itself) may be replaced."""
+    _FORCED.add(_key(out))
+
+
+def run_identity(facts: dict) -> None:
+    """Facts (JSON-able, no machine paths) that markers written from now on carry, e.g. the command."""
+    _IDENTITY.clear()
+    _IDENTITY.update(facts)
+
+
+def _forced(out: Path, force: bool) -> bool:
+    return force or _key(out) in _FORCED
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISREG, "a file"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return name
+    return "not a folder"
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def read_marker(folder: str | os.PathLike) -> dict | None:
+    """The marker of a folder primo wrote, or None (absent, unreadable or not primo's)."""
+    try:
+        with open(Path(folder) / MARKER, encoding="utf-8") as fh:
+            m = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(m, dict) or m.get("written_by") != "primo" or not isinstance(m.get("entries"), list):
+        return None
+    return m
+
+
+def foreign_entries(folder: str | os.PathLike) -> list[str]:
+    """Entries of an existing folder that primo did not write (empty: the folder may be replaced)."""
+    names = sorted(set(os.listdir(folder)) - {MARKER})
+    if not names:
+        return []
+    m = read_marker(folder)
+    if m is None:
+        return names
+    return sorted(set(names) - {str(x) for x in m["entries"]})
+
+
+def _check_length(p: Path) -> None:
+    raw = os.fsencode(str(p))
+    if len(raw) + _TMP_EXTRA >= _PATH_MAX:
+        raise OutputError(f"{p}: output path too long ({len(raw)} bytes; the limit is {_PATH_MAX - _TMP_EXTRA - 1})")
+    for i, part in enumerate(p.parts[1:], start=1):
+        limit = 255
+        with contextlib.suppress(OSError, ValueError):
+            parent = Path(*p.parts[:i])
+            if parent.is_dir():
+                limit = os.pathconf(parent, "PC_NAME_MAX")
+        extra = _TMP_EXTRA if i == len(p.parts) - 1 else 0
+        if len(os.fsencode(part)) + extra > limit:
+            raise OutputError(f"{p}: folder name {part[:40]!r}... too long ({len(os.fsencode(part))} bytes; "
+                              f"at most {limit - extra} here)")
+
+
+def check_output_dir(out: str | os.PathLike, *, force: bool = False, into: bool = False) -> Path:
+    """Check, touching nothing, that primo may write the folder ``out``.
+
+    Parameters
+    ----------
+    out : path of the output folder
+    force : the user's ``--force``: a non-empty folder primo did not write, or a
+        symbolic link, may be replaced (files and devices never are)
+    into : the caller writes files into ``out`` (keeping what is there) rather
+        than replacing the folder; only location checks apply
+
+    Returns
+    -------
+    Path
+        ``out`` made absolute (symbolic links not resolved).
+
+    Raises
+    ------
+    OutputError
+        One line naming the path: not a folder, under a file, not writable,
+        path too long, a mount point, a link, or a folder primo did not write.
+    """
+    p = Path(_key(out))
+    if p.name in ("", ".", ".."):
+        raise OutputError(f"{p}: the root folder cannot be an output folder")
+    _check_length(p)
+    anc = p.parent
+    while True:
+        try:
+            st = os.stat(anc)
+            break
+        except FileNotFoundError:
+            anc = anc.parent
+        except NotADirectoryError:
+            # some component above is a file: find it for the message
+            q = anc
+            while not q.exists():
+                q = q.parent
+            raise OutputError(f"{p}: cannot create the output folder: {q} is a file, not a folder") from None
+        except OSError as exc:
+            raise OutputError(f"{p}: cannot use the output folder: {anc}: {_reason(exc)}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{p}: cannot create the output folder: {anc} is {_kind(st.st_mode)}, not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        ro = False
+        with contextlib.suppress(OSError):
+            ro = bool(os.statvfs(anc).f_flag & os.ST_RDONLY)
+        why = "read-only file system" if ro else "permission denied"
+        raise OutputError(f"{p}: cannot write the output folder: {anc} is not writable ({why})")
+    try:
+        lst = os.lstat(p)
+    except FileNotFoundError:
+        return p
+    except OSError as exc:
+        raise OutputError(f"{p}: cannot use the output folder: {_reason(exc)}") from None
+    if stat.S_ISLNK(lst.st_mode):
+        if into:
+            if not p.is_dir():
+                raise OutputError(f"{p}: is a symbolic link to {os.readlink(p)}, which is not a folder")
+            return p
+        if not _forced(p, force):
+            raise OutputError(f"{p}: is a symbolic link (to {os.readlink(p)}); primo does not replace a link's "
+                              "target: give the folder itself, or --force to replace the link (only the link) "
+                              "by a new folder")
+        return p
+    if not stat.S_ISDIR(lst.st_mode):
+        raise OutputError(f"{p}: is {_kind(lst.st_mode)}, not a folder; primo writes folders and never "
+                          "replaces a file: choose another --out")
+    if into:
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise OutputError(f"{p}: the output folder is not writable")
+        return p
+    if lst.st_dev != os.stat(p.parent).st_dev:
+        raise OutputError(f"{p}: is a mount point, which cannot be replaced by renaming: give a folder inside it")
+    if not _forced(p, force):
+        try:
+            foreign = foreign_entries(p)
+        except OSError as exc:
+            raise OutputError(f"{p}: cannot list the output folder: {_reason(exc)}") from None
+        if foreign:
+            more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+            raise OutputError(f"{p}: holds files primo did not write ({foreign[0]}{more}); move them, choose "
+                              "another --out, or pass --force to delete everything in the folder")
+    return p
+
+
+# ----------------------------------------------------------------------- locks
+
+
+class _Held:
+    def __init__(self):
+        self.rlock = threading.RLock()
+        self.fd: int | None = None
+        self.count = 0
+
+
+_HELD: dict[str, _Held] = {}
+_HELD_GUARD = threading.Lock()
+
+
+def _lock_path(out: Path) -> Path:
+    return out.with_name(f".{out.name}.lock")
+
+
+def _lock_holder(path: Path) -> str:
+    with contextlib.suppress(OSError, ValueError):
+        pid = int(path.read_text().strip() or "x")
+        return f" (pid {pid})"
+    return ""
+
 
 @contextlib.contextmanager
-def atomic_dir(out: str | os.PathLike) -> Iterator[Path]:
+def output_lock(out: str | os.PathLike, *, wait: bool) -> Iterator[None]:
+    """Hold the lock of the output folder ``out`` (re-entrant within a process).
+
+    ``wait=False`` refuses at once (:class:`OutputError`) when another process
+    holds it; ``wait=True`` waits. The lock file ``.NAME.lock`` beside ``out``
+    exists only while held.
+    """
+    out = Path(_key(out))
+    lp = _lock_path(out)
+    key = str(lp)
+    with _HELD_GUARD:
+        held = _HELD.setdefault(key, _Held())
+    if not held.rlock.acquire(blocking=wait):
+        raise OutputError(f"{out}: another primo run in this process is writing there")
+    try:
+        if held.count == 0:
+            held.fd = _acquire_file_lock(lp, out, wait)
+        held.count += 1
+        try:
+            yield
+        finally:
+            held.count -= 1
+            if held.count == 0:
+                fd, held.fd = held.fd, None
+                with contextlib.suppress(OSError):
+                    if os.fstat(fd).st_ino == os.stat(lp).st_ino:
+                        os.unlink(lp)
+                os.close(fd)
+    finally:
+        held.rlock.release()
+
+
+def _acquire_file_lock(lp: Path, out: Path, wait: bool) -> int:
+    lp.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        try:
+            fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        except OSError as exc:
+            raise OutputError(f"{out}: cannot write beside the output folder ({lp.parent}: {_reason(exc)})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            os.close(fd)
+            raise OutputError(f"{out}: another primo run{_lock_holder(lp)} is writing to this folder; "
+                              "wait for it to finish or choose another --out") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        # the previous holder may have removed the file between our open and our lock
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lp).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            return fd
+        os.close(fd)
+
+
+# ----------------------------------------------------------------------- renames
+
+_RENAME_NOREPLACE, _RENAME_EXCHANGE, _AT_FDCWD = 1, 2, -100
+try:
+    _renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    _renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+except (AttributeError, OSError):  # not glibc >= 2.28
+    _renameat2 = None
+
+
+def _rename2(src: Path, dst: Path, flags: int) -> bool:
+    """``renameat2(src, dst, flags)``; False when the system or file system does not offer it."""
+    if _renameat2 is None:
+        return False
+    if _renameat2(_AT_FDCWD, os.fsencode(str(src)), _AT_FDCWD, os.fsencode(str(dst)), flags) == 0:
+        return True
+    e = ctypes.get_errno()
+    if e in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP):
+        return False
+    raise OSError(e, os.strerror(e), str(dst))
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT, SIGTERM and SIGHUP while names are exchanged (they are delivered afterwards)."""
+    sigs = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _remove(path: Path) -> None:
+    """Remove a file, link or folder tree; what has already gone is fine."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if stat.S_ISDIR(st.st_mode):
+        shutil.rmtree(path, onerror=lambda f, p, e: None if issubclass(e[0], FileNotFoundError) else _raise(e))
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+
+
+def _raise(exc_info):
+    raise exc_info[1]
+
+
+# ----------------------------------------------------------------------- leftovers
+
+
+def _leftover_re(name: str) -> re.Pattern:
+    n = re.escape(name)
+    return re.compile(rf"^\.{n}\.(?:(?P<tmp>\d+-[0-9a-z]+\.tmp)|(?P<old>old-\d+(?:-[0-9a-z]+)?)|"
+                      rf"(?P<legacy>[A-Za-z0-9_]{{8}}\.tmp))$")
+
+
+def _is_locked(path: Path) -> bool:
+    """Whether a live writer holds ``path`` (a temporary folder) locked."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
+def clean_leftovers(out: str | os.PathLike) -> list[str]:
+    """Remove the leftovers of killed runs beside ``out`` (call with the output lock held).
+
+    A temporary folder nobody holds locked is dead and removed. A ``.NAME.old-*``
+    folder (the previous result, moved aside by a publish that was killed
+    half-way) is moved back when ``out`` is missing, else removed.
+
+    Returns
+    -------
+    list of str
+        One line per leftover handled, for the console.
+    """
+    out = Path(_key(out))
+    pat = _leftover_re(out.name)
+    said = []
+    try:
+        names = sorted(os.listdir(out.parent))
+    except OSError:
+        return said
+    for n in names:
+        mt = pat.match(n)
+        if mt is None:
+            continue
+        p = out.parent / n
+        if mt["old"]:
+            if not os.path.lexists(out) and os.path.isdir(p):
+                os.rename(p, out)
+                said.append(f"restored the previous result {out} from {n} (left by a killed run)")
+                continue
+        elif _is_locked(p):
+            continue
+        elif mt["legacy"] and read_marker(p) is None and os.path.isdir(p) and os.listdir(p):
+            said.append(f"left alone {p}: it looks like a leftover of an older primo; remove it yourself")
+            continue
+        _remove(p)
+        said.append(f"removed {n}, left by a killed run")
+    return said
+
+
+# ----------------------------------------------------------------------- atomic folders
+
+
+def _marker(tmp: Path, identity: dict | None) -> dict:
+    return {
+        "written_by": "primo",
+        "run": secrets.token_hex(8),
+        "finished": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        **(_IDENTITY if identity is None else identity),
+        "entries": sorted(set(os.listdir(tmp)) - {MARKER}),
+    }
+
+
+def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
+    with output_lock(out, wait=True):
+        notes = clean_leftovers(out)
+        check_output_dir(out, force=force)  # again, under the lock: the place may have changed
+        with _signals_deferred():
+            if not os.path.lexists(out):
+                if not _rename2(tmp, out, _RENAME_NOREPLACE):
+                    os.rename(tmp, out)
+                return notes
+            if _rename2(tmp, out, _RENAME_EXCHANGE):
+                gone = tmp  # now holds the previous result
+            else:
+                gone = out.with_name(f".{out.name}.old-{os.getpid()}-{secrets.token_hex(4)}")
+                os.rename(out, gone)
+                os.rename(tmp, out)
+        _remove(gone)
+    return notes
+
+
+@contextlib.contextmanager
+def atomic_dir(out: str | os.PathLike, *, force: bool = False, identity: dict | None = None) -> Iterator[Path]:
     """Yield a temporary folder beside ``out``; on success it replaces ``out``.
 
-    On an exception (or Ctrl-C) the temporary folder is removed and ``out``,
-    if it existed, is left as it was.
+    ``out`` must be absent, an empty folder, or a folder primo wrote (see the
+    module doc; ``force`` or :func:`allow_replace` lifts the last condition).
+    On an exception (Ctrl-C, SIGTERM) the temporary folder is removed and
+    ``out``, if it existed, is left as it was. Errors of the file system (disk
+    full, permission denied, read-only, name too long) become one-line
+    :class:`OutputError` naming the path. Folders and files get the umask's
+    permissions.
+
+    Parameters
+    ----------
+    out : the output folder
+    force : replace a folder primo did not write (deleting its contents) or a link
+    identity : JSON-able facts written into the marker (e.g. the command)
     """
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    out = check_output_dir(out, force=force)
     try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the output folder ({_reason(exc)})") from None
+    tmp = out.with_name(f".{out.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    # created and locked under the output lock, so that no clean_leftovers sees it unlocked
+    with output_lock(out, wait=True):
+        try:
+            os.mkdir(tmp, 0o777)  # the umask applies
+            fd = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+        except OSError as exc:
+            raise OutputError(f"{out}: cannot create the output folder ({_reason(exc)})") from None
+        fcntl.flock(fd, fcntl.LOCK_EX)  # alive: clean_leftovers leaves it alone
+    try:
+        try:
+            yield tmp
+            atomic_write_json(tmp / MARKER, _marker(tmp, identity))
+            notes = _publish(tmp, out, force)
+        except OSError as exc:
+            where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+            raise OutputError(f"{out}: cannot write the results: {_reason(exc)}{where}; nothing was changed"
+                              f"{', the previous result is intact' if os.path.lexists(out) else ''}") from None
+        for n in notes:
+            print(f"primo: note: {n}", flush=True)
+    finally:
+        with contextlib.suppress(OSError):
+            _remove(tmp)
+        os.close(fd)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename (umask permissions)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -50,6 +512,32 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` through a temporary file and a rename."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def portable_path(path: str | os.PathLike) -> str:
+    """``path`` relative to the project's folder when inside it (results hold no machine's paths), else as is."""
+    root = Path(__file__).resolve().parents[1]
+    p = Path(os.path.abspath(path))
+    try:
+        return p.relative_to(root).as_posix()
+    except ValueError:
+        return str(p)
+
+
+def strict_json(obj):
+    """``obj`` with every non-finite float replaced by None, so that JSON stays strict."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    return obj
+
+
 def atomic_write_json(path: str | os.PathLike, obj) -> Path:
-    """Write ``obj`` as indented JSON through a temporary file and a rename."""
-    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    """Write ``obj`` as indented, strict JSON (NaN and infinities become null)."""
+    return atomic_write_text(path, json.dumps(strict_json(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")

@@ -41,6 +41,8 @@ class FrameResult:
     iterations : int
     energy : float
     stop_reason : str
+    converged : bool
+        The solver's own verdict (``PrimoResult.converged``).
     """
 
     V: np.ndarray
@@ -52,6 +54,7 @@ class FrameResult:
     stop_reason: str
     R: np.ndarray = field(repr=False, default=None)
     t: np.ndarray = field(repr=False, default=None)
+    converged: bool = False
 
 
 # ----------------------------------------------------------------------- the model
@@ -169,7 +172,8 @@ class Pipeline:
         stages = {"pose": (t1 - t0) * 1e3, "solve": (t2 - t1) * 1e3, **stages_embed}
         return FrameResult(V=V, primo_ms=(t2 - t0) * 1e3, embed_ms=(t4 - t2) * 1e3, stages_ms=stages,
                            iterations=int(res.iterations), energy=float(res.energy),
-                           stop_reason=str(res.stop_reason), R=res.R, t=res.t)
+                           stop_reason=str(res.stop_reason), R=res.R, t=res.t,
+                           converged=bool(res.converged))
 
 
 def _driving_bones(scene: Scene, model: Model, parents: np.ndarray) -> tuple[np.ndarray, list[int], list[int]]:

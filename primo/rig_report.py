@@ -39,8 +39,10 @@ def model_facts(model: Model) -> dict:
     return facts
 
 
-def write_rig_report(model: Model, out: str | Path, *, extra: dict | None = None) -> dict:
+def write_rig_report(model: Model, out: str | Path, *, extra: dict | None = None, force: bool = False) -> dict:
     """Write ``model.png`` (domains and skeleton), ``report.json`` and ``report.md`` into ``out``.
+
+    ``force`` lets a folder primo did not write be replaced (see :func:`primo.output.atomic_dir`).
 
     Returns the facts written to ``report.json``.
     """
@@ -49,7 +51,7 @@ def write_rig_report(model: Model, out: str | Path, *, extra: dict | None = None
     facts = model_facts(model)
     if extra:
         facts.update(extra)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force=force) as tmp:
         t0 = time.perf_counter()
         labels = None if model.W is None else np.argmax(model.W, axis=1)
         skeleton = None if model.C is None else (model.C, model.BE)

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from primo.output import atomic_dir, atomic_write_json, atomic_write_text
+from primo.output import atomic_dir, atomic_write_json, atomic_write_text, check_output_dir, portable_path
 from primo.pipeline import Pipeline, pipeline_precompute
 from primo.scene import Scene
 
 TIMING_COLUMNS = ["frame", "primo_ms", "embed_ms", "pose_ms", "solve_ms", "centres_ms", "interpolate_ms",
-                  "smooth_ms", "iterations", "energy", "stop_reason"]
+                  "smooth_ms", "iterations", "energy", "stop_reason", "converged"]
 
 
 def write_mesh(path: Path, V: np.ndarray, F: np.ndarray) -> None:
@@ -75,15 +75,40 @@ def _run_frame(pipe: Pipeline, f: int, bar, tmp: Path, kind: str, shots: list[in
     if f in shots:
         kept[f] = r.V
     return [f, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
-            s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason]
+            s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason, bool(r.converged)]
 
 
-def run_scene(scene: Scene, *, progress: bool = True) -> dict:
+def convergence_facts(rows: list) -> dict:
+    """``converged`` (every frame), the unconverged frames and the worst one (highest final energy)."""
+    bad = [r for r in rows if not r[11]]
+    worst = max(bad, key=lambda r: (not np.isfinite(r[9]), r[9])) if bad else None
+    return {
+        "converged": not bad,
+        "unconverged_frames": [int(r[0]) for r in bad],
+        "worst_unconverged": None if worst is None else
+        {"frame": int(worst[0]), "energy": float(worst[9]), "stop_reason": str(worst[10]),
+         "iterations": int(worst[8])},
+    }
+
+
+def convergence_line(summary: dict) -> str:
+    """The console's last word on convergence."""
+    n, bad = summary["frames"], summary["unconverged_frames"]
+    if not bad:
+        return f"all {n} frames converged"
+    w = summary["worst_unconverged"]
+    return (f"{len(bad)} of {n} frames did not converge; worst: frame {w['frame']} "
+            f"(energy {w['energy']:.6g}, stopped by {w['stop_reason']} after {w['iterations']} iterations)")
+
+
+def run_scene(scene: Scene, *, progress: bool = True, force: bool = False, identity: dict | None = None) -> dict:
     """Run every frame of ``scene`` and write its outputs into ``scene.output["dir"]``.
 
-    Outputs are written into a temporary folder that replaces the output
-    folder only when the run has finished, so an interrupted run never leaves
-    a folder that looks complete.
+    The output folder is checked before any set-up work (see
+    :func:`primo.output.check_output_dir`; ``force`` lets a folder primo did not
+    write be replaced). Outputs are written into a temporary folder that
+    replaces the output folder only when the run has finished, so an
+    interrupted run never leaves a folder that looks complete.
 
     Returns
     -------
@@ -92,7 +117,7 @@ def run_scene(scene: Scene, *, progress: bool = True) -> dict:
     """
     from tqdm import tqdm
 
-    out = Path(scene.output["dir"])
+    out = check_output_dir(scene.output["dir"], force=force)
     t_setup = time.perf_counter()
     if progress:
         print(f"primo: setting up {scene.name}", flush=True)
@@ -103,7 +128,7 @@ def run_scene(scene: Scene, *, progress: bool = True) -> dict:
     kind = scene.output["meshes"]
     shots = picture_frames(n, scene.output["pictures"])
     rows, kept = [], {}
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force=force, identity=identity) as tmp:
         if kind != "none":
             (tmp / "meshes").mkdir()
         bar = tqdm(range(n), desc="frames", unit="frame", disable=not progress, leave=True)
@@ -113,11 +138,12 @@ def run_scene(scene: Scene, *, progress: bool = True) -> dict:
         w = csv.writer(buf)
         w.writerow(TIMING_COLUMNS)
         for row in rows:
-            w.writerow([row[0]] + [f"{x:.4f}" for x in row[1:8]] + [row[8], f"{row[9]:.6e}", row[10]])
+            w.writerow([row[0]] + [f"{x:.4f}" for x in row[1:8]] + [row[8], f"{row[9]:.6e}", row[10],
+                                                                   int(row[11])])
         atomic_write_text(tmp / "timings.csv", buf.getvalue())
         A = np.array([r[1:10] for r in rows], dtype=np.float64)
         summary = {
-            "scene": str(scene.path),
+            "scene": portable_path(scene.path),
             "name": scene.name,
             "model": m.name,
             "vertices": m.n_vertices,
@@ -139,6 +165,7 @@ def run_scene(scene: Scene, *, progress: bool = True) -> dict:
             "iterations": {"total": int(A[:, 7].sum()), "median": float(np.median(A[:, 7])), "max": int(A[:, 7].max())},
             "final_energies": [float(x) for x in A[:, 8]],
             "stop_reasons": sorted({r[10] for r in rows}),
+            **convergence_facts(rows),
             "machine": {"python": platform.python_version(), "platform": platform.platform(),
                         "processor": platform.processor() or platform.machine()},
         }
@@ -210,7 +237,7 @@ def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dic
                              r.stages_ms.get("smooth", 0.0), r.iterations])
     A = np.asarray(runs)
     return {
-        "scene": str(scene.path), "frames": n, "repeats": repeats, "cells": int(pipe.cage.n_cells),
+        "scene": portable_path(scene.path), "frames": n, "repeats": repeats, "cells": int(pipe.cage.n_cells),
         "vertices": pipe.model.n_vertices, "centres": 0 if pipe.centres is None else len(pipe.centres),
         "solver_backend": str(pipe.solver.backend), "setup_ms": pipe.setup_ms,
         "primo_ms": stats(A[:, 0]), "embed_ms": stats(A[:, 1]), "solve_ms": stats(A[:, 2]),

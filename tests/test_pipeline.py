@@ -74,7 +74,8 @@ def test_run_writes_complete_outputs(bar_scene, tmp_path):
     scene = load_scene(bar_scene())
     s = run_scene(scene, progress=False)
     out = tmp_path / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["frames.png", "meshes", "summary.json", "timings.csv", "timings.png"]
+    assert sorted(p.name for p in out.iterdir()) == [".primo-output.json", "frames.png", "meshes", "summary.json", "timings.csv",
+                                                 "timings.png"]
     assert len(list((out / "meshes").glob("frame_*.ply"))) == 4
     rows = list(csv.DictReader(open(out / "timings.csv")))
     assert [int(r["frame"]) for r in rows] == [0, 1, 2, 3]
