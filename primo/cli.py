@@ -86,11 +86,11 @@ def _load_scene(args: argparse.Namespace):
 
 
 @contextlib.contextmanager
-def _output_folder(out, force: bool, what: str):
+def _output_folder(out, force: bool, what: str, *, into: bool = False):
     """Check ``out`` (fast, before any set-up work) and hold its lock for the whole command."""
     from primo.output import allow_replace, check_output_dir, output_lock, run_identity
 
-    out = check_output_dir(out, force=force)
+    out = check_output_dir(out, force=force, into=into)
     if force:
         allow_replace(out)
     run_identity({"command": what})
@@ -164,7 +164,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     for name in names:
         t0 = time.perf_counter()
         print(f"primo: reproducing {name}: {REPRODUCTIONS[name][1]}", flush=True)
-        with _output_folder(outs[name], args.force, f"reproduce {name}"):
+        with _output_folder(outs[name], args.force, f"reproduce {name}", into=name in _WRITES_INTO):
             run_reproduction(name, outs[name])
         print(f"primo: {name} done in {time.perf_counter() - t0:.1f} s", flush=True)
     if len(names) > 1:

@@ -84,7 +84,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "drag": ("tables:drag", []),
     },
     "output": {
-        "dir": ("path", None),
+        "dir": ("outpath", None),  # not resolved: a link stays a link (primo.output decides)
         "meshes": ("choice:ply|obj|none", "ply"),
         "pictures": ("list:int", None),
     },
@@ -147,11 +147,12 @@ def _convert(kind: str, value: Any, where: str, base: Path):
         if not isinstance(value, str):
             fail("a string")
         return value
-    if kind == "path":
+    if kind in ("path", "outpath"):
         if not isinstance(value, str):
             fail("a path (string)")
         p = Path(os.path.expanduser(value))
-        return (p if p.is_absolute() else base / p).resolve()
+        p = p if p.is_absolute() else base / p
+        return p.resolve() if kind == "path" else Path(os.path.abspath(p))
     if kind.startswith("choice:"):
         options = kind[7:].split("|")
         if value not in options:

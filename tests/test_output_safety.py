@@ -1,0 +1,526 @@
+"""Outputs never destroy what primo did not write, and every failure says so.
+
+User folders, files, links, FIFOs and sockets as ``--out``; signals and
+SIGKILL mid-run; concurrent runs and publishes; a full disk; a read-only
+folder; strict JSON; ``--strict``; internal errors.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from meshes import capsule_bar
+from primo.cli import main
+from primo.output import MARKER, atomic_dir, atomic_write_json, check_output_dir, clean_leftovers, OutputError
+from primo.run import write_mesh
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+SCENE = """
+[scene]
+name = "bar"
+[model]
+mesh = "bar.obj"
+joints = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]]
+bones = [[0, 1], [1, 2]]
+bone_names = ["upper", "lower"]
+[cage]
+cells = 8
+[embedding]
+centres = 30
+[animation]
+frames = 2
+fixed = ["upper"]
+[[animation.keys]]
+bone = "lower"
+frames = [0, 1]
+rotations = [[0, 0, 0], [0, 0, 30]]
+[output]
+dir = "out"
+meshes = "ply"
+pictures = [1]
+"""
+
+
+@pytest.fixture
+def scene(tmp_path) -> Path:
+    """A two-frame bent bar (a second or two to run)."""
+    V, F = capsule_bar(4.0, 0.5, 12, 24)
+    write_mesh(tmp_path / "bar.obj", V, F)
+    p = tmp_path / "bar.toml"
+    p.write_text(textwrap.dedent(SCENE))
+    return p
+
+
+def run(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "primo.cli", *map(str, args)], capture_output=True, text=True,
+                          env=ENV, timeout=300)
+
+
+def start(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "primo.cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV)
+
+
+def tree(p: Path) -> dict:
+    """Every file under ``p`` with its bytes (to show that nothing changed)."""
+    return {str(q.relative_to(p)): q.read_bytes() for q in sorted(p.rglob("*")) if q.is_file()}
+
+
+def beside(out: Path) -> list[str]:
+    """Hidden names primo may leave beside ``out`` (temporary folders, old results, the lock)."""
+    return sorted(n for n in os.listdir(out.parent) if n.startswith(f".{out.name}."))
+
+
+def one_line_error(err: str, *words) -> None:
+    assert err.count("\n") == 1 and err.startswith("primo: error: "), err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, err
+
+
+def wait_for(cond, timeout=120.0, what="condition"):
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+@pytest.fixture
+def no_setup(monkeypatch):
+    """Fail the test if set-up work starts (the output must be refused before)."""
+    import primo.pipeline
+    import primo.run
+
+    def boom(*a, **k):
+        raise AssertionError("set-up started before the output folder was checked")
+
+    monkeypatch.setattr(primo.pipeline, "pipeline_precompute", boom)
+    monkeypatch.setattr(primo.run, "pipeline_precompute", boom)
+
+
+# ----------------------------------------------------------------------- user folders
+
+
+def test_a_folder_with_notes_survives(scene, tmp_path, capsys, no_setup):
+    v = tmp_path / "v"
+    v.mkdir()
+    (v / "notes.txt").write_text("my notes\n")
+    assert main(["run", str(scene), "--out", str(v), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, str(v), "notes.txt", "--force")
+    assert tree(v) == {"notes.txt": b"my notes\n"}
+    assert beside(v) == []
+
+
+def test_out_dot_in_a_folder_with_other_files_is_refused(scene, tmp_path, capsys, monkeypatch, no_setup):
+    monkeypatch.chdir(tmp_path)
+    before = tree(tmp_path)
+    assert main(["run", str(scene), "--out", ".", "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "primo did not write")
+    assert tree(tmp_path) == before
+
+
+def test_a_file_as_out_is_refused_even_with_force(scene, tmp_path, capsys, no_setup):
+    f = tmp_path / "results.txt"
+    f.write_text("precious")
+    for extra in ([], ["--force"]):
+        assert main(["run", str(scene), "--out", str(f), "--quiet", *extra]) == 2
+        one_line_error(capsys.readouterr().err, str(f), "is a file, not a folder")
+        assert f.read_text() == "precious"
+    assert main(["run", str(scene), "--out", str(f / "sub"), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, f"{f} is a file")
+    assert f.read_text() == "precious" and beside(f) == []
+
+
+def _fifo(p: Path) -> None:
+    os.mkfifo(p)
+
+
+def _socket(p: Path) -> None:
+    s = socket.socket(socket.AF_UNIX)
+    s.bind(str(p))
+    s.close()
+
+
+@pytest.mark.parametrize("make,kind", [(_fifo, "a FIFO"), (_socket, "a socket")])
+def test_non_directories_are_refused(scene, tmp_path, capsys, no_setup, make, kind):
+    p = tmp_path / "node"
+    make(p)
+    mode = os.lstat(p).st_mode
+    assert main(["run", str(scene), "--out", str(p), "--quiet", "--force"]) == 2
+    one_line_error(capsys.readouterr().err, str(p), kind)
+    assert os.lstat(p).st_mode == mode
+
+
+def test_a_symlink_is_refused_and_its_target_kept(scene, tmp_path, capsys, no_setup):
+    target = tmp_path / "mine"
+    target.mkdir()
+    (target / "data.csv").write_text("1,2\n")
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    assert main(["run", str(scene), "--out", str(link), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, str(link), "symbolic link")
+    assert link.is_symlink() and tree(target) == {"data.csv": b"1,2\n"}
+
+
+def test_force_replaces_the_link_never_its_target(scene, tmp_path, capsys):
+    target = tmp_path / "mine"
+    target.mkdir()
+    (target / "data.csv").write_text("1,2\n")
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    assert main(["run", str(scene), "--out", str(link), "--quiet", "--force"]) == 0
+    assert not link.is_symlink() and (link / "summary.json").is_file()
+    assert tree(target) == {"data.csv": b"1,2\n"}
+    assert beside(link) == []
+
+
+def test_force_replaces_a_folder_primo_did_not_write(scene, tmp_path):
+    v = tmp_path / "v"
+    v.mkdir()
+    (v / "notes.txt").write_text("x")
+    assert main(["run", str(scene), "--out", str(v), "--quiet", "--force"]) == 0
+    assert not (v / "notes.txt").exists() and (v / "summary.json").is_file()
+
+
+def test_rerun_replaces_primo_folder_but_not_files_added_to_it(scene, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    marker = json.loads((out / MARKER).read_text())
+    assert marker["written_by"] == "primo" and "summary.json" in marker["entries"]
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0  # its own folder: replaced
+    assert json.loads((out / MARKER).read_text())["run"] != marker["run"]
+    (out / "my_plot.png").write_bytes(b"mine")
+    capsys.readouterr()
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "my_plot.png")
+    assert (out / "my_plot.png").read_bytes() == b"mine"
+    assert beside(out) == []
+
+
+def test_empty_folder_is_used(tmp_path):
+    out = tmp_path / "empty"
+    out.mkdir()
+    with atomic_dir(out) as tmp:
+        (tmp / "a.txt").write_text("a")
+    assert (out / "a.txt").read_text() == "a"
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027])
+def test_permissions_follow_the_umask(tmp_path, mask):
+    old = os.umask(mask)
+    try:
+        out = tmp_path / "o"
+        with atomic_dir(out) as tmp:
+            (tmp / "sub").mkdir()
+            atomic_write_json(tmp / "s.json", {"a": 1})
+            (tmp / "sub" / "f.txt").write_text("x")
+    finally:
+        os.umask(old)
+    for p in [out, out / "sub"]:
+        assert stat.S_IMODE(p.stat().st_mode) == 0o777 & ~mask
+    for p in [out / "s.json", out / "sub" / "f.txt", out / MARKER]:
+        assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask
+
+
+def test_path_too_long_fails_before_setup(scene, tmp_path, capsys, no_setup):
+    assert main(["run", str(scene), "--out", str(tmp_path / ("a" * 250)), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "too long")
+    deep = tmp_path.joinpath(*(["d" * 200] * 25))
+    assert main(["run", str(scene), "--out", str(deep), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "too long")
+
+
+def test_rig_reproduce_and_bench_refuse_a_foreign_folder(tmp_path, capsys):
+    v = tmp_path / "v"
+    v.mkdir()
+    (v / "notes.txt").write_text("x")
+    assert main(["rig", "--out", str(v)]) == 2
+    one_line_error(capsys.readouterr().err, "notes.txt")
+    assert main(["reproduce", "fig2", "--out", str(v)]) == 2
+    one_line_error(capsys.readouterr().err, "notes.txt")
+    f = tmp_path / "f"
+    f.write_text("x")
+    assert main(["bench", "--out", str(f / "b")]) == 2
+    one_line_error(capsys.readouterr().err, f"{f} is a file")
+    assert tree(v) == {"notes.txt": b"x"} and f.read_text() == "x"
+
+
+def test_scene_output_dir_is_checked_too(scene, tmp_path, capsys, no_setup):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "thesis.tex").write_text("x")
+    assert main(["run", str(scene), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "thesis.tex")
+
+
+# ----------------------------------------------------------------------- leftovers
+
+
+def test_leftovers_of_a_killed_run_are_cleaned(tmp_path):
+    out = tmp_path / "o"
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    dead_tmp = tmp_path / ".o.999999-0123abcd.tmp"
+    dead_tmp.mkdir()
+    (dead_tmp / "half.ply").write_text("half")
+    (tmp_path / ".o.lock").write_text("999999\n")
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("2")
+    assert (out / "a").read_text() == "2"
+    assert beside(out) == []
+
+
+def test_a_previous_result_moved_aside_is_restored(tmp_path):
+    out = tmp_path / "o"
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    os.rename(out, tmp_path / ".o.old-999999")  # what a publish killed half-way leaves
+    notes = clean_leftovers(out)
+    assert (out / "a").read_text() == "1" and "restored" in notes[0]
+    assert beside(out) == []
+
+
+# ----------------------------------------------------------------------- signals and concurrency
+
+
+def _long_run(scene: Path, out: Path, frames: int = 3000) -> subprocess.Popen:
+    p = start("run", scene, "--out", out, "--quiet", "--frames", frames)
+    wait_for(lambda: any(out.parent.glob(f".{out.name}.*.tmp/meshes/frame_0001.ply")) or p.poll() is not None,
+             what="the run's first frames")
+    assert p.poll() is None, p.communicate()
+    return p
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_signal_mid_run_keeps_previous_result(scene, tmp_path, sig):
+    out = tmp_path / "o"
+    assert run("run", scene, "--out", out, "--quiet").returncode == 0
+    before = tree(out)
+    p = _long_run(scene, out)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + sig, err
+    assert err.count("\n") == 1 and "unfinished output removed" in err and "Traceback" not in err
+    assert tree(out) == before
+    assert beside(out) == []
+
+
+def test_sigkill_mid_run_then_next_run_cleans_leftovers(scene, tmp_path):
+    out = tmp_path / "o"
+    assert run("run", scene, "--out", out, "--quiet").returncode == 0
+    before = tree(out)
+    p = _long_run(scene, out)
+    p.kill()
+    p.communicate(timeout=60)
+    assert tree(out) == before  # the previous result is intact
+    left = beside(out)
+    assert any(n.endswith(".tmp") for n in left), left
+    r = run("run", scene, "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "removed" in r.stdout and "left by a killed run" in r.stdout
+    assert beside(out) == []
+
+
+def test_second_concurrent_run_refuses_at_once(scene, tmp_path):
+    out = tmp_path / "o"
+    p = _long_run(scene, out)
+    try:
+        r = run("run", scene, "--out", out, "--quiet")
+        assert r.returncode == 2
+        one_line_error(r.stderr, str(out), "another primo run", f"pid {p.pid}")
+    finally:
+        p.terminate()
+        p.communicate(timeout=60)
+    assert p.returncode == 128 + signal.SIGTERM
+    assert not out.exists() and beside(out) == []
+
+
+PUBLISHER = """
+import sys
+from primo.output import atomic_dir
+out, n, me = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+failures = 0
+for i in range(n):
+    try:
+        with atomic_dir(out) as tmp:
+            (tmp / "who.txt").write_text(f"{me} {i}")
+            (tmp / "sub").mkdir()
+            (tmp / "sub" / "data.bin").write_bytes(bytes(4096))
+    except Exception as exc:
+        failures += 1
+        print(type(exc).__name__, exc, file=sys.stderr)
+print(failures)
+"""
+
+
+def test_200_concurrent_publishes_from_two_processes(tmp_path):
+    out = tmp_path / "o"
+    procs = [subprocess.Popen([sys.executable, "-c", PUBLISHER, str(out), "100", str(k)], env=ENV,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(2)]
+    results = [p.communicate(timeout=300) for p in procs]
+    for p, (o, e) in zip(procs, results):
+        assert p.returncode == 0 and o.strip() == "0", e
+    assert beside(out) == []
+    assert sorted(os.listdir(out)) == [MARKER, "sub", "who.txt"]
+    assert (out / "sub" / "data.bin").stat().st_size == 4096
+
+
+# ----------------------------------------------------------------------- file-system faults
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 512 KiB tmpfs mounted in tmp_path (root only), unmounted afterwards."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root and mount(8)")
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"this machine does not allow mounting a tmpfs: {r.stderr.strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_full_disk_is_one_line_and_keeps_the_previous_result(scene, small_disk):
+    out = small_disk / "o"
+    with atomic_dir(out) as tmp:
+        (tmp / "summary.json").write_text('{"previous": true}\n')
+    before = tree(out)
+    r = run("run", scene, "--out", out, "--quiet", "--frames", "40")  # ~40 x 20 kB of meshes: more than fits
+    assert r.returncode == 2, r.stderr
+    one_line_error(r.stderr, str(out), "No space left on device", "previous result is intact")
+    assert tree(out) == before
+    assert beside(out) == []
+    assert shutil.disk_usage(small_disk).used < 64 * 1024  # nothing half-written left behind
+
+
+@pytest.fixture
+def read_only_folder(tmp_path):
+    """A folder nobody can write into, root included (chattr +i), made writable again afterwards."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    with atomic_dir(d / "o") as tmp:
+        (tmp / "summary.json").write_text("{}\n")
+    if shutil.which("chattr") is None:
+        pytest.skip("chattr is not installed: cannot make a folder read-only for root")
+    r = subprocess.run(["chattr", "+i", str(d)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"chattr +i is not supported here: {r.stderr.strip()}")
+    try:
+        yield d
+    finally:
+        subprocess.run(["chattr", "-i", str(d)], check=False)
+
+
+def test_read_only_folder_is_one_line(scene, read_only_folder, capsys, no_setup):
+    out = read_only_folder / "o"
+    before = tree(out)
+    for target in (out, read_only_folder / "new"):
+        assert main(["run", str(scene), "--out", str(target), "--quiet"]) == 2
+        one_line_error(capsys.readouterr().err, str(target), "not writable")
+    assert tree(out) == before and beside(out) == []
+
+
+def test_unreadable_scene_is_one_line(tmp_path, monkeypatch, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text("[scene]\n")
+    if os.geteuid() != 0:
+        p.chmod(0)
+    else:  # root reads anything: the reader fails as it would for a user
+        import primo.scene
+
+        def denied(path, overrides=None):
+            raise PermissionError(13, "Permission denied", str(path))
+
+        monkeypatch.setattr(primo.scene, "load_scene", denied)
+    assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys.readouterr().err, str(p), "Permission denied")
+
+
+def test_bad_out_is_refused_in_a_real_process_without_setup(scene, tmp_path):
+    f = tmp_path / "f"
+    f.write_text("x")
+    r = run("run", ROOT / "scenes" / "default.toml", "--out", f)
+    assert r.returncode == 2 and "setting up" not in r.stdout
+    one_line_error(r.stderr, str(f))
+
+
+# ----------------------------------------------------------------------- reporting
+
+
+def test_summary_json_is_strict(tmp_path):
+    p = atomic_write_json(tmp_path / "s.json", {"a": float("nan"), "b": [float("inf"), 1.5], "c": {"d": -float("inf")}})
+
+    def no_constants(x):
+        raise AssertionError(f"non-standard JSON token {x}")
+
+    assert json.loads(p.read_text(), parse_constant=no_constants) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
+
+
+def test_run_reports_convergence_and_strict_exits_non_zero(scene, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "o"
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--strict"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["converged"] is True and s["unconverged_frames"] == [] and s["worst_unconverged"] is None
+    assert "all 2 frames converged" in capsys.readouterr().out
+
+    import dataclasses
+
+    import primo.pipeline as pl
+
+    solve = pl.Pipeline.frame
+    monkeypatch.setattr(pl.Pipeline, "frame",  # frame 1's solver says: not converged
+                        lambda self, f: dataclasses.replace(solve(self, f), converged=f != 1))
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text(), parse_constant=lambda x: 1 / 0)
+    assert s["converged"] is False and s["unconverged_frames"] == [1]
+    assert s["worst_unconverged"]["frame"] == 1
+    o = capsys.readouterr().out
+    assert "1 of 2 frames did not converge; worst: frame 1" in o
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--strict"]) == 3
+    c = capsys.readouterr()
+    assert "--strict: 1 frame(s) did not converge" in c.err and (out / "summary.json").is_file()
+
+
+def test_a_bug_is_an_internal_error_exit_1_with_a_log(scene, tmp_path, capsys, monkeypatch):
+    import primo.run
+
+    def bug(*a, **k):
+        raise ValueError("operands could not be broadcast together")  # a numpy-like bug, not bad input
+
+    monkeypatch.setattr(primo.run, "run_scene", bug)
+    assert main(["run", str(scene), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("primo: internal error: ValueError: operands")
+    log = Path(err.split("traceback in ")[1].split(";")[0])
+    try:
+        text = log.read_text()
+        assert "Traceback" in text and "operands could not be broadcast" in text
+    finally:
+        log.unlink()
+    with pytest.raises(ValueError):
+        main(["--debug", "run", str(scene), "--out", str(tmp_path / "o"), "--quiet"])
+    assert not (tmp_path / "o").exists() and beside(tmp_path / "o") == []
+
+
+def test_check_output_dir_returns_absolute_path_without_resolving_links(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert check_output_dir("new/o") == tmp_path / "new" / "o"
+    with pytest.raises(OutputError):
+        check_output_dir("/")
