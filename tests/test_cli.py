@@ -70,3 +70,64 @@ def test_make_demo_runs_the_default_scene():
     assert args.command == "run"
     scene = load_scene(root / args.scene)
     assert scene.model["character"] == "armadillo" and scene.model["mesh"] is None  # needs no external file
+
+
+def test_make_demo_writes_an_untracked_folder():
+    """`make demo` must not dirty the git tree: it writes where a user's run writes, an ignored folder."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    recipe = re.search(r"^demo:.*\n((?:\t.*\n)+)", (root / "Makefile").read_text(), re.M).group(1)
+    words = recipe.split("$(PRIMO)", 1)[1].split()
+    out = words[words.index("--out") + 1]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout: cannot ask git whether the demo's folder is ignored")
+    r = subprocess.run(["git", "check-ignore", "-q", f"{out}/summary.json"], cwd=root)
+    assert r.returncode == 0, f"{out} is not ignored by git"
+
+
+def test_committed_results_hold_no_machine_paths_and_are_marked():
+    """Results name no absolute path of one machine, and every folder primo replaces carries its marker."""
+    from pathlib import Path
+
+    from primo.output import foreign_entries, read_marker
+
+    results = Path(__file__).resolve().parents[1] / "results"
+    if not results.is_dir():
+        pytest.skip("no results/ folder in this checkout")
+    for p in results.rglob("*"):
+        if p.is_file() and p.suffix in (".json", ".csv", ".md", ".txt"):
+            text = p.read_text(errors="replace")
+            for bad in ("/work/", "/root/", "/home/"):
+                assert bad not in text, f"{p} holds a machine-specific path ({bad}...)"
+    for name in ("default", "elephant", "fig2", "fig3", "fig4", "weights"):
+        d = results / name
+        if d.is_dir():
+            assert read_marker(d) is not None, f"{d} has no .primo-output.json: primo would refuse to replace it"
+            assert foreign_entries(d) == [], f"{d}: entries its marker does not name"
+
+
+def test_internal_error_in_a_real_process_is_exit_1(tmp_path):
+    code = ("import sys, primo.run\n"
+            "def bug(*a, **k): raise KeyError('frame')\n"
+            "primo.run.run_scene = bug\n"
+            "from primo.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+    r = subprocess.run([sys.executable, "-c", code, "run", "scenes/default.toml", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=str(__import__("pathlib").Path(__file__).parents[1]))
+    assert r.returncode == 1
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("primo: internal error: KeyError: 'frame'")
+    log = r.stderr.split("traceback in ")[1].split(";")[0]
+    assert "Traceback" in open(log).read()
+    __import__("os").unlink(log)
+
+
+def test_help_documents_force_and_strict(capsys):
+    from primo.cli import build_parser
+
+    sub = build_parser()._subparsers._group_actions[0].choices
+    for cmd in ("run", "rig", "reproduce"):
+        assert "DELETES EVERYTHING IN IT" in sub[cmd].format_help()
+    assert "--strict" in sub["run"].format_help()

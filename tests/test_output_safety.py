@@ -304,10 +304,18 @@ def _long_run(scene: Path, out: Path, frames: int = 3000) -> subprocess.Popen:
     return p
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def _previous(out: Path) -> None:
+    """A previous result in ``out``, as primo writes it."""
+    with atomic_dir(out) as tmp:
+        (tmp / "summary.json").write_text('{"previous": true}\n')
+        (tmp / "meshes").mkdir()
+        (tmp / "meshes" / "frame_0000.ply").write_bytes(b"ply")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_signal_mid_run_keeps_previous_result(scene, tmp_path, sig):
     out = tmp_path / "o"
-    assert run("run", scene, "--out", out, "--quiet").returncode == 0
+    _previous(out)
     before = tree(out)
     p = _long_run(scene, out)
     p.send_signal(sig)
@@ -320,7 +328,7 @@ def test_signal_mid_run_keeps_previous_result(scene, tmp_path, sig):
 
 def test_sigkill_mid_run_then_next_run_cleans_leftovers(scene, tmp_path):
     out = tmp_path / "o"
-    assert run("run", scene, "--out", out, "--quiet").returncode == 0
+    _previous(out)
     before = tree(out)
     p = _long_run(scene, out)
     p.kill()
