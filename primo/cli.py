@@ -345,7 +345,7 @@ def _dispatch(func, argv: list[str], debug: bool) -> int:
     except OSError as exc:
         if debug:
             raise
-        if exc.errno in _ENVIRONMENT_ERRNOS and exc.filename is not None:
+        if exc.errno in _ENVIRONMENT_ERRNOS:
             print(f"primo: error: {_one_line(exc)}", file=sys.stderr)
             return 2
         return _internal_error(exc, argv)

@@ -66,7 +66,8 @@ def test_fig3_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setattr(fig3, "_readme", lambda rows, facts, table, seconds: table)
     out = tmp_path / "fig3"
     fig3.run(out)
-    assert {p.name for p in out.iterdir()} == {"measures.csv", "README.md", "fig3_twist.png", "fig3_twist_seam.png"}
+    assert {p.name for p in out.iterdir()} == {".primo-output.json", "measures.csv", "README.md", "fig3_twist.png",
+                                           "fig3_twist_seam.png"}
     rows = list(csv.DictReader((out / "measures.csv").open()))
     by = {(r["method"], r["smoothing_iterations"]): r for r in rows}
     # DQS keeps the volume of a twist better than LBS (the candy-wrapper)
