@@ -378,7 +378,16 @@ def test_200_concurrent_publishes_from_two_processes(tmp_path):
     out = tmp_path / "o"
     procs = [subprocess.Popen([sys.executable, "-c", PUBLISHER, str(out), "100", str(k)], env=ENV,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(2)]
+    # a reader meanwhile: once published, the result is always there and complete (one atomic exchange)
+    wait_for(lambda: out.exists() or any(p.poll() is not None for p in procs), what="the first publish")
+    gaps = 0
+    while any(p.poll() is None for p in procs):
+        try:
+            gaps += not (out / "who.txt").is_file() or (out / "sub" / "data.bin").stat().st_size != 4096
+        except FileNotFoundError:
+            gaps += 1
     results = [p.communicate(timeout=300) for p in procs]
+    assert gaps == 0
     for p, (o, e) in zip(procs, results):
         assert p.returncode == 0 and o.strip() == "0", e
     assert beside(out) == []
