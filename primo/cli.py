@@ -88,13 +88,15 @@ def _load_scene(args: argparse.Namespace):
 @contextlib.contextmanager
 def _output_folder(out, force: bool, what: str, *, into: bool = False):
     """Check ``out`` (fast, before any set-up work) and hold its lock for the whole command."""
-    from primo.output import allow_replace, check_output_dir, output_lock, run_identity
+    from primo.output import allow_replace, check_output_dir, clean_leftovers, output_lock, run_identity
 
     out = check_output_dir(out, force=force, into=into)
     if force:
         allow_replace(out)
     run_identity({"command": what})
     with output_lock(out, wait=False):
+        for note in clean_leftovers(out):  # before the set-up: a killed run's leftovers may fill the disk
+            print(f"primo: note: {note}", flush=True)
         yield out
 
 

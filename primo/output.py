@@ -472,6 +472,8 @@ def atomic_dir(out: str | os.PathLike, *, force: bool = False, identity: dict | 
     tmp = out.with_name(f".{out.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     # created and locked under the output lock, so that no clean_leftovers sees it unlocked
     with output_lock(out, wait=True):
+        for note in clean_leftovers(out):
+            print(f"primo: note: {note}", flush=True)
         try:
             os.mkdir(tmp, 0o777)  # the umask applies
             fd = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
