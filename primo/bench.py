@@ -28,6 +28,7 @@ import numpy as np
 from .cage import Cage, voxelize
 from .constraints import rigid_handle_motion
 from .energy import rodrigues
+from .errors import InputError
 from .linalg import available_backends
 from .solver import PrimoSolver, extrapolate
 
@@ -69,7 +70,7 @@ def arm_scene(V: np.ndarray, F: np.ndarray, n_cells: int, n_frames: int = 60, an
     arm = np.flatnonzero((x > arm_frac * hi[0]) & (y > lo[1] + 0.3 * (hi[1] - lo[1])))
     arm = np.setdiff1d(arm, feet)
     if len(feet) == 0 or len(arm) == 0:
-        raise ValueError(f"n_cells: {n_cells} cells select no feet or no arm cells")
+        raise InputError(f"--cells/--scaling: {n_cells} cells select no feet or no arm cells; use more cells")
     shoulder = np.array([arm_frac * hi[0], cage.centers[arm, 1].mean(), cage.centers[arm, 2].mean()])
     frames = []
     for f in range(1, n_frames + 1):

@@ -442,7 +442,10 @@ def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
                 gone = out.with_name(f".{out.name}.old-{os.getpid()}-{secrets.token_hex(4)}")
                 os.rename(out, gone)
                 os.rename(tmp, out)
-        _remove(gone)
+        try:  # published: failing to delete the previous result is worth a note, not a failure
+            _remove(gone)
+        except OSError as exc:
+            notes.append(f"could not remove the previous result, moved to {gone}: {_reason(exc)}")
     return notes
 
 
@@ -486,7 +489,10 @@ def atomic_dir(out: str | os.PathLike, *, force: bool = False, identity: dict | 
             atomic_write_json(tmp / MARKER, _marker(tmp, identity))
             notes = _publish(tmp, out, force)
         except OSError as exc:
-            where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+            name = getattr(exc, "filename", None)
+            if isinstance(name, str) and not {tmp, out} & {Path(_key(name)), *Path(_key(name)).parents}:
+                raise  # not about writing the output (e.g. an input file): the caller's to report
+            where = f" ({name})" if name is not None else ""
             raise OutputError(f"{out}: cannot write the results: {_reason(exc)}{where}; nothing was changed"
                               f"{', the previous result is intact' if os.path.lexists(out) else ''}") from None
         for n in notes:

@@ -541,3 +541,14 @@ def test_check_output_dir_returns_absolute_path_without_resolving_links(tmp_path
     assert check_output_dir("new/o") == tmp_path / "new" / "o"
     with pytest.raises(OutputError):
         check_output_dir("/")
+
+
+def test_an_input_error_inside_the_body_is_not_blamed_on_the_output(tmp_path):
+    out = tmp_path / "o"
+    with pytest.raises(FileNotFoundError):
+        with atomic_dir(out):
+            open(tmp_path / "missing-input.obj")
+    with pytest.raises(OutputError, match="cannot write the results"):
+        with atomic_dir(out) as tmp:
+            raise OSError(28, "No space left on device", str(tmp / "frame_0001.ply"))
+    assert not out.exists() and beside(out) == []
