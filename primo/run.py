@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from primo.output import atomic_dir, atomic_write_json, atomic_write_text, check_output_dir, portable_path
+from primo.output import atomic_dir, atomic_write_json, atomic_write_text, check_output_dir, portable_path, strict_json
 from primo.pipeline import Pipeline, pipeline_precompute
 from primo.scene import Scene
 
@@ -267,4 +267,4 @@ def describe(pipe: Pipeline) -> dict:
 
 
 def format_info(info: dict) -> str:
-    return json.dumps(info, indent=2)
+    return json.dumps(strict_json(info), indent=2, allow_nan=False)
