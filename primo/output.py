@@ -197,6 +197,11 @@ def check_output_dir(out: str | os.PathLike, *, force: bool = False, into: bool 
         if not os.access(p, os.W_OK | os.X_OK):
             raise OutputError(f"{p}: the output folder is not writable")
         return p
+    with contextlib.suppress(OSError):
+        here = Path(os.getcwd())
+        if p == here or p in here.parents:
+            raise OutputError(f"{p}: is the current folder or holds it; primo replaces its output folder whole: "
+                              "give a folder inside it")
     if lst.st_dev != os.stat(p.parent).st_dev:
         raise OutputError(f"{p}: is a mount point, which cannot be replaced by renaming: give a folder inside it")
     if not _forced(p, force):

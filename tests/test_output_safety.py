@@ -128,9 +128,24 @@ def test_a_folder_with_notes_survives(scene, tmp_path, capsys, no_setup):
 def test_out_dot_in_a_folder_with_other_files_is_refused(scene, tmp_path, capsys, monkeypatch, no_setup):
     monkeypatch.chdir(tmp_path)
     before = tree(tmp_path)
-    assert main(["run", str(scene), "--out", ".", "--quiet"]) == 2
-    one_line_error(capsys.readouterr().err, "primo did not write")
+    for extra in ([], ["--force"]):
+        assert main(["run", str(scene), "--out", ".", "--quiet", *extra]) == 2
+        one_line_error(capsys.readouterr().err, "current folder")
     assert tree(tmp_path) == before
+    monkeypatch.chdir(tmp_path.parent)  # seen from outside: a folder primo did not write
+    assert main(["run", str(scene), "--out", tmp_path.name, "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "primo did not write", "bar.obj")
+    assert tree(tmp_path) == before
+
+
+def test_the_current_folder_is_never_replaced(scene, tmp_path, capsys, monkeypatch, no_setup):
+    here = tmp_path / "empty"
+    here.mkdir()
+    monkeypatch.chdir(here)
+    for out in (".", ".."):
+        assert main(["run", str(scene), "--out", out, "--quiet", "--force"]) == 2
+        one_line_error(capsys.readouterr().err, "current folder")
+    assert here.is_dir() and Path.cwd() == here
 
 
 def test_a_file_as_out_is_refused_even_with_force(scene, tmp_path, capsys, no_setup):
