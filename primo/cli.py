@@ -381,15 +381,20 @@ def main(argv: list[str] | None = None) -> int:
 
 def _solver_bench(argv: list[str]) -> int:
     """``primo bench`` without a scene: check its --out (it writes files into the folder), then run it."""
-    from primo.bench import bench_main
-    from primo.output import check_output_dir
+    from primo.bench import RESULTS, bench_main
+    from primo.output import check_output_dir, output_lock
 
+    out = RESULTS
     for i, a in enumerate(argv):
         if a == "--out" and i + 1 < len(argv):
-            check_output_dir(argv[i + 1], into=True)
+            out = argv[i + 1]
         elif a.startswith("--out="):
-            check_output_dir(a.split("=", 1)[1], into=True)
-    return int(bench_main(argv) or 0)
+            out = a.split("=", 1)[1]
+    if any(a in ("-h", "--help") for a in argv):
+        return int(bench_main(argv) or 0)
+    out = check_output_dir(out, into=True)
+    with output_lock(out, wait=False):  # two benchmarks writing the same files would mix their tables
+        return int(bench_main(argv) or 0)
 
 
 if __name__ == "__main__":
