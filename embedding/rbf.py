@@ -40,7 +40,7 @@ from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
 )
 from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, spacing_from_sq_distances
-from .smoothing import SeamSmoothing, seam_smoothing_precompute
+from .smoothing import MODES as SMOOTH_MODES, SeamSmoothing, seam_smoothing_precompute
 from .surface import Surface, surface_precompute
 
 
@@ -321,7 +321,7 @@ def multi_domain_rbf_precompute(
         Seam band width, in one-rings around the seam vertices.
     smoothing_iterations : int
         Laplacian iterations per frame on the band.
-    smooth : {"displacements", "positions", None}
+    smooth : {"displacements", "rest-corrected", "positions", None}
         What the band smoothing acts on (see :mod:`embedding.smoothing`); ``None`` turns it off.
     cond_max : float
         Largest accepted estimated condition number of a domain system.
@@ -352,8 +352,8 @@ def multi_domain_rbf_precompute(
     C = as_points(C, "C")
     n = C.shape[0]
     fid, B = as_surface_points(fid, B, F.shape[0], n)
-    if smooth not in (None, "positions", "displacements"):
-        raise ValueError(f"smooth must be 'displacements', 'positions' or None, got {smooth!r}")
+    if smooth is not None and smooth not in SMOOTH_MODES:
+        raise ValueError(f"smooth must be one of {SMOOTH_MODES} or None, got {smooth!r}")
 
     ts = time.perf_counter()
     if surface is None:
@@ -413,7 +413,8 @@ def multi_domain_rbf_precompute(
     smoother = None
     if smooth is not None and smoothing_iterations > 0:
         smoother = seam_smoothing_precompute(
-            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface
+            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface,
+            vertex_groups=part.vertex_domain, centre_groups=part.centre_domain,
         )
     t4 = time.perf_counter()
     emb = _assemble(

@@ -18,15 +18,33 @@ kept so no vertex loses a neighbour.
 
 What is smoothed
 ----------------
-``mode="positions"`` smooths the deformed positions, as the paper does; it also
-flattens the surface's own detail in the band. ``mode="displacements"`` smooths
-the displacement field instead, relative to the frame's least-squares affine
-fit of the centre displacements (``D - (A x + b)`` is smoothed, then ``A x + b``
-added back). Plain smoothing of an affine field is not exact on a curved
-surface (the one-ring average of ``x`` is not ``x``: it lies off the surface
-by the mean-curvature normal), so without the affine reference a rigid motion
-of the whole character would dent it at the seams; with it, any affine motion
-is reproduced exactly and the rest surface's detail is carried along.
+Write ``S`` for the band's ``iterations`` Jacobi steps (a linear map whose rows
+sum to 1; vertices outside the band are fixed) and ``delta = S V - V`` for what
+it does to the rest surface (on a curved surface the one-ring average of ``x``
+is not ``x``: it lies off the surface by the mean-curvature normal, so
+``delta != 0``). Three modes:
+
+``"positions"`` (the paper's formula (2)): ``X = S (V + D)``. The rest pose is
+not kept: at ``D = 0`` the band moves by ``delta`` (the surface's own detail
+near the seams is flattened) and a rigid motion of the whole character dents it.
+
+``"rest-corrected"``: ``X = S (V + D) - delta = V + S D``: the paper's
+smoothing with the smoothing of the rest pose added back. The rest pose is
+exact and an unmoved seam stays put; a rotation ``R`` leaves an error
+``(R - I) delta`` (the dent turns with the surface).
+
+``"displacements"`` (the default): ``X = V + S D - A_i delta_i``, where
+``A_i`` is a local linear part of the motion at band vertex ``i``: the
+least-squares affine fits of each domain's centre displacements, blended by
+``beta_{i,d} = (S chi_d)_i``, the share of vertex ``i``'s smoothing stencil that
+lies in domain ``d`` (``chi_d`` the domain's indicator). If every centre's
+displacement is one affine field ``L x + b`` (any affine motion), every domain's
+fit is that field with linear part ``A = L``, the interpolated ``D`` is too,
+``S D = D + L delta`` and the result is exactly ``V + D``. If the domains that
+vertex ``i``'s stencil reaches did not move, their fits and ``D`` on the stencil
+are 0 and the vertex does not move: moving one domain moves no seam between
+other domains. With one group (no domain labels) ``A`` is the fit over all
+centres, which equals smoothing ``D - (A x + b)`` and adding ``A x + b`` back.
 """
 from __future__ import annotations
 
@@ -42,7 +60,7 @@ from .kernels import PolyFrame
 if TYPE_CHECKING:
     from .surface import Surface
 
-MODES = ("positions", "displacements")
+MODES = ("positions", "rest-corrected", "displacements")
 
 
 def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: float | None = 1e-3) -> sp.csr_matrix:
@@ -151,6 +169,10 @@ class SeamSmoothing:
         One Jacobi step on the band in support order: rows are the normalised weights.
     iterations : int
     mode : str
+        One of :data:`MODES`.
+    delta : (nb, 3) float64 or None
+        ``S V - V`` on the band: what the smoothing does to the rest surface
+        (``None`` in ``positions`` mode).
     """
 
     band: np.ndarray
@@ -158,8 +180,9 @@ class SeamSmoothing:
     S: sp.csr_matrix
     iterations: int
     mode: str
-    _Pv: np.ndarray | None = None  # (ns, 4) polynomial basis at support vertices
-    _G: np.ndarray | None = None   # (4, n) least-squares affine fit of centre values
+    delta: np.ndarray | None = None
+    _G: np.ndarray | None = None   # (3 g, n): centre displacements -> each group's linear part (rows 1..3 of its fit)
+    _M: np.ndarray | None = None   # (nb, 3 g): beta_{i,g} delta_i / scale_g, so that M @ (G @ U) is sum_g beta A_g delta
 
     def iterate(self, Xs: np.ndarray) -> np.ndarray:
         """Run the iterations on values at the support (ns, k), in place; returns ``Xs``."""
@@ -175,27 +198,48 @@ class SeamSmoothing:
         ----------
         V : (m, 3) rest positions
         D : (m, 3) vertex displacements (not modified)
-        U : (n, 3) centre displacements; needed in ``displacements`` mode for the affine fit
+        U : (n, 3) centre displacements; needed in ``displacements`` mode for the local linear parts
 
         Returns
         -------
         (m, 3) float array
         """
         nb = self.band.shape[0]
+        X = V + D
         if nb == 0 or self.iterations == 0:
-            return V + D
+            return X
         if self.mode == "positions":
-            X = V + D
             X[self.band] = self.iterate(X[self.support])[:nb]
             return X
-        if U is None or self._G is None:
-            raise ValueError("displacement smoothing needs the centre displacements U and centres at precompute")
-        aff = self._G @ U
-        ref = self._Pv @ aff
-        R = self.iterate(D[self.support] - ref)
-        X = V + D
-        X[self.band] = V[self.band] + R[:nb] + ref[:nb]
+        SD = self.iterate(D[self.support])[:nb]
+        if self.mode == "displacements":
+            if U is None or self._G is None:
+                raise ValueError("displacement smoothing needs the centre displacements U and centres at precompute")
+            SD -= self._M @ (self._G @ U)
+        X[self.band] = V[self.band] + SD
         return X
+
+
+def _group_fits(C: np.ndarray, groups: np.ndarray, ng: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per group, the map from centre values to the linear part of their least-squares affine fit.
+
+    Returns ``G`` (3 ng, n), zero outside each group's columns, with rows ``3 g .. 3 g + 2``
+    the coefficients of ``(x - shift_g) / scale_g`` in group g's fit, and the scales (ng,).
+    """
+    n = C.shape[0]
+    G = np.zeros((3 * ng, n))
+    scale = np.ones(ng)
+    for g in range(ng):
+        k = np.flatnonzero(groups == g)
+        if k.size < 4:
+            raise ValueError(f"group {g} has {k.size} centres: a local affine fit needs at least 4")
+        frame = PolyFrame.of(C[k])
+        P = frame.P(C[k])
+        if np.linalg.matrix_rank(P) < 4:
+            raise ValueError(f"group {g}'s centres are not affinely independent: no local affine fit")
+        G[3 * g : 3 * g + 3, k] = np.linalg.pinv(P)[1:]
+        scale[g] = frame.scale
+    return G, scale
 
 
 def seam_smoothing_precompute(
@@ -206,6 +250,8 @@ def seam_smoothing_precompute(
     iterations: int = 5,
     mode: str = "displacements",
     C: np.ndarray | None = None,
+    vertex_groups: np.ndarray | None = None,
+    centre_groups: np.ndarray | None = None,
     clamp: float | None = 1e-3,
     weights: sp.csr_matrix | None = None,
     surface: "Surface | None" = None,
@@ -221,9 +267,18 @@ def seam_smoothing_precompute(
         Vertices to smooth.
     iterations : int
         Laplacian iterations per frame (the paper: 3 to 5).
-    mode : {"positions", "displacements"}
+    mode : {"positions", "rest-corrected", "displacements"}
+        See the module docstring.
     C : (n, 3) float array, optional
-        Centres; required for ``mode="displacements"`` (the affine reference).
+        Centres; required for ``mode="displacements"`` (the local affine fits).
+    vertex_groups : (m,) int array, optional
+        Domain of every vertex, ``0 .. g - 1``: the local linear parts of
+        ``displacements`` mode are fitted per domain and blended by the share of
+        each band vertex's stencil in each domain. Default: one group (one fit
+        over all centres; not local).
+    centre_groups : (n,) int array, optional
+        Domain of every centre (given together with ``vertex_groups``); every
+        group needs 4 affinely independent centres.
     clamp : float or None
         See :func:`cotangent_weights`.
     weights : (m, m) CSR, optional
@@ -276,13 +331,32 @@ def seam_smoothing_precompute(
         raise ValueError(f"band vertex {bad} has no positive-weight neighbour; pass clamp to keep weights positive")
     support, S = band_rows(rows, band_idx, inband)
     sm = SeamSmoothing(band=band_idx, support=support, S=S, iterations=int(iterations), mode=mode)
+    if mode == "positions":
+        return sm
+    sm.delta = sm.iterate(V[support].copy())[: band_idx.size] - V[band_idx]
     if mode == "displacements":
         if C is None:
-            raise ValueError("mode='displacements' needs the centres C for its affine reference")
+            raise ValueError("mode='displacements' needs the centres C for its local affine fits")
         C = as_points(C, "C")
-        frame = PolyFrame.of(C)
-        sm._G = np.linalg.pinv(frame.P(C))
-        sm._Pv = frame.P(V[support])
+        if (vertex_groups is None) != (centre_groups is None):
+            raise ValueError("give vertex_groups and centre_groups together")
+        if vertex_groups is None:
+            vg, cg = np.zeros(m, dtype=np.int64), np.zeros(C.shape[0], dtype=np.int64)
+        else:
+            vg, cg = np.asarray(vertex_groups), np.asarray(centre_groups)
+            if vg.shape != (m,) or cg.shape != (C.shape[0],):
+                raise ValueError(f"vertex_groups must have shape ({m},) and centre_groups ({C.shape[0]},), "
+                                 f"got {vg.shape} and {cg.shape}")
+            if not (np.issubdtype(vg.dtype, np.integer) and np.issubdtype(cg.dtype, np.integer)) or vg.min() < 0 or cg.min() < 0:
+                raise ValueError("vertex_groups and centre_groups must be non-negative integers")
+        ng = int(max(vg.max(), cg.max())) + 1
+        G, scale = _group_fits(C, cg, ng)
+        # beta: the smoothing applied to each group's indicator (rows sum to 1: a partition of unity on the band)
+        chi = np.zeros((support.size, ng))
+        chi[np.arange(support.size), vg[support]] = 1.0
+        beta = sm.iterate(chi)[: band_idx.size]
+        sm._G = G
+        sm._M = (beta[:, :, None] * (sm.delta[:, None, :] / scale[None, :, None])).reshape(band_idx.size, 3 * ng)
     return sm
 
 

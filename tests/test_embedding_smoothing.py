@@ -72,3 +72,94 @@ def test_bad_arguments():
         seam_smoothing_precompute(V, F, band[:-1], mode="positions")
     with pytest.raises(ValueError, match="iterations"):
         seam_smoothing_precompute(V, F, band, iterations=-1, mode="positions")
+
+
+# --- the three smoothing modes: rest pose, affine precision, locality ---------------------------
+
+from embedding.rbf import multi_domain_rbf_precompute  # noqa: E402
+from embedding.sampling import poisson_disk_centres  # noqa: E402
+from embedding.synthetic import capsule_model  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def chain():
+    # six bones in a chain: five seams, each band a few rings apart from the next
+    V, F, W = capsule_model(60, n_bones=6)
+    s = poisson_disk_centres(V, F, 400, seed=0)
+    return V, F, W, s
+
+
+def _rotation(deg):
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+
+@pytest.mark.parametrize("mode", ["displacements", "rest-corrected", "positions"])
+def test_moving_one_domain_moves_no_seam_between_other_domains(chain, mode):
+    V, F, W, s = chain
+    e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth=mode, smoothing_iterations=5, band=2)
+    p = e.partition
+    assert p.n_domains >= 6 and not p.merges
+    end = int(p.vertex_domain[np.argmax(V[:, 2])])  # the domain at one end of the chain
+    U = np.zeros_like(s.C)
+    moved = p.centre_domain == end
+    R = _rotation(70)
+    U[moved] = s.C[moved] @ R.T + [0.2, -0.1, 0.3] - s.C[moved]
+    X = e.deform(U).V
+    # the neighbour of the moved domain, and every domain beyond it
+    E = np.array([(a, b) for a, b in {(int(x), int(y)) for x, y in zip(p.vertex_domain[F[:, 0]], p.vertex_domain[F[:, 1]])} if a != b])
+    near = {end} | {int(b) for a, b in E if a == end} | {int(a) for a, b in E if b == end}
+    still = ~np.isin(p.vertex_domain, list(near))
+    unmoved_seams = still & p.seam
+    assert unmoved_seams.sum() > 100
+    if mode == "positions":
+        # the paper's formula moves every band even at rest (see test_rest_pose)
+        assert np.abs(X[unmoved_seams] - V[unmoved_seams]).max() > 1e-4
+    else:
+        assert np.array_equal(X[still], V[still])
+        # while the moved seam is smoothed
+        assert np.abs(X[p.band & (p.vertex_domain == end)] - (V + e.displacements(U))[p.band & (p.vertex_domain == end)]).max() > 1e-3
+
+
+@pytest.mark.parametrize("mode", ["displacements", "rest-corrected", "positions"])
+def test_rest_pose_and_affine_precision(chain, mode):
+    V, F, W, s = chain
+    e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth=mode, smoothing_iterations=5, band=2)
+    rest = np.abs(e.deform(np.zeros_like(s.C)).V - V).max()
+    L = _rotation(40) @ np.diag([1.1, 0.9, 1.2])
+    aff = lambda X: X @ L.T + [0.3, -0.2, 0.5] - X  # noqa: E731
+    err = np.abs(e.deform(aff(s.C)).V - (V + aff(V))).max()
+    shift = np.abs(e.deform(np.tile([0.3, -0.2, 0.5], (len(s.C), 1))).V - (V + [0.3, -0.2, 0.5])).max()
+    if mode == "displacements":
+        assert rest == 0.0 and err < 1e-9 and shift < 1e-12
+    elif mode == "rest-corrected":
+        assert rest == 0.0 and shift < 1e-12 and err > 1e-4  # the dent turns with the surface
+    else:
+        assert rest > 1e-4 and err > 1e-4  # the paper's formula changes the rest pose
+
+
+def test_displacement_mode_matches_an_independent_formula():
+    # X_i = V_i + (S^k D)_i - sum_d beta_id A_d delta_i, with dense powers and per-domain lstsq
+    V, F, W = capsule_model(18, n_bones=6)
+    s = poisson_disk_centres(V, F, 150, seed=1)
+    e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="displacements", smoothing_iterations=3, band=2)
+    sm, p = e.smoothing, e.partition
+    U = np.random.default_rng(5).normal(scale=0.1, size=s.C.shape)
+    D = e.displacements(U)
+    m = len(V)
+    Wt = cotangent_weights(V, F).toarray()
+    T = np.eye(m)
+    band = p.band
+    T[band] = Wt[band] / Wt[band].sum(1, keepdims=True)
+    Sk = np.linalg.matrix_power(T, 3)
+    delta = (Sk @ V - V)[band]
+    beta = np.stack([Sk[band] @ (p.vertex_domain == d) for d in range(p.n_domains)], 1)
+    A = []
+    for d in range(p.n_domains):
+        k = p.centre_domain == d
+        P = np.column_stack([np.ones(k.sum()), s.C[k]])
+        A.append(np.linalg.lstsq(P, U[k], rcond=None)[0][1:])  # (3, 3): rows x, y, z
+    corr = sum(beta[:, d : d + 1] * (delta @ A[d]) for d in range(p.n_domains))
+    expect = V + D
+    expect[band] = V[band] + (Sk @ D)[band] - corr
+    assert np.abs(e.deform(U).V - expect).max() < 1e-10
