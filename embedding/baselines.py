@@ -2,9 +2,12 @@
 
 Both return an :class:`embedding.rbf.RBFEmbedding` (``.deform(U)``, ``.init_ms``,
 ``.sigmas``, ``.conds``) with a single block. The geodesic RBF replaces
-``|x - c|`` in the Gaussian by the exact surface geodesic distance (Surazhsky
-et al. 2005) and keeps the linear polynomial in Euclidean coordinates, so that
-it still reproduces affine motions exactly. A Gaussian of geodesic distance is
+``|x - c|`` in the Gaussian by the surface geodesic distance and keeps the
+linear polynomial in Euclidean coordinates, so that it still reproduces affine
+motions exactly. The distances come from the heat method (Crane et al. 2013,
+libigl's ``heat_geodesics_*``: one factorisation, then two sparse solves per
+centre) by default, or exactly (Surazhsky et al. 2005, the paper's choice, one
+window propagation per centre, a hundred times slower). A Gaussian of geodesic distance is
 not guaranteed positive definite, so its system goes through the same
 condition guard.
 """
@@ -17,7 +20,7 @@ import numpy as np
 from ._validate import as_faces, as_points, as_surface_points
 from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances, vertex_values
 from .rbf import RBFEmbedding, _assemble
-from .sigma import SIGMA_FACTOR, sigma_rule
+from .sigma import SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_distances, sigma_rule
 from .smoothing import seam_smoothing_precompute
 
 
@@ -33,7 +36,7 @@ def single_rbf_precompute(
     V: np.ndarray,
     C: np.ndarray,
     *,
-    sigma: float | None = None,
+    sigma: float | str | None = None,
     sigma_factor: float = SIGMA_FACTOR,
     cond_max: float = COND_MAX,
     F: np.ndarray | None = None,
@@ -49,8 +52,9 @@ def single_rbf_precompute(
         Points to deform (rest vertices).
     C : (n, 3) float array
         Centres.
-    sigma : float, optional
-        Default ``sigma_factor`` times the mean nearest-neighbour distance of ``C``.
+    sigma : float, "spacing" or "paper", optional
+        Default (or ``"spacing"``) ``sigma_factor`` times the mean nearest-neighbour
+        distance of ``C``; ``"paper"``: the mean pairwise distance of ``C``.
     F : (f, 3) int array, optional
         Needed only with ``band``.
     band : (m,) bool array, optional
@@ -67,9 +71,9 @@ def single_rbf_precompute(
         F = as_faces(F, V.shape[0])
     if C.shape[0] < 4:
         raise ValueError(f"a linear polynomial needs at least 4 centres, got {C.shape[0]}")
-    if sigma is None:
-        s = sigma_rule(C, sigma_factor)
-        rule = f"sigma = {sigma_factor:g} x mean nearest-neighbour distance between all centres"
+    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
+        s = sigma_rule(C, sigma_factor, sigma or "spacing")
+        rule = describe_rule(sigma or "spacing", sigma_factor, "all centres")
     else:
         if not (np.isfinite(sigma) and sigma > 0):
             raise ValueError(f"sigma must be positive and finite, got {sigma}")
@@ -152,39 +156,84 @@ def _barycentric(x, a, b, c):
     return np.array([1.0 - v - w, v, w])
 
 
+GEODESICS = ("heat", "exact")
+
+
+def _progress(total: int, progress, desc: str):
+    """A tqdm bar when ``progress`` is true (lazily imported), else a no-op with the same ``update``."""
+    if progress:
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, unit="centre", leave=False, mininterval=2.0)
+
+    class _Quiet:
+        def update(self, k=1):
+            pass
+
+        def close(self):
+            pass
+
+    return _Quiet()
+
+
 def centre_geodesics(
-    V: np.ndarray, F: np.ndarray, fid: np.ndarray, B: np.ndarray, *, backend: str = "pygeodesic"
+    V: np.ndarray, F: np.ndarray, fid: np.ndarray, B: np.ndarray, *, geodesics: str = "heat",
+    backend: str = "pygeodesic", progress: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact geodesic distances from every centre to every centre and every vertex.
+    """Geodesic distances from every centre to every centre and every vertex.
+
+    The centres are inserted into the mesh as vertices (:func:`insert_surface_points`)
+    and each is a source in turn.
 
     Parameters
     ----------
     V : (m, 3), F : (f, 3), fid : (n,), B : (n, 3)
+    geodesics : {"heat", "exact"}
+        ``heat``: libigl's heat method (approximate: a few per cent here, smooth
+        across the mesh's edges); ``exact``: exact polyhedral geodesics.
     backend : {"pygeodesic", "igl"}
-        pygeodesic was several times faster than ``igl.exact_geodesic`` here.
+        Exact geodesics only: pygeodesic was several times faster than ``igl.exact_geodesic`` here.
+    progress : bool
+        Show a progress bar (tqdm, on stderr) over the centres.
 
     Returns
     -------
     Dcc : (n, n) float array, symmetrised
     Dvc : (m, n) float array
     """
+    if geodesics not in GEODESICS:
+        raise ValueError(f"geodesics must be one of {GEODESICS}, got {geodesics!r}")
     V2, F2, idx = insert_surface_points(V, F, fid, B)
     m, n = V.shape[0], idx.size
     G = np.empty((n, V2.shape[0]))
-    if backend == "pygeodesic":
-        from pygeodesic import geodesic
+    bar = _progress(n, progress, f"{geodesics} geodesics")
+    try:
+        if geodesics == "heat":
+            import igl
 
-        alg = geodesic.PyGeodesicAlgorithmExact(V2, F2.astype(np.int32))
-        for k in range(n):  # one propagation per source: init only
-            G[k] = alg.geodesicDistances(np.array([idx[k]], dtype=np.int32), None)[0]
-    elif backend == "igl":
-        import igl
+            data = igl.HeatGeodesicsData()
+            igl.heat_geodesics_precompute(V2, F2.astype(np.int64), data)
+            for k in range(n):  # two sparse back-substitutions per source
+                G[k] = igl.heat_geodesics_solve(data, np.array([idx[k]], dtype=np.int64))
+                bar.update()
+        elif backend == "pygeodesic":
+            from pygeodesic import geodesic
 
-        VT = np.arange(V2.shape[0], dtype=np.int64)
-        for k in range(n):
-            G[k] = igl.exact_geodesic(V2, F2, VS=np.array([idx[k]], dtype=np.int64), VT=VT)
-    else:
-        raise ValueError(f"backend must be 'pygeodesic' or 'igl', got {backend!r}")
+            alg = geodesic.PyGeodesicAlgorithmExact(V2, F2.astype(np.int32))
+            for k in range(n):  # one propagation per source: init only
+                G[k] = alg.geodesicDistances(np.array([idx[k]], dtype=np.int32), None)[0]
+                bar.update()
+        elif backend == "igl":
+            import igl
+
+            VT = np.arange(V2.shape[0], dtype=np.int64)
+            for k in range(n):
+                G[k] = igl.exact_geodesic(V2, F2, VS=np.array([idx[k]], dtype=np.int64), VT=VT)
+                bar.update()
+        else:
+            raise ValueError(f"backend must be 'pygeodesic' or 'igl', got {backend!r}")
+    finally:
+        bar.close()
     if not np.isfinite(G).all():
         raise ValueError("some vertices are unreachable from a centre: geodesics need a connected surface")
     Dcc = G[:, idx]
@@ -198,24 +247,32 @@ def geodesic_rbf_precompute(
     fid: np.ndarray,
     B: np.ndarray,
     *,
-    sigma: float | None = None,
+    sigma: float | str | None = None,
     sigma_factor: float = SIGMA_FACTOR,
     cond_max: float = COND_MAX,
+    geodesics: str = "heat",
     backend: str = "pygeodesic",
+    progress: bool = False,
     band: np.ndarray | None = None,
     smoothing_iterations: int = 5,
     smooth: str | None = "displacements",
 ) -> RBFEmbedding:
-    """One Gaussian RBF over all centres with exact geodesic distances, plus a Euclidean linear part.
+    """One Gaussian RBF over all centres with geodesic distances, plus a Euclidean linear part.
 
     Parameters
     ----------
     V : (m, 3), F : (f, 3)
     C : (n, 3) centres, on the surface at ``(fid, B)``
     fid : (n,), B : (n, 3)
-    sigma : float, optional
-        Default ``sigma_factor`` times the mean geodesic nearest-neighbour distance of the centres.
+    sigma : float, "spacing" or "paper", optional
+        Default (or ``"spacing"``) ``sigma_factor`` times the mean geodesic
+        nearest-neighbour distance of the centres; ``"paper"``: their mean pairwise geodesic distance.
+    geodesics : {"heat", "exact"}
+        See :func:`centre_geodesics`.
     backend : {"pygeodesic", "igl"}
+        Exact geodesics' implementation.
+    progress : bool
+        Progress bar over the centres while the distances are computed.
     band : (m,) bool array, optional
         Vertices to smooth after interpolation.
 
@@ -231,12 +288,11 @@ def geodesic_rbf_precompute(
     n = C.shape[0]
     if n < 4:
         raise ValueError(f"a linear polynomial needs at least 4 centres, got {n}")
-    Dcc, Dvc = centre_geodesics(V, F, fid, B, backend=backend)
+    Dcc, Dvc = centre_geodesics(V, F, fid, B, geodesics=geodesics, backend=backend, progress=progress)
     t1 = time.perf_counter()
-    if sigma is None:
-        nn = np.where(np.eye(n, dtype=bool), np.inf, Dcc).min(axis=1)
-        s = sigma_factor * float(nn.mean())
-        rule = f"sigma = {sigma_factor:g} x mean geodesic nearest-neighbour distance between the centres"
+    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
+        s = sigma_from_sq_distances(Dcc**2, sigma or "spacing", sigma_factor)
+        rule = describe_rule(sigma or "spacing", sigma_factor, f"the centres ({geodesics} geodesic distance)")
     else:
         if not (np.isfinite(sigma) and sigma > 0):
             raise ValueError(f"sigma must be positive and finite, got {sigma}")

@@ -17,6 +17,13 @@ from .sampling import barycentric_interpolate
 MIN_CENTRES = 10
 
 
+def _bones(bones: tuple[int, ...], names: list[str] | None) -> str:
+    """Bones by name when names are known (``[upper_arm (3), forearm (4)]``), else by index."""
+    if not names:
+        return str(list(bones))
+    return "[" + ", ".join(f"{names[b]} ({b})" if 0 <= b < len(names) else str(b) for b in bones) + "]"
+
+
 @dataclass(frozen=True)
 class Merge:
     """One domain folded into its neighbour.
@@ -32,6 +39,8 @@ class Merge:
     seam_length : float
         Length of the seam the two shared (the longest among the source's neighbours).
     reason : str
+    bone_names : tuple of str, optional
+        Names of all bones (weight columns), to name them in messages.
     """
 
     source: tuple[int, ...]
@@ -39,11 +48,13 @@ class Merge:
     n_centres: int
     seam_length: float
     reason: str
+    bone_names: tuple[str, ...] | None = None
 
     def __str__(self) -> str:
+        names = list(self.bone_names) if self.bone_names else None
         return (
-            f"merged domain of bones {list(self.source)} ({self.n_centres} centres, {self.reason}) into "
-            f"bones {list(self.target)} across a seam of length {self.seam_length:.4g}"
+            f"merged domain of bones {_bones(self.source, names)} ({self.n_centres} centres, {self.reason}) into "
+            f"bones {_bones(self.target, names)} across a seam of length {self.seam_length:.4g}"
         )
 
 
@@ -82,6 +93,7 @@ class DomainPartition:
     min_centres: int
     centres_per_domain: np.ndarray = field(default=None)  # type: ignore[assignment]
     vertices_per_domain: np.ndarray = field(default=None)  # type: ignore[assignment]
+    bone_names: list[str] | None = None
 
     @property
     def n_domains(self) -> int:
@@ -92,7 +104,7 @@ class DomainPartition:
         lines = [f"{self.n_domains} domains (at least {self.min_centres} centres each), seam band of {self.rings} rings:"]
         for d, bones in enumerate(self.domain_bones):
             lines.append(
-                f"  domain {d}: bones {list(bones)}, {int(self.vertices_per_domain[d])} vertices, "
+                f"  domain {d}: bones {_bones(bones, self.bone_names)}, {int(self.vertices_per_domain[d])} vertices, "
                 f"{int(self.centres_per_domain[d])} centres"
             )
         lines += [f"  {m}" for m in self.merges] or ["  no merges"]
@@ -253,6 +265,7 @@ def partition_domains(
     rings: int = 2,
     centre_bone: np.ndarray | None = None,
     surface=None,
+    bone_names: list[str] | None = None,
 ) -> DomainPartition:
     """Split vertices and centres into domains by dominant bone; merge domains with too few centres.
 
@@ -284,6 +297,8 @@ def partition_domains(
         Bone of every centre, overriding the interpolated-weight rule.
     surface : embedding.surface.Surface, optional
         Edges and adjacency of ``(V, F)`` computed beforehand.
+    bone_names : list of str, optional
+        One name per weight column: merges, notes and errors name the bones.
 
     Returns
     -------
@@ -301,10 +316,11 @@ def partition_domains(
     W = as_weights(W, m)
     C = as_points(C, "C")
     fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
-    return _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=rings, centre_bone=centre_bone, surface=surface)
+    return _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=rings, centre_bone=centre_bone, surface=surface,
+                      bone_names=bone_names)
 
 
-def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface) -> DomainPartition:
+def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface, bone_names=None) -> DomainPartition:
     """:func:`partition_domains` on inputs already validated by the caller."""
     n = C.shape[0]
     if not isinstance(min_centres, (int, np.integer)) or min_centres < 4:
@@ -312,6 +328,11 @@ def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface) 
     if not isinstance(rings, (int, np.integer)) or rings < 0:
         raise ValueError(f"rings must be a non-negative integer, got {rings}")
     nb = W.shape[1]
+    if bone_names is not None:
+        bone_names = [str(x) for x in bone_names]
+        if len(bone_names) != nb:
+            raise ValueError(f"bone_names has {len(bone_names)} names for {nb} weight columns")
+    names = bone_names
 
     vbone = dominant_bone(W)
     owned = np.bincount(vbone, minlength=nb) > 0
@@ -367,18 +388,19 @@ def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface) 
         if not touch.any():
             if cnt >= 4 and _affine_rank_ok(C[cl == d]):
                 notes.append(
-                    f"kept domain of bones {list(members[d])} with {cnt} centres (< {min_centres}): it has no neighbour"
+                    f"kept domain of bones {_bones(members[d], names)} with {cnt} centres (< {min_centres}): it has no neighbour"
                 )
                 kept_small.add(d)
                 continue
             raise ValueError(
-                f"domain of bones {list(members[d])} has {int((vl == d).sum())} vertices but {cnt} centres "
+                f"domain of bones {_bones(members[d], names)} has {int((vl == d).sum())} vertices but {cnt} centres "
                 f"({reason}) and no neighbouring domain to merge with"
             )
         other = np.where(a[touch] == d, b[touch], a[touch])
         seam_len = np.bincount(other, weights=elen[touch], minlength=nb)
         t = int(seam_len.argmax())
-        merges.append(Merge(members[d], members[t], int(cnt), float(seam_len[t]), reason))
+        merges.append(Merge(members[d], members[t], int(cnt), float(seam_len[t]), reason,
+                            None if names is None else tuple(names)))
         group[group == d] = t
         members[t] = tuple(sorted(members[t] + members.pop(d)))
 
@@ -401,4 +423,5 @@ def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface) 
         min_centres=int(min_centres),
         centres_per_domain=np.bincount(cdom, minlength=len(order)),
         vertices_per_domain=np.bincount(vdom, minlength=len(order)),
+        bone_names=names,
     )

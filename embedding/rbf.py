@@ -39,7 +39,7 @@ from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
 from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
 )
-from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, spacing_from_sq_distances
+from .sigma import SIGMA_FACTOR, SIGMA_RULES, LooSigma, describe_rule, loo_sigma, sigma_from_sq_distances
 from .smoothing import MODES as SMOOTH_MODES, SeamSmoothing, seam_smoothing_precompute
 from .surface import Surface, surface_precompute
 
@@ -290,6 +290,7 @@ def multi_domain_rbf_precompute(
     cond_max: float = COND_MAX,
     centre_bone: np.ndarray | None = None,
     surface: Surface | None = None,
+    bone_names: list[str] | None = None,
 ) -> RBFEmbedding:
     """Everything the multi-domain embedding reuses between frames.
 
@@ -307,9 +308,10 @@ def multi_domain_rbf_precompute(
         Triangle of every centre.
     B : (n, 3) float array
         Barycentric coordinates of every centre.
-    sigma : None, float, (n_domains,) array or "loo"
-        ``None``: ``sigma_factor`` times each domain's mean nearest-neighbour
-        centre spacing (:func:`embedding.sigma.sigma_rule`). A number or array
+    sigma : None, "spacing", "paper", float, (n_domains,) array or "loo"
+        ``None`` or ``"spacing"``: ``sigma_factor`` times each domain's mean nearest-neighbour
+        centre spacing; ``"paper"``: each domain's mean pairwise centre distance
+        (:mod:`embedding.sigma`). A number or array
         fixes it. ``"loo"``: minimise each domain's leave-one-out error of
         interpolating ``loo_data`` (default: the surface normals at the centres)
         with nlopt.
@@ -331,6 +333,8 @@ def multi_domain_rbf_precompute(
         :func:`embedding.surface.surface_precompute` of ``(V, F)``: mesh-only
         data (edges, adjacency, cotangent weights) shared by every precompute
         on this surface. Computed here (stage ``surface``) when not given.
+    bone_names : list of str, optional
+        One name per weight column, to name bones in merge messages and reports.
 
     Returns
     -------
@@ -361,7 +365,8 @@ def multi_domain_rbf_precompute(
     elif not surface.matches(V, F):
         raise ValueError("surface was computed for another mesh than (V, F)")
     t_surface = time.perf_counter() - ts
-    part = _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface)
+    part = _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface,
+                      bone_names=bone_names)
     nd = part.n_domains
     t1 = time.perf_counter()
 
@@ -376,12 +381,12 @@ def multi_domain_rbf_precompute(
     Cc = [Cd - f.shift for Cd, f in zip(Cds, frames)]
     D2 = [squared_distances(c, c) for c in Cc]  # reused by the sigma rule and the system
     loo: list[LooSigma] | None = None
-    if sigma is None:
-        sigmas = np.array([sigma_factor * spacing_from_sq_distances(R2) for R2 in D2])
-        rule = f"sigma = {sigma_factor:g} x mean nearest-neighbour distance between the domain's centres"
+    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
+        sigmas = np.array([sigma_from_sq_distances(R2, sigma or "spacing", sigma_factor) for R2 in D2])
+        rule = describe_rule(sigma or "spacing", sigma_factor)
     elif isinstance(sigma, str):
         if sigma != "loo":
-            raise ValueError(f"sigma must be None, a number, an array or 'loo', got {sigma!r}")
+            raise ValueError(f"sigma must be None, a number, an array, 'loo' or one of {SIGMA_RULES}, got {sigma!r}")
         Y = normals_at(V, F, fid) if loo_data is None else np.asarray(loo_data, dtype=float).reshape(n, -1)
         if Y.shape[0] != n or not np.isfinite(Y).all():
             raise ValueError(f"loo_data must be finite with one row per centre ({n}), got shape {Y.shape}")

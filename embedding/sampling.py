@@ -1,4 +1,4 @@
-"""Poisson-disk RBF centres on a triangle surface, each tied to the triangle it lies on."""
+"""Poisson-disk RBF centres on a triangle surface, each tied to the triangle it lies on; per-domain quotas."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,6 +25,7 @@ class SurfaceSamples:
     C: np.ndarray
     fid: np.ndarray
     B: np.ndarray
+    bone: np.ndarray | None = None  # (n,) int64: the bone (domain) each was sampled for, by quota sampling
 
     def __len__(self) -> int:
         return int(self.C.shape[0])
@@ -128,3 +129,131 @@ def poisson_disk_centres(
     B /= B.sum(axis=1, keepdims=True)
     C = barycentric_interpolate(V, F, fid, B)
     return SurfaceSamples(C=C, fid=fid, B=B)
+
+
+def domain_quotas(area: np.ndarray, capacity: np.ndarray, n: int, minimum: int) -> np.ndarray:
+    """Centres per domain: ``minimum`` each (or all its ``capacity``), the rest in proportion to area.
+
+    Largest-remainder rounding; a domain never gets more than its ``capacity``.
+
+    Parameters
+    ----------
+    area : (d,) float array
+        Surface area of each domain.
+    capacity : (d,) int array
+        Most centres each domain can hold (its vertex count).
+    n : int
+        Total, ``minimum * d <= n <= capacity.sum()`` (fewer domains' worth is an error).
+    minimum : int
+
+    Returns
+    -------
+    (d,) int64, summing to ``n``
+    """
+    area = np.asarray(area, dtype=float)
+    cap = np.asarray(capacity, dtype=np.int64)
+    d = area.size
+    floor = np.minimum(cap, minimum)
+    if floor.sum() > n:
+        raise ValueError(
+            f"{n} centres cannot give each of {d} domains {minimum}: ask for at least {int(floor.sum())} centres "
+            f"or a smaller minimum"
+        )
+    if n > cap.sum():
+        raise ValueError(f"asked for {n} centres but the domains hold at most {int(cap.sum())}")
+    q = floor.copy()
+    while (rest := n - int(q.sum())) > 0:  # a round or two: area shares of the rest, clipped at capacity
+        room = cap - q
+        w = np.where(room > 0, area, 0.0)
+        if not w.sum() > 0:
+            w = (room > 0).astype(float)
+        share = rest * w / w.sum()
+        add = np.minimum(np.floor(share).astype(np.int64), room)
+        frac = np.where(room - add > 0, share - np.floor(share), -np.inf)
+        for k in np.argsort(-frac, kind="stable")[: rest - int(add.sum())]:
+            if np.isfinite(frac[k]):
+                add[k] += 1
+        q += add
+    return q
+
+
+def face_domains(W: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The bone of each triangle: the largest weight at its centroid, among bones that dominate a vertex (f,)."""
+    W = np.asarray(W, dtype=float)
+    owned = np.bincount(W.argmax(axis=1), minlength=W.shape[1]) > 0
+    Wf = W[np.asarray(F)].mean(axis=1)
+    Wf[:, ~owned] = -np.inf
+    return Wf.argmax(axis=1).astype(np.int64)
+
+
+def poisson_disk_quota_centres(
+    V: np.ndarray,
+    F: np.ndarray,
+    W: np.ndarray,
+    n: int,
+    *,
+    minimum: int = 10,
+    seed: int = 0,
+    init_factor: float = 5.0,
+) -> SurfaceSamples:
+    """``n`` centres, Poisson-disk within each domain, every domain getting at least ``minimum``.
+
+    The surface is split into domains by the bone of each triangle
+    (:func:`face_domains`, which agrees with the dominant bone of the vertices
+    away from seams); each domain gets :func:`domain_quotas` centres (the
+    ``minimum``, then the rest in proportion to its area) and
+    :func:`poisson_disk_centres` places them on the domain's own triangles. The
+    disk property holds within a domain, not across a seam (centres of two
+    domains never share a system). A domain with fewer vertices than
+    ``minimum`` gets as many centres as it has vertices.
+
+    Parameters
+    ----------
+    V : (m, 3), F : (f, 3)
+    W : (m, b) float array
+        Skinning weights.
+    n : int
+    minimum : int
+        Least centres per domain (the partition's ``min_centres``).
+    seed : int
+
+    Returns
+    -------
+    SurfaceSamples
+        With ``bone`` (n,): the bone each centre was sampled for; pass it as the
+        partition's ``centre_bone`` so that every domain keeps its quota.
+    """
+    V = as_points(V, "V")
+    F = as_faces(F, V.shape[0], "F")
+    W = np.asarray(W, dtype=float)
+    if W.ndim != 2 or W.shape[0] != V.shape[0]:
+        raise ValueError(f"W must have one row per vertex ({V.shape[0]}), got shape {W.shape}")
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if not isinstance(minimum, (int, np.integer)) or minimum < 1:
+        raise ValueError(f"minimum must be a positive integer, got {minimum!r}")
+    fb = face_domains(W, F)
+    bones = np.unique(fb)
+    T = V[F]
+    farea = 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
+    subs, area, cap = [], [], []
+    for b in bones:
+        faces = np.flatnonzero(fb == b)
+        used = np.unique(F[faces])
+        remap = np.full(V.shape[0], -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        subs.append((faces, used, remap[F[faces]]))
+        area.append(farea[faces].sum())
+        cap.append(used.size)
+    q = domain_quotas(np.array(area), np.array(cap), int(n), int(minimum))
+    C, fid, B, bone = [], [], [], []
+    for b, (faces, used, Fs), k in zip(bones, subs, q):
+        if k == 0:
+            continue
+        s = poisson_disk_centres(V[used], Fs, int(k), seed=seed, init_factor=init_factor)
+        fid.append(faces[s.fid])
+        B.append(s.B)
+        bone.append(np.full(int(k), b, dtype=np.int64))
+    fid, B = np.concatenate(fid), np.concatenate(B)
+    C = barycentric_interpolate(V, F, fid, B)
+    return SurfaceSamples(C=C, fid=fid, B=B, bone=np.concatenate(bone))

@@ -1,13 +1,20 @@
-"""Width of the Gaussian: the default rule and a leave-one-out choice (Rippa's closed form, nlopt).
+"""Width of the Gaussian: the rules, and a leave-one-out choice (Rippa's closed form, nlopt).
 
-The rule
---------
-``sigma = factor * h``, ``h`` the mean nearest-neighbour distance between the
-domain's centres (computed per domain, so a densely sampled hand and a sparsely
-sampled torso each get their own width). The paper takes "the average distance
-between RBF centres" after ALGLIB, whose guide asks for a radius several times
-the average spacing; the mean nearest-neighbour distance is the spacing the
-Poisson-disk sampler controls. The default factor is :data:`SIGMA_FACTOR`.
+The rules
+---------
+``"spacing"`` (the default): ``sigma = factor * h``, ``h`` the mean
+nearest-neighbour distance between the domain's centres (computed per domain,
+so a densely sampled hand and a sparsely sampled torso each get their own
+width); the factor is :data:`SIGMA_FACTOR` unless given. The mean
+nearest-neighbour distance is the spacing the Poisson-disk sampler controls,
+and ALGLIB's guide asks for a radius "several times larger than the average
+distance between points".
+
+``"paper"``: ``sigma`` = the mean distance between all pairs of the domain's
+centres, the paper's words ("sigma is average distance between RBF centers")
+taken literally. It grows with the domain's extent rather than its sampling
+density, so it is several times wider than the spacing rule and its systems are
+worse conditioned; the factor does not apply.
 """
 from __future__ import annotations
 
@@ -19,13 +26,16 @@ from scipy.spatial import cKDTree
 from ._validate import as_points
 from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances
 
-#: Default multiple of the mean nearest-neighbour spacing. With Poisson-disk
-#: centres, 2 puts the six or so nearest neighbours at kernel values of about
-#: 0.78 (several centres within sigma of every point, as ALGLIB asks) while
-#: keeping the estimated condition number of a domain system near 1e3-1e5 (one RBF
-#: over 350 centres: ~1e6), six or more orders below :data:`~embedding.kernels.COND_MAX`;
-#: factor 3 costs about two more orders.
+#: The one default multiple of the mean nearest-neighbour spacing (library, scenes and
+#: reproductions all take it from here). With Poisson-disk centres, 2 puts the six or
+#: so nearest neighbours at kernel values of about 0.78 (several centres within sigma
+#: of every point, as ALGLIB asks) while keeping the estimated condition number of a
+#: domain system near 1e3-1e5 (one RBF over 350 centres: ~1e6), six or more orders
+#: below :data:`~embedding.kernels.COND_MAX`; factor 3 costs about two more orders.
 SIGMA_FACTOR = 2.0
+
+#: Named sigma rules (see the module docstring); ``"loo"`` (leave-one-out) is chosen per domain by data.
+SIGMA_RULES = ("spacing", "paper")
 
 
 def mean_nn_distance(C: np.ndarray) -> float:
@@ -66,11 +76,59 @@ def spacing_from_sq_distances(D2: np.ndarray) -> float:
     return h
 
 
-def sigma_rule(C: np.ndarray, factor: float = SIGMA_FACTOR) -> float:
-    """``factor * mean_nn_distance(C)``, the default Gaussian width of a set of centres."""
+def mean_pairwise_from_sq_distances(D2: np.ndarray) -> float:
+    """Mean distance over all pairs of distinct centres, from their squared distances (n, n)."""
+    n = D2.shape[0]
+    if n < 2:
+        raise ValueError(f"need at least 2 centres for a mean distance, got {n}")
+    h = float(np.sqrt(np.maximum(D2, 0.0)).sum() / (n * (n - 1)))
+    if not h > 0:
+        raise ValueError("centres coincide: their mean pairwise distance is 0")
+    return h
+
+
+def _check_factor(factor: float) -> None:
     if not (np.isfinite(factor) and factor > 0):
         raise ValueError(f"sigma factor must be a positive number, got {factor}")
-    return float(factor) * mean_nn_distance(C)
+
+
+def sigma_from_sq_distances(D2: np.ndarray, rule: str = "spacing", factor: float = SIGMA_FACTOR) -> float:
+    """The Gaussian width of one set of centres by a named rule, from their squared distances (n, n).
+
+    Parameters
+    ----------
+    D2 : (n, n) float array
+        Squared distances between the centres (Euclidean, or geodesic squared).
+    rule : {"spacing", "paper"}
+    factor : float
+        Multiple of the spacing (``"spacing"`` only).
+
+    Returns
+    -------
+    float
+    """
+    if rule == "spacing":
+        _check_factor(factor)
+        return float(factor) * spacing_from_sq_distances(D2)
+    if rule == "paper":
+        return mean_pairwise_from_sq_distances(D2)
+    raise ValueError(f"sigma rule must be one of {SIGMA_RULES}, got {rule!r}")
+
+
+def describe_rule(rule: str, factor: float = SIGMA_FACTOR, over: str = "the domain's centres") -> str:
+    """One line naming a sigma rule, for reports."""
+    if rule == "paper":
+        return f"sigma = mean pairwise distance between {over} (the paper's rule)"
+    return f"sigma = {factor:g} x mean nearest-neighbour distance between {over}"
+
+
+def sigma_rule(C: np.ndarray, factor: float = SIGMA_FACTOR, rule: str = "spacing") -> float:
+    """The Gaussian width of a set of centres: ``factor * mean_nn_distance(C)``, or the paper's rule."""
+    if rule == "spacing":
+        _check_factor(factor)
+        return float(factor) * mean_nn_distance(C)
+    C = as_points(C, "C")
+    return sigma_from_sq_distances(squared_distances(C, C), rule, factor)
 
 
 def loo_errors_kernel(K: np.ndarray, P: np.ndarray, Y: np.ndarray, *, cond_max: float = COND_MAX, label: str = "RBF system") -> np.ndarray:

@@ -312,9 +312,16 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False) -> Pipeline:
 
         emb = TrilinearEmbedding(cage, model.V)
     else:
-        from embedding.sampling import poisson_disk_centres
+        if e.get("sampling") == "quota":
+            from embedding.domains import MIN_CENTRES
+            from embedding.sampling import poisson_disk_quota_centres
 
-        centres = poisson_disk_centres(model.V, model.F, e["centres"], seed=e["seed"])
+            least = MIN_CENTRES if e.get("min_centres") is None else e["min_centres"]
+            centres = poisson_disk_quota_centres(model.V, model.F, model.W, e["centres"], minimum=least, seed=e["seed"])
+        else:
+            from embedding.sampling import poisson_disk_centres
+
+            centres = poisson_disk_centres(model.V, model.F, e["centres"], seed=e["seed"])
         centre_cells = point_cells(cage, centres.C)
         emb = build_embedding(model, centres, e)
     ms["embedding"] = (time.perf_counter() - t) * 1e3
@@ -330,10 +337,21 @@ def build_embedding(model: Model, centres, e: dict):
     from embedding.rbf import multi_domain_rbf_precompute
 
     smooth = e["smoothing"] if e["smoothing_iterations"] > 0 else None
-    common = dict(sigma_factor=e["sigma_factor"], smoothing_iterations=e["smoothing_iterations"], smooth=smooth)
+    # sigma rule and factor, least centres: the library's defaults unless the scene names them
+    sigma = e.get("sigma", "spacing")
+    if e.get("loo_sigma"):
+        sigma = "loo"
+    common = dict(smoothing_iterations=e["smoothing_iterations"], smooth=smooth)
+    if e.get("sigma_factor") is not None:
+        common["sigma_factor"] = e["sigma_factor"]
     if e["method"] == "multi":
+        extra = {} if e.get("min_centres") is None else {"min_centres": e["min_centres"]}
         return multi_domain_rbf_precompute(model.V, model.F, model.W, centres.C, centres.fid, centres.B,
-                                           sigma="loo" if e["loo_sigma"] else None, band=e["band"], **common)
+                                           sigma=sigma, band=e["band"], centre_bone=getattr(centres, "bone", None),
+                                           bone_names=list(model.bone_names) if len(model.bone_names) == model.W.shape[1] else None,
+                                           **extra, **common)
+    if sigma == "loo":
+        raise InputError("[embedding] sigma: 'loo' is for method = 'multi' only")
     # The single-RBF baselines have no domains; they smooth the same seam band
     # as the multi-domain method would, so that the comparison is like for like.
     from embedding.domains import seam_band
@@ -342,7 +360,8 @@ def build_embedding(model: Model, centres, e: dict):
     if e["method"] == "single":
         from embedding.baselines import single_rbf_precompute
 
-        return single_rbf_precompute(model.V, centres.C, F=model.F, band=band, **common)
+        return single_rbf_precompute(model.V, centres.C, F=model.F, band=band, sigma=sigma, **common)
     from embedding.baselines import geodesic_rbf_precompute
 
-    return geodesic_rbf_precompute(model.V, model.F, centres.C, centres.fid, centres.B, band=band, **common)
+    return geodesic_rbf_precompute(model.V, model.F, centres.C, centres.fid, centres.B, band=band, sigma=sigma,
+                                   geodesics=e.get("geodesics", "heat"), progress=True, **common)

@@ -12,7 +12,8 @@ The schema (every key optional unless marked)::
                  joints, bones, bone_names, normalise_weights, heat
     [cage]       cells | cell_size, solver, backend, tolerance, max_iterations,
                  handle_radius
-    [embedding]  method, centres, seed, sigma_factor, loo_sigma,
+    [embedding]  method, centres, seed, sigma, sigma_factor, loo_sigma,
+                 min_centres, sampling, geodesics,
                  smoothing_iterations, band, smoothing
     [animation]  frames, file, file_start, file_step, rotation_mode,
                  follow_children, fixed, [[animation.keys]], [[animation.drag]]
@@ -66,11 +67,15 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "method": ("choice:" + "|".join(METHODS), "multi"),
         "centres": ("int", 300),
         "seed": ("int", None),
-        "sigma_factor": ("float", 1.0),
+        "sigma": ("choice:spacing|paper|loo", "spacing"),
+        "sigma_factor": ("float", None),   # None: embedding.sigma.SIGMA_FACTOR, the one default
         "loo_sigma": ("bool", False),
+        "min_centres": ("int", None),      # None: embedding.domains.MIN_CENTRES
+        "sampling": ("choice:poisson|quota", "poisson"),
+        "geodesics": ("choice:heat|exact", "heat"),
         "smoothing_iterations": ("int", 5),
         "band": ("int", 2),
-        "smoothing": ("choice:positions|displacements", "displacements"),
+        "smoothing": ("choice:positions|rest-corrected|displacements", "displacements"),
     },
     "animation": {
         "frames": ("int", None),
@@ -268,8 +273,14 @@ def _check_ranges(s: Scene, name: str) -> None:
     e = s.embedding
     if e["centres"] < 4:
         bad("[embedding] centres", f"must be at least 4, got {e['centres']}")
-    if e["sigma_factor"] <= 0:
+    if e["sigma_factor"] is not None and e["sigma_factor"] <= 0:
         bad("[embedding] sigma_factor", f"must be positive, got {e['sigma_factor']}")
+    if e["loo_sigma"]:  # the older spelling of sigma = "loo"
+        if e["sigma"] not in ("spacing", "loo"):
+            bad("[embedding] loo_sigma", f"contradicts sigma = {e['sigma']!r}")
+        e["sigma"] = "loo"
+    if e["min_centres"] is not None and e["min_centres"] < 4:
+        bad("[embedding] min_centres", f"must be at least 4 (a linear polynomial needs 4 centres), got {e['min_centres']}")
     if e["smoothing_iterations"] < 0:
         bad("[embedding] smoothing_iterations", f"must be 0 or more, got {e['smoothing_iterations']}")
     if e["band"] < 0:
