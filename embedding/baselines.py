@@ -24,12 +24,13 @@ from .sigma import SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_dista
 from .smoothing import seam_smoothing_precompute
 
 
-def _smoother(V, F, C, band, iterations, smooth):
+def _smoother(V, F, C, band, iterations, smooth, groups=None):
     if band is None or smooth is None or iterations == 0:
         return None
     if F is None:
         raise ValueError("smoothing on a band needs the faces F")
-    return seam_smoothing_precompute(V, F, band, iterations=iterations, mode=smooth, C=C)
+    vg, cg = (None, None) if groups is None else groups
+    return seam_smoothing_precompute(V, F, band, iterations=iterations, mode=smooth, C=C, vertex_groups=vg, centre_groups=cg)
 
 
 def single_rbf_precompute(
@@ -43,6 +44,7 @@ def single_rbf_precompute(
     band: np.ndarray | None = None,
     smoothing_iterations: int = 5,
     smooth: str | None = "displacements",
+    groups: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RBFEmbedding:
     """One Gaussian + linear RBF over all centres, Euclidean distance.
 
@@ -59,6 +61,11 @@ def single_rbf_precompute(
         Needed only with ``band``.
     band : (m,) bool array, optional
         Vertices to smooth after interpolation (none by default, as in the paper).
+    groups : ((m,) int array, (n,) int array), optional
+        Domain of every vertex and centre (e.g. a :class:`~embedding.domains.DomainPartition`'s
+        ``vertex_domain`` and ``centre_domain``) for the local linear parts of
+        ``smooth="displacements"`` (:mod:`embedding.smoothing`); without them one
+        affine fit over all centres is used, which is not local.
 
     Returns
     -------
@@ -83,7 +90,7 @@ def single_rbf_precompute(
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
     K = vertex_values(V - frame.shift, C - frame.shift, s, frame.scale)
     t1 = time.perf_counter()
-    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
+    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth, groups)
     t2 = time.perf_counter()
     allv, allc = np.arange(V.shape[0]), np.arange(C.shape[0])
     emb = _assemble(
@@ -256,6 +263,7 @@ def geodesic_rbf_precompute(
     band: np.ndarray | None = None,
     smoothing_iterations: int = 5,
     smooth: str | None = "displacements",
+    groups: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RBFEmbedding:
     """One Gaussian RBF over all centres with geodesic distances, plus a Euclidean linear part.
 
@@ -275,6 +283,8 @@ def geodesic_rbf_precompute(
         Progress bar over the centres while the distances are computed.
     band : (m,) bool array, optional
         Vertices to smooth after interpolation.
+    groups : ((m,) int array, (n,) int array), optional
+        As in :func:`single_rbf_precompute`.
 
     Returns
     -------
@@ -302,7 +312,7 @@ def geodesic_rbf_precompute(
     fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")
     K = np.hstack([gaussian(Dvc**2, s), frame.P(V)])
     t2 = time.perf_counter()
-    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth)
+    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth, groups)
     t3 = time.perf_counter()
     emb = _assemble(
         "geodesic", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(n, dtype=np.int64),

@@ -357,6 +357,13 @@ def build_embedding(model: Model, centres, e: dict):
     from embedding.domains import seam_band
 
     band = seam_band(model.F, model.W, e["band"])
+    # the local linear parts of displacement smoothing, fitted per domain (merged as the multi-domain method would)
+    from embedding.domains import partition_domains
+
+    part = partition_domains(model.V, model.F, model.W, centres.C, centres.fid, centres.B, rings=0,
+                             centre_bone=getattr(centres, "bone", None),
+                             **({} if e.get("min_centres") is None else {"min_centres": e["min_centres"]}))
+    common["groups"] = (part.vertex_domain, part.centre_domain)
     if e["method"] == "single":
         from embedding.baselines import single_rbf_precompute
 
