@@ -85,3 +85,15 @@ def test_bad_weights_are_errors(model):
         partition_domains(V, F, W2, s.C, s.fid, s.B)
     with pytest.raises(ValueError, match="min_centres"):
         partition_domains(V, F, W, s.C, s.fid, s.B, min_centres=3)
+
+
+def test_merges_name_the_bones(model):
+    V, F, W, s = model
+    W2 = np.column_stack([W, np.zeros(len(V))])
+    W2[V[:, 2] > V[:, 2].max() - 0.25, 6] = 2.0
+    names = [f"seg{k}" for k in range(6)] + ["tip"]
+    p = partition_domains(V, F, W2, s.C, s.fid, s.B, min_centres=10, bone_names=names)
+    assert "merged domain of bones [tip (6)]" in str(p.merges[0]) and "into bones [seg5 (5)]" in str(p.merges[0])
+    assert "bones [seg5 (5), tip (6)]" in p.report()
+    with pytest.raises(ValueError, match="bone_names has 3 names for 7"):
+        partition_domains(V, F, W2, s.C, s.fid, s.B, bone_names=names[:3])

@@ -140,3 +140,25 @@ def test_bad_inputs_at_the_door(model):
         multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B * 2)
     with pytest.raises(ValueError, match="smooth must be"):
         multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="normals")
+
+
+def test_heat_and_exact_geodesics_against_great_circles():
+    from embedding.baselines import centre_geodesics
+    from embedding.synthetic import uv_sphere
+
+    V, F = uv_sphere(24)
+    s = poisson_disk_centres(V, F, 12, seed=2)
+    Cn = s.C / np.linalg.norm(s.C, axis=1, keepdims=True)
+    G = np.arccos(np.clip(V @ Cn.T, -1, 1))  # geodesics of the unit sphere the mesh approximates
+    far = G > 0.3
+    rel = {}
+    for g in ("heat", "exact"):
+        Dcc, Dvc = centre_geodesics(V, F, s.fid, s.B, geodesics=g)
+        rel[g] = np.abs(Dvc[far] - G[far]) / G[far]
+        assert np.allclose(Dcc, Dcc.T) and np.abs(np.diag(Dcc)).max() < 1e-6
+    assert np.percentile(rel["exact"], 95) < 0.005  # polyhedral vs smooth sphere
+    assert np.median(rel["heat"]) < 0.05 and np.percentile(rel["heat"], 95) < 0.1
+    e = geodesic_rbf_precompute(V, F, s.C, s.fid, s.B)  # heat by default
+    assert "heat" in e.sigma_rule
+    with pytest.raises(ValueError, match="geodesics must be"):
+        centre_geodesics(V, F, s.fid, s.B, geodesics="fast")

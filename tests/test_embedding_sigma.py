@@ -69,3 +69,42 @@ def test_precompute_with_loo_reports_sigmas():
     for d in range(e.partition.n_domains):
         k = e.partition.centre_domain == d
         assert np.abs(e.evaluate(U, s.C[k], d) - U[k]).max() < 1e-9 * np.abs(U).max()
+
+
+# --- named rules: the spacing rule (default) and the paper's mean pairwise distance ---------------
+
+from embedding.baselines import geodesic_rbf_precompute, single_rbf_precompute  # noqa: E402
+from embedding.sigma import SIGMA_FACTOR, sigma_from_sq_distances  # noqa: E402
+
+
+def test_paper_rule_is_the_mean_pairwise_distance(small):
+    C, _ = small
+    n = len(C)
+    brute = np.mean([np.linalg.norm(C[i] - C[j]) for i in range(n) for j in range(n) if i != j])
+    assert sigma_rule(C, rule="paper") == pytest.approx(brute, rel=1e-12)
+    D2 = squared_distances(C, C)
+    assert sigma_from_sq_distances(D2, "paper") == pytest.approx(brute, rel=1e-12)
+    assert sigma_from_sq_distances(D2, "spacing", 3.0) == pytest.approx(3.0 * mean_nn_distance(C), rel=1e-12)
+    # the factor does not apply to the paper's rule, and the paper's rule is the wider one here
+    assert sigma_from_sq_distances(D2, "paper", 7.0) == sigma_from_sq_distances(D2, "paper")
+    assert brute > SIGMA_FACTOR * mean_nn_distance(C)
+    with pytest.raises(ValueError, match="sigma rule"):
+        sigma_from_sq_distances(D2, "median")
+
+
+def test_precomputes_take_the_rule_by_name():
+    V, F, W = capsule_model(14)
+    s = poisson_disk_centres(V, F, 120, seed=0)
+    e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, sigma="paper")
+    for d in range(e.partition.n_domains):
+        Cd = s.C[e.partition.centre_domain == d]
+        assert e.sigmas[d] == pytest.approx(sigma_rule(Cd, rule="paper"), rel=1e-12)
+    assert "paper" in e.sigma_rule
+    default = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B)
+    named = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, sigma="spacing")
+    assert np.array_equal(default.sigmas, named.sigmas)
+    assert default.sigmas[0] == pytest.approx(SIGMA_FACTOR * mean_nn_distance(s.C[default.partition.centre_domain == 0]))
+    sp = single_rbf_precompute(V, s.C[::3], sigma="paper")
+    assert sp.sigmas[0] == pytest.approx(sigma_rule(s.C[::3], rule="paper"))
+    with pytest.raises(ValueError, match="sigma must be"):
+        multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, sigma="widest")
