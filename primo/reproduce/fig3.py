@@ -16,7 +16,16 @@ Measures (``measures.csv``, one row per case and method):
   twist and the collapse of a bend lose volume);
 * ``deform_ms`` per frame and ``setup_ms`` of the embedding; the PriMO
   solve's mean ms, largest iteration count and final energy (shared by the
-  rows of a case that use the cage).
+  rows of a case that use the cage);
+* for the multi-domain rows: ``unsmoothed_p99_deg`` (the seam before
+  smoothing), the sigma range and largest estimated condition number, and
+  what the embedding does at rest (``rest_moved``: vertices moved when no
+  centre moves; ``rest_volume_pct``).
+
+Beside the paper's rows, variants at the paper's iteration count: the sigma
+rules (factor 1, the scenes' old default, and the paper's mean pairwise
+distance), the smoothing modes, quota sampling and a 4-ring band with 20
+iterations.
 """
 from __future__ import annotations
 
@@ -26,8 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import (closeup, embedding_variant, load_reproduction_scene, machine, say, solve_frames,
+from primo.reproduce.common import (closeup, load_reproduction_scene, machine, say, solve_frames,
                                     centre_displacements, trilinear)
+from primo.reproduce.fig2 import embedding_variant, quota_centres
 from primo.reproduce.measures import edge_dihedrals, frame_stats, seam_band, seam_measure, volume_change, write_table
 
 # The built-in Armadillo-like character's right forearm runs elbow (0.68, 1.585, -0.165) ->
@@ -48,8 +58,18 @@ CASES = (
     ("fig3_bend", None, 3, "knee bend, 90 deg", (-1.0, 0.0, 0.0)),  # the left leg (-X) seen from outside
 )
 SMOOTHING = (0, 3, 5)
+#: (method, [embedding] changes), run at the paper's iteration count of the case
+VARIANTS = (
+    ("multi_sigma_x1", {"sigma_factor": 1.0}),
+    ("multi_sigma_paper", {"sigma": "paper"}),
+    ("multi_positions", {"smoothing": "positions"}),
+    ("multi_rest_corrected", {"smoothing": "rest-corrected"}),
+    ("multi_quota", {"sampling": "quota"}),
+    ("multi_band4_20it", {"band": 4, "smoothing_iterations": 20}),
+)
 COLUMNS = ["case", "method", "smoothing_iterations", "seam_max_deg", "seam_p99_deg", "seam_mean_deg",
-           "volume_change_pct", "setup_ms", "deform_ms", "primo_ms", "iterations", "energy"]
+           "unsmoothed_p99_deg", "volume_change_pct", "rest_moved", "rest_volume_pct", "sigma_min", "sigma_max",
+           "cond_max", "setup_ms", "deform_ms", "primo_ms", "iterations", "energy", "note"]
 
 
 def vertex_crease(V0, V, F) -> np.ndarray:
@@ -96,36 +116,58 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
     R, t = pipe.pose_R[-1], pipe.pose_t[-1]
     band = seam_band(m.F, m.W, moving, [b for b in range(m.n_bones) if b not in moving], rings=3)
 
-    variants = []  # (method, iterations, label, V, setup_ms, deform_ms, uses_cage)
-    for it in SMOOTHING:
-        if it == scene.embedding["smoothing_iterations"]:
-            emb, setup = pipe.embedding, pipe.setup_ms["embedding"]
-        else:
-            emb, setup = embedding_variant(pipe, smoothing_iterations=it)
-        emb.deform(U)
+    variants = []  # (method, iterations, label, V, setup_ms, deform_ms, uses_cage, extra measures)
+    runs = [("multi", {"smoothing_iterations": it}) for it in SMOOTHING]
+    runs += [(meth, {"smoothing_iterations": paper_iters, **ch}) for meth, ch in VARIANTS]
+    for meth, changes in runs:
+        it = changes["smoothing_iterations"]
+        Uv, centres = U, None
+        try:
+            if meth == "multi" and it == scene.embedding["smoothing_iterations"]:
+                emb, setup = pipe.embedding, pipe.setup_ms["embedding"]
+            else:
+                if changes.get("sampling") == "quota":
+                    centres, Uv = quota_centres(pipe, last)
+                emb, setup = embedding_variant(pipe, centres=centres, **changes)
+        except ValueError as ex:  # the condition guard refusing a sigma
+            say(f"{meth}: refused: {ex}")
+            variants.append((meth, it, meth, None, None, None, True, {"note": "refused: " + str(ex).split(";")[0]}))
+            continue
+        emb.deform(Uv)
         t0 = time.perf_counter()
-        V = emb.deform(U).V
-        mark = " (paper)" if it == paper_iters else ""
-        variants.append(("multi", it, f"multi-domain, {it} it{mark}", V, setup, (time.perf_counter() - t0) * 1e3, True))
+        r = emb.deform(Uv)
+        dms = (time.perf_counter() - t0) * 1e3
+        rest = emb.deform(np.zeros_like(Uv)).V
+        extra = {"unsmoothed_p99_deg": seam_measure(m.V, m.V + r.D, m.F, band)["p99_deg"],
+                 "rest_moved": int((np.abs(rest - m.V).max(axis=1) > 0).sum()),
+                 "rest_volume_pct": 100 * volume_change(m.V, rest, m.F),
+                 "sigma_min": float(emb.sigmas.min()), "sigma_max": float(emb.sigmas.max()),
+                 "cond_max": float(emb.conds.max())}
+        mark = " (paper)" if it == paper_iters and meth == "multi" else ""
+        label = f"multi-domain, {it} it{mark}" if meth == "multi" else meth.replace("multi_", "multi, ")
+        variants.append((meth, it, label, r.V, setup, dms, True, extra))
     t0 = time.perf_counter()
     tri = trilinear(pipe)
     setup = (time.perf_counter() - t0) * 1e3
     t0 = time.perf_counter()
     V = tri(last.R, last.t)
-    variants.append(("trilinear", None, "trilinear cage", V, setup, (time.perf_counter() - t0) * 1e3, True))
+    variants.append(("trilinear", None, "trilinear cage", V, setup, (time.perf_counter() - t0) * 1e3, True, {}))
     for name, fn in (("lbs", lbs), ("dqs", dqs)):
         t0 = time.perf_counter()
         V = fn(m.V, m.W, R, t)
-        variants.append((name, None, name.upper(), V, None, (time.perf_counter() - t0) * 1e3, False))
+        variants.append((name, None, name.upper(), V, None, (time.perf_counter() - t0) * 1e3, False, {}))
 
     rows = []
-    for meth, it, label, V, setup, dms, cage in variants:
+    for meth, it, label, V, setup, dms, cage, extra in variants:
+        if V is None:
+            rows.append({"case": scene_name.split("_", 1)[1], "method": meth, "smoothing_iterations": it, **extra})
+            continue
         sm = seam_measure(m.V, V, m.F, band)
         row = {"case": scene_name.split("_", 1)[1], "method": meth, "smoothing_iterations": it,
                "seam_max_deg": sm["max_deg"], "seam_p99_deg": sm["p99_deg"], "seam_mean_deg": sm["mean_deg"],
                "volume_change_pct": 100 * volume_change(m.V, V, m.F), "setup_ms": setup, "deform_ms": dms,
                "primo_ms": fs["primo_ms"] if cage else None, "iterations": fs["iterations_max"] if cage else None,
-               "energy": fs["energy_last"] if cage else None}
+               "energy": fs["energy_last"] if cage else None, **extra}
         rows.append(row)
         say(f"{label:28s} seam max {sm['max_deg']:6.1f} deg, p99 {sm['p99_deg']:5.1f}, volume {row['volume_change_pct']:+.2f} %")
 
@@ -148,10 +190,12 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
     remap = -np.ones(len(ids), dtype=np.int64)
     remap[sub] = np.arange(len(sub))
     ids, Fs = ids[sub], remap[Fs[keep]]
-    items = [(v[3][ids], Fs, {}, v[2]) for v in variants]
+    shown = [v for v in variants if v[3] is not None and (v[0] in ("multi", "multi_sigma_x1", "multi_band4_20it")
+                                                           or not v[0].startswith("multi"))]
+    items = [(v[3][ids], Fs, {}, v[2]) for v in shown]
     items += [(v[3][ids], Fs, {"scalars": vertex_crease(m.V, v[3], m.F)[ids], "clim": (0.0, 45.0), "cmap": "inferno"},
-               "dihedral change 0..45 deg") for v in variants]
-    render_meshes_grid(tmp / f"fig3_{case}_seam.png", items, views=[views[0]], ncols=len(variants), cell_size=(230, 250),
+               "dihedral change 0..45 deg") for v in shown]
+    render_meshes_grid(tmp / f"fig3_{case}_seam.png", items, views=[views[0]], ncols=len(shown), cell_size=(230, 250),
                        title=f"fig3: {title}, close-up of the seam: shaded (top), dihedral-angle change (bottom)")
     facts = {"model": m, "note": note, "cells": pipe.cage.n_cells, "centres": len(pipe.centres), "fs": fs,
              "frames": pipe.n_frames, "paper_iters": paper_iters, "title": title, "case": case}
@@ -182,8 +226,10 @@ def _readme(rows, facts, table, seconds) -> str:
 `primo reproduce fig3` (scenes `scenes/fig3_twist.toml`, `scenes/fig3_bend.toml`; {seconds:.0f} s on {machine()}).
 
 One volumetric PriMO solve per case; the same cell motions feed the multi-domain embedding with
-0, 3 and 5 seam-smoothing iterations (cotangent Laplacian of the displacements, band 2 rings) and
-the trilinear cage embedding; LBS and DQS pose the same skeleton with the model's weights.
+0, 3 and 5 seam-smoothing iterations (cotangent Laplacian of the displacements, band 2 rings, sigma
+2 x the centre spacing) and its variants (`multi_*` rows, at the paper's iteration count: sigma
+rules, smoothing modes, quota sampling, a wider band), and the trilinear cage embedding; LBS and
+DQS pose the same skeleton with the model's weights.
 Seam measure: change of the dihedral angles against the rest surface over the 3-ring band around
 the seam between the moving bones' domains and the rest (degrees). Volume: whole surface, %.
 
@@ -206,6 +252,11 @@ at most {f['fs']['iterations_max']} Gauss-Newton iterations. The paper smooths {
     lt, dt, tt = get("twist", "lbs"), get("twist", "dqs"), get("twist", "trilinear")
     lb, db, tb = get("bend", "lbs"), get("bend", "dqs"), get("bend", "trilinear")
 
+    def g(case, meth, it, col="seam_p99_deg", fmt=".1f"):
+        r = next((r for r in rows if r["case"] == case and r["method"] == meth and r["smoothing_iterations"] == it), {})
+        x = r.get(col)
+        return "refused" if x is None else format(x, fmt)
+
     def trend(d):
         return "falls" if d[5]["seam_max_deg"] < d[0]["seam_max_deg"] else "does not fall"
 
@@ -224,11 +275,22 @@ at most {f['fs']['iterations_max']} Gauss-Newton iterations. The paper smooths {
   {-dt['volume_change_pct']:.2f} %, the multi-domain embedding of the PriMO cage {-tw[5]['volume_change_pct']:.2f} %, the trilinear
   cage {-tt['volume_change_pct']:.2f} %. No candy-wrapper in the PriMO results: only the shoulder is fixed, so the
   cage spreads the twist over the free upper arm as rigidly as the coupling energy allows.
-- Against the paper's claim of no seam artefacts: with 5 iterations a faint ridge remains at the elbow
-  seam (p99 {tw[5]['seam_p99_deg']:.1f} deg against the trilinear cage's {tt['seam_p99_deg']:.1f}). Per-domain RBFs each fit
-  their own side of a twisted field, and 5 cotangent iterations in a 2-ring band do not fully blend a
-  150-degree twist; the trilinear cage, being continuous across cells, has no seam, but its own creases
-  follow the cell faces where cells rotate most (visible as faint bands in the twist close-up).
+- Against the paper's claim of no seam artefacts: with the sigma the scenes used to take (1 x the
+  centre spacing) a faint ridge remained at the elbow after 5 iterations (row `multi_sigma_x1`: p99
+  {g('twist', 'multi_sigma_x1', 5)} deg, {g('twist', 'multi_sigma_x1', 5, 'unsmoothed_p99_deg')} before smoothing). The cause was that sigma:
+  a Gaussian as narrow as the spacing leaves each domain's field close to its linear part between
+  centres, so the two sides of the seam disagree by more (the seam before smoothing); the library's
+  factor 2, now the one default everywhere, gives {tw[5]['seam_p99_deg']:.1f} deg ({tw[5]['unsmoothed_p99_deg']:.1f} before smoothing) against the
+  trilinear cage's {tt['seam_p99_deg']:.1f}. The paper's sigma (mean pairwise distance): {g('twist', 'multi_sigma_paper', 5)}
+  (condition {g('twist', 'multi_sigma_paper', 5, 'cond_max', '.2g')}). A 4-ring band with 20 iterations: {g('twist', 'multi_band4_20it', 5)} deg. The trilinear
+  cage, continuous across cells, has no seam, but its own creases follow the cell faces where cells
+  rotate most (faint bands in the twist close-up).
+- Smoothing modes at the paper's iterations (twist / bend): positions, the paper's formula,
+  {g('twist', 'multi_positions', 5)} / {g('bend', 'multi_positions', 3)} deg, and it changes the rest pose: with no centre moving it moves
+  {g('twist', 'multi_positions', 5, 'rest_moved', 'd')} / {g('bend', 'multi_positions', 3, 'rest_moved', 'd')} vertices and the volume by {g('twist', 'multi_positions', 5, 'rest_volume_pct', '+.2f')} / {g('bend', 'multi_positions', 3, 'rest_volume_pct', '+.2f')} %;
+  rest-corrected {g('twist', 'multi_rest_corrected', 5)} / {g('bend', 'multi_rest_corrected', 3)} deg and displacements (default)
+  {tw[5]['seam_p99_deg']:.1f} / {be[3]['seam_p99_deg']:.1f} deg, both exact at rest ({tw[5]['rest_moved']} vertices moved). Quota sampling:
+  {g('twist', 'multi_quota', 5)} / {g('bend', 'multi_quota', 3)} deg.
 - Bend: volume LBS {lb['volume_change_pct']:+.2f} %, DQS {db['volume_change_pct']:+.2f} %, multi-domain (3 it)
   {be[3]['volume_change_pct']:+.2f} %, trilinear {tb['volume_change_pct']:+.2f} %: a 90-degree knee bend changes the volume little
   for all of them; LBS's collapse shows as the pinched back of the knee in the close-up rather than in the total.
