@@ -20,7 +20,7 @@ import numpy as np
 from ._validate import as_faces, as_points, as_surface_points
 from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances, vertex_values
 from .rbf import RBFEmbedding, _assemble
-from .sigma import SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_distances, sigma_rule
+from .sigma import GEODESIC_SIGMA_FACTOR, SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_distances, sigma_rule
 from .smoothing import seam_smoothing_precompute
 
 
@@ -255,7 +255,7 @@ def geodesic_rbf_precompute(
     B: np.ndarray,
     *,
     sigma: float | str | None = None,
-    sigma_factor: float = SIGMA_FACTOR,
+    sigma_factor: float = GEODESIC_SIGMA_FACTOR,
     cond_max: float = COND_MAX,
     geodesics: str = "heat",
     backend: str = "pygeodesic",
@@ -273,7 +273,8 @@ def geodesic_rbf_precompute(
     C : (n, 3) centres, on the surface at ``(fid, B)``
     fid : (n,), B : (n, 3)
     sigma : float, "spacing" or "paper", optional
-        Default (or ``"spacing"``) ``sigma_factor`` times the mean geodesic
+        Default (or ``"spacing"``) ``sigma_factor`` (default
+        :data:`~embedding.sigma.GEODESIC_SIGMA_FACTOR`) times the mean geodesic
         nearest-neighbour distance of the centres; ``"paper"``: their mean pairwise geodesic distance.
     geodesics : {"heat", "exact"}
         See :func:`centre_geodesics`.

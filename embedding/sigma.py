@@ -34,6 +34,13 @@ from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gauss
 #: below :data:`~embedding.kernels.COND_MAX`; factor 3 costs about two more orders.
 SIGMA_FACTOR = 2.0
 
+#: The default factor of the geodesic baseline (:func:`embedding.baselines.geodesic_rbf_precompute`).
+#: A Gaussian of geodesic distance is not positive definite: as sigma widens its
+#: interpolant oscillates between centres. On the hand of Figure 2 (300 centres, one
+#: finger bent) factor 2 let the still fingers move by 7-10 % of the model's size and
+#: creased the knuckle, factor 1 by 1.4 %; the Euclidean Gaussians do not have this problem.
+GEODESIC_SIGMA_FACTOR = 1.0
+
 #: Named sigma rules (see the module docstring); ``"loo"`` (leave-one-out) is chosen per domain by data.
 SIGMA_RULES = ("spacing", "paper")
 

@@ -59,6 +59,7 @@ METHODS = (("single", "single Euclidean RBF"), ("geodesic", "single geodesic RBF
 #: (row, label, [embedding] changes): variants on the same centre displacements. "quota" resamples the centres.
 VARIANTS = (
     ("geodesic_exact", "geodesic RBF, exact geodesics", {"method": "geodesic", "geodesics": "exact"}),
+    ("geodesic_sigma_x2", "geodesic RBF, sigma 2 x spacing", {"method": "geodesic", "sigma_factor": 2.0}),
     ("multi_sigma_x1", "multi, sigma 1 x spacing", {"sigma_factor": 1.0}),
     ("multi_sigma_paper", "multi, paper's sigma", {"sigma": "paper"}),
     ("single_sigma_paper", "single, paper's sigma", {"method": "single", "sigma": "paper"}),
@@ -472,6 +473,11 @@ above) and on the Table 1 model (its 60-degree bend of one extremity bone, 350 c
 least 5 centres as in Table 1, `sigma.csv`):
 
 {sigma_table}
+The geodesic baseline keeps its own default factor, 1 (`embedding.sigma.GEODESIC_SIGMA_FACTOR`): a
+Gaussian of geodesic distance is not positive definite, and at factor 2 (row `geodesic_sigma_x2`)
+its interplay max is {v('geodesic_sigma_x2', 'interplay_max', '.3g')} and its knuckle p99 {v('geodesic_sigma_x2')} deg, against
+{v('geodesic', 'interplay_max', '.3g')} and {v('geodesic')} at factor 1.
+
 `refused` rows: the condition guard (estimated 1-norm condition number above 1e12) rejects the system;
 the paper's width over all centres of a single RBF is the model's own size.
 
