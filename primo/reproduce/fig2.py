@@ -78,7 +78,7 @@ COLUMNS = ["method", "interplay_max", "interplay_mean", "interplay_max_pct", "in
 SIGMA_COLUMNS = ["model", "method", "sigma_rule", "sigma_min", "sigma_max", "cond_max", "domains", "seam_p99_deg",
                  "unsmoothed_p99_deg", "interplay_max_pct", "note"]
 DOMAIN_COLUMNS = ["model", "bones", "centres", "sampling", "min_centres", "domains", "merges", "smallest_domain",
-                  "seam_p99_deg", "interplay_max_pct", "cond_max", "first_merge"]
+                  "bent_bone_merged", "seam_p99_deg", "interplay_max_pct", "cond_max", "first_merge"]
 
 
 def embedding_variant(pipe, centres=None, **changes):
@@ -210,7 +210,10 @@ def small_domain_rows(hand) -> list[dict]:
             emb = multi_domain_rbf_precompute(V, F, W, c.C, c.fid, c.B, centre_bone=c.bone,
                                               bone_names=names if len(names) == W.shape[1] else None)
             p = emb.partition
-            rows.append({"model": name, "bones": int(W.shape[1]), "centres": n, "sampling": sampling,
+            from primo.reproduce.table1 import bend_pose
+
+            bent = bend_pose(V, F, W)[0]
+            rows.append({"bent_bone_merged": any(len(b) > 1 and bent in b for b in p.domain_bones),"model": name, "bones": int(W.shape[1]), "centres": n, "sampling": sampling,
                          "min_centres": MIN_CENTRES, "domains": p.n_domains, "merges": len(p.merges),
                          "smallest_domain": int(p.centres_per_domain.min()), "cond_max": float(emb.conds.max()),
                          "first_merge": str(p.merges[0]) if p.merges else "",
@@ -498,6 +501,11 @@ centres; `sampling = "quota"` gives every domain its minimum first and the rest 
 this hand and on a synthetic 32-bone chain, each with the Table 1 bend of its extremity bone:
 
 {domain_table}
+Where plain sampling merged the bent bone into its neighbour (`bent_bone_merged`), the seam measured
+lies inside one system, so its p99 says how smooth one RBF is there, not how the seam was blended;
+with quotas that seam is a domain seam, smoothed with the paper's 5 iterations. Quotas keep every
+bone's own motion (interplay) where merging lets a merged neighbour follow.
+
 - The paper's figure is a picture only (no numbers, no model size); its hand, weights and rotation
   are unknown, so only the qualitative contrast can be compared.
 """

@@ -257,6 +257,12 @@ at most {f['fs']['iterations_max']} Gauss-Newton iterations. The paper smooths {
         x = r.get(col)
         return "refused" if x is None else format(x, fmt)
 
+    def paper_sigma(case, it):
+        r = next((r for r in rows if r["case"] == case and r["method"] == "multi_sigma_paper"), {})
+        if r.get("seam_p99_deg") is None:
+            return "no system: " + r.get("note", "refused").replace("refused: ", "the condition guard refuses ")
+        return f"p99 {r['seam_p99_deg']:.1f} deg (condition number up to {r['cond_max']:.2g})"
+
     def trend(d):
         return "falls" if d[5]["seam_max_deg"] < d[0]["seam_max_deg"] else "does not fall"
 
@@ -281,8 +287,9 @@ at most {f['fs']['iterations_max']} Gauss-Newton iterations. The paper smooths {
   a Gaussian as narrow as the spacing leaves each domain's field close to its linear part between
   centres, so the two sides of the seam disagree by more (the seam before smoothing); the library's
   factor 2, now the one default everywhere, gives {tw[5]['seam_p99_deg']:.1f} deg ({tw[5]['unsmoothed_p99_deg']:.1f} before smoothing) against the
-  trilinear cage's {tt['seam_p99_deg']:.1f}. The paper's sigma (mean pairwise distance): {g('twist', 'multi_sigma_paper', 5)}
-  (condition {g('twist', 'multi_sigma_paper', 5, 'cond_max', '.2g')}). A 4-ring band with 20 iterations: {g('twist', 'multi_band4_20it', 5)} deg. The trilinear
+  trilinear cage's {tt['seam_p99_deg']:.1f}. The paper's sigma (mean pairwise distance): {paper_sigma('twist', 5)}.
+  A 4-ring band with 20 iterations: {g('twist', 'multi_band4_20it', 20)} deg on the twist, {g('bend', 'multi_band4_20it', 20)} on the
+  bend (trilinear {tb['seam_p99_deg']:.1f}), for volume {g('twist', 'multi_band4_20it', 20, 'volume_change_pct', '+.2f')} / {g('bend', 'multi_band4_20it', 20, 'volume_change_pct', '+.2f')} %. The trilinear
   cage, continuous across cells, has no seam, but its own creases follow the cell faces where cells
   rotate most (faint bands in the twist close-up).
 - Smoothing modes at the paper's iterations (twist / bend): positions, the paper's formula,
