@@ -74,4 +74,6 @@ def test_fig3_end_to_end(tmp_path, monkeypatch):
     assert abs(float(by["dqs", ""]["volume_change_pct"])) < abs(float(by["lbs", ""]["volume_change_pct"]))
     # seam smoothing lowers the crease across the seam
     assert float(by["multi", "5"]["seam_p99_deg"]) < float(by["multi", "0"]["seam_p99_deg"])
-    assert all(float(r["deform_ms"]) > 0 for r in rows)
+    # every row that has a surface was timed (a sigma the condition guard refuses leaves a row with its reason)
+    assert all(float(r["deform_ms"]) > 0 for r in rows if not r["note"].startswith("refused"))
+    assert all(r["seam_p99_deg"] for r in rows if not r["note"].startswith("refused"))
