@@ -39,8 +39,8 @@ from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
 from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
 )
-from .sigma import SIGMA_FACTOR, LooSigma, loo_sigma, spacing_from_sq_distances
-from .smoothing import SeamSmoothing, seam_smoothing_precompute
+from .sigma import SIGMA_FACTOR, SIGMA_RULES, LooSigma, describe_rule, loo_sigma, sigma_from_sq_distances
+from .smoothing import MODES as SMOOTH_MODES, SeamSmoothing, seam_smoothing_precompute
 from .surface import Surface, surface_precompute
 
 
@@ -290,6 +290,7 @@ def multi_domain_rbf_precompute(
     cond_max: float = COND_MAX,
     centre_bone: np.ndarray | None = None,
     surface: Surface | None = None,
+    bone_names: list[str] | None = None,
 ) -> RBFEmbedding:
     """Everything the multi-domain embedding reuses between frames.
 
@@ -307,9 +308,10 @@ def multi_domain_rbf_precompute(
         Triangle of every centre.
     B : (n, 3) float array
         Barycentric coordinates of every centre.
-    sigma : None, float, (n_domains,) array or "loo"
-        ``None``: ``sigma_factor`` times each domain's mean nearest-neighbour
-        centre spacing (:func:`embedding.sigma.sigma_rule`). A number or array
+    sigma : None, "spacing", "paper", float, (n_domains,) array or "loo"
+        ``None`` or ``"spacing"``: ``sigma_factor`` times each domain's mean nearest-neighbour
+        centre spacing; ``"paper"``: each domain's mean pairwise centre distance
+        (:mod:`embedding.sigma`). A number or array
         fixes it. ``"loo"``: minimise each domain's leave-one-out error of
         interpolating ``loo_data`` (default: the surface normals at the centres)
         with nlopt.
@@ -321,7 +323,7 @@ def multi_domain_rbf_precompute(
         Seam band width, in one-rings around the seam vertices.
     smoothing_iterations : int
         Laplacian iterations per frame on the band.
-    smooth : {"displacements", "positions", None}
+    smooth : {"displacements", "rest-corrected", "positions", None}
         What the band smoothing acts on (see :mod:`embedding.smoothing`); ``None`` turns it off.
     cond_max : float
         Largest accepted estimated condition number of a domain system.
@@ -331,6 +333,8 @@ def multi_domain_rbf_precompute(
         :func:`embedding.surface.surface_precompute` of ``(V, F)``: mesh-only
         data (edges, adjacency, cotangent weights) shared by every precompute
         on this surface. Computed here (stage ``surface``) when not given.
+    bone_names : list of str, optional
+        One name per weight column, to name bones in merge messages and reports.
 
     Returns
     -------
@@ -352,8 +356,8 @@ def multi_domain_rbf_precompute(
     C = as_points(C, "C")
     n = C.shape[0]
     fid, B = as_surface_points(fid, B, F.shape[0], n)
-    if smooth not in (None, "positions", "displacements"):
-        raise ValueError(f"smooth must be 'displacements', 'positions' or None, got {smooth!r}")
+    if smooth is not None and smooth not in SMOOTH_MODES:
+        raise ValueError(f"smooth must be one of {SMOOTH_MODES} or None, got {smooth!r}")
 
     ts = time.perf_counter()
     if surface is None:
@@ -361,7 +365,8 @@ def multi_domain_rbf_precompute(
     elif not surface.matches(V, F):
         raise ValueError("surface was computed for another mesh than (V, F)")
     t_surface = time.perf_counter() - ts
-    part = _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface)
+    part = _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=band, centre_bone=centre_bone, surface=surface,
+                      bone_names=bone_names)
     nd = part.n_domains
     t1 = time.perf_counter()
 
@@ -376,12 +381,12 @@ def multi_domain_rbf_precompute(
     Cc = [Cd - f.shift for Cd, f in zip(Cds, frames)]
     D2 = [squared_distances(c, c) for c in Cc]  # reused by the sigma rule and the system
     loo: list[LooSigma] | None = None
-    if sigma is None:
-        sigmas = np.array([sigma_factor * spacing_from_sq_distances(R2) for R2 in D2])
-        rule = f"sigma = {sigma_factor:g} x mean nearest-neighbour distance between the domain's centres"
+    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
+        sigmas = np.array([sigma_from_sq_distances(R2, sigma or "spacing", sigma_factor) for R2 in D2])
+        rule = describe_rule(sigma or "spacing", sigma_factor)
     elif isinstance(sigma, str):
         if sigma != "loo":
-            raise ValueError(f"sigma must be None, a number, an array or 'loo', got {sigma!r}")
+            raise ValueError(f"sigma must be None, a number, an array, 'loo' or one of {SIGMA_RULES}, got {sigma!r}")
         Y = normals_at(V, F, fid) if loo_data is None else np.asarray(loo_data, dtype=float).reshape(n, -1)
         if Y.shape[0] != n or not np.isfinite(Y).all():
             raise ValueError(f"loo_data must be finite with one row per centre ({n}), got shape {Y.shape}")
@@ -413,7 +418,8 @@ def multi_domain_rbf_precompute(
     smoother = None
     if smooth is not None and smoothing_iterations > 0:
         smoother = seam_smoothing_precompute(
-            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface
+            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface,
+            vertex_groups=part.vertex_domain, centre_groups=part.centre_domain,
         )
     t4 = time.perf_counter()
     emb = _assemble(
