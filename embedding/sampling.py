@@ -94,7 +94,9 @@ def poisson_disk_centres(
     SurfaceSamples
         ``C`` (n, 3), ``fid`` (n,), ``B`` (n, 3).
     """
-    import open3d as o3d  # imported here: the wheel loads system libraries at import
+    from ._open3d import open3d_core
+
+    o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
     V = as_points(V, "V")
     F = as_faces(F, V.shape[0], "F")

@@ -154,7 +154,9 @@ def _surface_cells(V, F, origin, h, shape, chunk=400_000):
 
 
 def _inside(V, F, P):
-    import open3d as o3d
+    from embedding._open3d import open3d_core
+
+    o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
     mesh = o3d.t.geometry.TriangleMesh()
     mesh.vertex.positions = o3d.core.Tensor(V.astype(np.float32))

@@ -75,7 +75,9 @@ def bone_visibility(V: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     -------
     visible : (m, b) bool
     """
-    import open3d as o3d
+    from embedding._open3d import open3d_core
+
+    o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
     m, b, _ = Q.shape
     scene = o3d.t.geometry.RaycastingScene()

@@ -1,0 +1,160 @@
+"""An on-disk cache of built models, so that a built-in character is built once per code version.
+
+An entry is one file ``<folder>/<key>.npz`` whose first line is the SHA-256
+of the rest (an uncompressed ``.npz`` of the model's arrays and a JSON
+record). The key hashes the model's parameters, the source of the code that
+builds it (every ``primo/models/*.py`` and ``primo/data.py``), the versions
+of the libraries whose output it depends on, and the contents of any input
+file. Entries are written atomically (temporary file, then rename); an entry
+that does not match its checksum or does not parse is rebuilt, never used.
+
+The folder is ``$PRIMO_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/primo``,
+else ``~/.cache/primo``; ``PRIMO_CACHE=0`` turns the cache off.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from primo.models.model import Model
+
+_PRIMO = Path(__file__).resolve().parents[1]
+#: Libraries whose results end up in a built model (marching cubes, remeshing
+#: and decimation, bone heat's Laplacian and ray casts).
+_LIBRARIES = ("numpy", "scipy", "scikit-image", "pymeshlab", "libigl", "open3d")
+_FORMAT = 1
+_ARRAYS = ("V", "F", "C", "BE", "W")
+
+
+def cache_dir() -> Path | None:
+    """The cache folder (not created here), or ``None`` when ``PRIMO_CACHE=0``."""
+    if os.environ.get("PRIMO_CACHE", "1").strip().lower() in ("0", "off", "no", "false"):
+        return None
+    env = os.environ.get("PRIMO_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg and Path(xdg).is_absolute() else Path.home() / ".cache"
+    return base / "primo"
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """SHA-256 of the model-building source files and the versions of the libraries they call."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    h = hashlib.sha256(f"format {_FORMAT}\n".encode())
+    for p in sorted((_PRIMO / "models").glob("*.py")) + [_PRIMO / "data.py"]:
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    for lib in _LIBRARIES:
+        try:
+            v = version(lib)
+        except PackageNotFoundError:
+            v = "absent"
+        h.update(f"{lib}={v}\n".encode())
+    h.update(sys.version.split()[0].encode())
+    return h.hexdigest()
+
+
+def file_digest(path: Path | None) -> str:
+    """SHA-256 of a file's contents (``"absent"`` for ``None``), for keys of models read from files."""
+    if path is None:
+        return "absent"
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def entry_key(kind: str, params: dict) -> str:
+    """The file name stem of the entry for ``kind`` built with ``params`` by today's code."""
+    text = json.dumps({"kind": kind, "params": params, "code": code_version()}, sort_keys=True)
+    return f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:32]}"
+
+
+def _encode(model: Model, key: str) -> bytes:
+    arrays = {k: np.asarray(getattr(model, k)) for k in _ARRAYS if getattr(model, k) is not None}
+    record = {"key": key, "name": model.name, "bone_names": list(model.bone_names), "arrays": sorted(arrays)}
+    buf = io.BytesIO()
+    np.savez(buf, record=np.frombuffer(json.dumps(record).encode(), dtype=np.uint8), **arrays)
+    body = buf.getvalue()
+    return hashlib.sha256(body).hexdigest().encode() + b"\n" + body
+
+
+def _decode(data: bytes, key: str) -> Model:
+    """The model in an entry's bytes; ``ValueError`` for anything not exactly as written."""
+    digest, sep, body = data.partition(b"\n")
+    if not sep or hashlib.sha256(body).hexdigest().encode() != digest:
+        raise ValueError("checksum mismatch")
+    with np.load(io.BytesIO(body), allow_pickle=False) as z:
+        record = json.loads(bytes(z["record"]).decode())
+        if record.get("key") != key:
+            raise ValueError("entry written for another key")
+        arrays = {k: z[k] for k in record["arrays"]}
+    if set(arrays) - set(_ARRAYS) or "V" not in arrays or "F" not in arrays:
+        raise ValueError("unexpected arrays")
+    return Model(**{k: arrays.get(k) for k in _ARRAYS}, bone_names=list(record["bone_names"]),
+                 name=str(record["name"]))
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
+    """``build()``'s model, read from the disk cache when an intact entry exists, else built and stored.
+
+    Parameters
+    ----------
+    kind : a short name for the file name (e.g. ``"armadillo"``)
+    params : JSON-serialisable parameters that, with the code version, decide the result
+    build : makes the model when the cache has no intact entry
+
+    Returns
+    -------
+    Model
+        A fresh, writable model either way. A cache folder that cannot be
+        written only costs the rebuild, with a warning on standard error.
+    """
+    folder = cache_dir()
+    if folder is None:
+        return build()
+    key = entry_key(kind, params)
+    path = folder / f"{key}.npz"
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        data = None
+    except OSError as exc:
+        print(f"primo: cannot read cache entry {path} ({exc}); rebuilding", file=sys.stderr)
+        data = None
+    if data is not None:
+        try:
+            return _decode(data, key)
+        except Exception as exc:  # noqa: BLE001 -- whatever is wrong with an entry, it is rebuilt, not trusted
+            print(f"primo: cache entry {path} is damaged ({exc}); rebuilding it", file=sys.stderr)
+    model = build()
+    try:
+        _write_atomic(path, _encode(model, key))
+    except OSError as exc:
+        print(f"primo: cannot write the model cache in {folder} ({exc}); set PRIMO_CACHE_DIR or PRIMO_CACHE=0",
+              file=sys.stderr)
+    return model

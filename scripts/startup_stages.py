@@ -1,0 +1,117 @@
+"""Wall time of ``primo run SCENE`` split into exclusive stages, in one fresh process.
+
+    python scripts/startup_stages.py scenes/default.toml --out /tmp/out [--repeat 2]
+
+Each stage's time excludes the stages nested in it; ``imports`` is all time
+spent importing modules, wherever the import happens. The process is run
+``--repeat`` times (the first run may fill the character cache); one JSON line
+per run, with the load average beside it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+_CHILD = r"""
+import json, sys, time
+T0 = time.perf_counter()
+import importlib._bootstrap as _ib
+
+acc = {}
+stack = []  # [name, start, child_time]
+
+
+def _enter(name):
+    stack.append([name, time.perf_counter(), 0.0])
+
+
+def _leave():
+    name, t0, child = stack.pop()
+    dt = time.perf_counter() - t0
+    acc[name] = acc.get(name, 0.0) + dt - child
+    if stack:
+        stack[-1][2] += dt
+
+
+_orig_find_and_load = _ib._find_and_load
+
+
+def _find_and_load(name, import_):
+    if stack and stack[-1][0] == "imports":
+        return _orig_find_and_load(name, import_)
+    _enter("imports")
+    try:
+        return _orig_find_and_load(name, import_)
+    finally:
+        _leave()
+
+
+_ib._find_and_load = _find_and_load
+
+
+def wrap(obj, attr, name):
+    f = getattr(obj, attr)
+
+    def g(*a, **k):
+        _enter(name)
+        try:
+            return f(*a, **k)
+        finally:
+            _leave()
+
+    setattr(obj, attr, g)
+
+
+_enter("other")
+import primo.cage, primo.pipeline, primo.run, primo.output, primo.solver, primo.cli  # noqa: E401
+import embedding.sampling
+
+wrap(primo.pipeline, "load_scene_model", "model")
+wrap(primo.cage, "voxelize", "cage")
+wrap(primo.solver.PrimoSolver, "__init__", "solver")
+wrap(embedding.sampling, "poisson_disk_centres", "embedding")
+import embedding._open3d
+wrap(embedding._open3d, "open3d_core", "imports")  # loads a compiled module outside the import system
+wrap(primo.pipeline, "build_embedding", "embedding")
+wrap(primo.run, "pipeline_precompute", "precompute_other")
+wrap(primo.run, "_run_frame", "frames")
+wrap(primo.run, "write_mesh", "writing")
+for fn in ("atomic_write_text", "atomic_write_json"):
+    if hasattr(primo.run, fn):
+        wrap(primo.run, fn, "writing")
+wrap(primo.run, "render_outputs", "pictures")
+rc = primo.cli.main(sys.argv[1:])
+_leave()
+total = time.perf_counter() - T0
+print("STAGES " + json.dumps({"in_process_s": round(total, 3), **{k: round(v, 3) for k, v in sorted(acc.items())}}))
+sys.exit(rc)
+"""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scene")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+    for k in range(args.repeat):
+        t = time.perf_counter()
+        p = subprocess.run([sys.executable, "-c", _CHILD, "run", args.scene, "--out", args.out, "--quiet"],
+                           capture_output=True, text=True, env=os.environ.copy())
+        wall = time.perf_counter() - t
+        if p.returncode != 0:
+            sys.stderr.write(p.stdout + p.stderr)
+            return p.returncode
+        line = next(s for s in p.stdout.splitlines() if s.startswith("STAGES "))
+        rec = {"run": k + 1, "wall_s": round(wall, 3), **json.loads(line[7:]),
+               "loadavg": open("/proc/loadavg").read().split()[:3]}
+        print(json.dumps(rec), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,148 @@
+"""The on-disk cache of built models: hits, keys, damaged entries, unwritable folders, the umask."""
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from primo.models import cache
+from primo.models.model import Model
+
+
+def _model(seed=0, name="toy"):
+    rng = np.random.default_rng(seed)
+    return Model(V=rng.normal(size=(6, 3)), F=np.array([[0, 1, 2], [3, 4, 5]]), C=rng.normal(size=(3, 3)),
+                 BE=np.array([[0, 1], [1, 2]]), W=rng.random((6, 2)), bone_names=["a", "b"], name=name)
+
+
+class Builder:
+    def __init__(self, model):
+        self.model, self.calls = model, 0
+
+    def __call__(self):
+        self.calls += 1
+        return self.model
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("PRIMO_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("PRIMO_CACHE", raising=False)
+    return tmp_path / "cache"
+
+
+def _same(a: Model, b: Model):
+    for k in ("V", "F", "C", "BE", "W"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+        assert getattr(a, k).dtype == getattr(b, k).dtype
+    assert a.bone_names == b.bone_names and a.name == b.name
+
+
+def test_built_once_then_read_back_exactly(folder):
+    b = Builder(_model())
+    first = cache.cached_model("toy", {"n": 1}, b)
+    second = cache.cached_model("toy", {"n": 1}, b)
+    assert b.calls == 1
+    _same(first, second)
+    assert second.V.flags.writeable
+    assert len(list(folder.glob("toy-*.npz"))) == 1
+    assert not list(folder.glob(".*"))  # no temporary file left behind
+
+
+def test_parameters_and_code_version_are_in_the_key(folder, monkeypatch):
+    b = Builder(_model())
+    cache.cached_model("toy", {"n": 1}, b)
+    cache.cached_model("toy", {"n": 2}, b)
+    assert b.calls == 2
+    monkeypatch.setattr(cache, "code_version", lambda: "another version of the code")
+    cache.cached_model("toy", {"n": 1}, b)
+    assert b.calls == 3
+    assert len(list(folder.glob("toy-*.npz"))) == 3
+
+
+def test_code_version_hashes_the_generating_sources():
+    names = {p.name for p in (cache._PRIMO / "models").glob("*.py")}
+    assert {"characters.py", "_implicit.py", "paper.py", "weights.py", "catalogue.py"} <= names
+    assert len(cache.code_version()) == 64
+
+
+@pytest.mark.parametrize("damage", ["flip_byte", "truncate", "empty", "garbage", "other_key"])
+def test_damaged_entry_is_rebuilt_not_trusted(folder, capsys, damage):
+    good = _model(0)
+    cache.cached_model("toy", {"n": 1}, Builder(good))
+    (path,) = folder.glob("toy-*.npz")
+    data = bytearray(path.read_bytes())
+    if damage == "flip_byte":
+        data[len(data) // 2] ^= 0x01
+    elif damage == "truncate":
+        data = data[: len(data) // 3]
+    elif damage == "empty":
+        data = b""
+    elif damage == "garbage":
+        data = b"not a cache entry at all"
+    else:  # a well-formed entry written for another key: its checksum holds, its key does not
+        data = cache._encode(_model(1), "toy-someotherkey")
+    path.write_bytes(bytes(data))
+    b = Builder(_model(0))
+    got = cache.cached_model("toy", {"n": 1}, b)
+    assert b.calls == 1, "a damaged entry must be rebuilt"
+    _same(got, good)
+    assert "damaged" in capsys.readouterr().err
+    # and the rebuilt entry is intact again
+    b2 = Builder(_model(5))
+    _same(cache.cached_model("toy", {"n": 1}, b2), good)
+    assert b2.calls == 0
+
+
+def test_cache_off_and_unwritable_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PRIMO_CACHE", "0")
+    b = Builder(_model())
+    cache.cached_model("toy", {}, b)
+    cache.cached_model("toy", {}, b)
+    assert b.calls == 2
+    monkeypatch.delenv("PRIMO_CACHE")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    monkeypatch.setenv("PRIMO_CACHE_DIR", str(blocker / "cache"))  # a folder inside a file cannot exist
+    _same(cache.cached_model("toy", {}, b), _model())
+    assert "cannot write the model cache" in capsys.readouterr().err
+
+
+def test_default_folder_follows_xdg(monkeypatch, tmp_path):
+    monkeypatch.delenv("PRIMO_CACHE_DIR", raising=False)
+    monkeypatch.delenv("PRIMO_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cache.cache_dir() == tmp_path / "primo"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/path")  # the XDG spec says to ignore relative paths
+    assert cache.cache_dir() == cache.Path.home() / ".cache" / "primo"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert cache.cache_dir() == cache.Path.home() / ".cache" / "primo"
+
+
+def test_entries_respect_the_umask(folder):
+    old = os.umask(0o077)
+    try:
+        cache.cached_model("toy", {"umask": 1}, Builder(_model()))
+    finally:
+        os.umask(old)
+    (path,) = folder.glob("toy-*.npz")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    old = os.umask(0o022)
+    try:
+        cache.cached_model("toy", {"umask": 2}, Builder(_model()))
+    finally:
+        os.umask(old)
+    modes = sorted(stat.S_IMODE(p.stat().st_mode) for p in folder.glob("toy-*.npz"))
+    assert modes == [0o600, 0o644]
+
+
+def test_character_from_cache_equals_a_fresh_build(folder):
+    from primo.models.catalogue import character_model
+
+    built = character_model("armadillo", 1500)
+    assert list(folder.glob("armadillo-*.npz"))
+    again = character_model("armadillo", 1500)
+    fresh = character_model("armadillo", 1500, cache=False)
+    _same(again, built)
+    _same(again, fresh)
+    assert again.W.shape == (1500, 11)
