@@ -6,26 +6,24 @@ Per domain d, with centres ``c_k`` (k in d) and displacements ``u_k``,
 
 ``u_d(c_k) = u_k`` and ``sum_k a_k = 0``, ``sum_k a_k c_k = 0``: a dense
 (n_d + 4)-square system, LU-factored once. Only the right-hand side changes
-between frames, so the precompute keeps, per domain, the kernel and polynomial
-values at the domain's vertices and the centre-values-to-coefficients map,
+between frames, so the vertex displacements are a fixed linear map of the
+centre displacements; per domain
 
-    K_d = [Phi(V_d, C_d)  P(V_d)]                           (m_d, n_d + 4)
-    G_d = inv(A_d)[:, :n_d]      (from the LU factors)      (n_d + 4, n_d)
+    M_d = [Phi(V_d, C_d)  P(V_d)] inv(A_d)[:, :n_d]          (m_d, n_d)
 
-and a frame is, per domain, ``coef = G_d @ U_d`` (O(n_d^2)) and
-``D_d = K_d @ coef`` (O(m_d n_d)), plus the band smoothing: the paper's
-algebra (solve, then evaluate), with the kernel values at the vertices
-computed once instead of every frame.
+(the domain's cardinal functions at its vertices). The precompute folds the
+kernel values and the solve into these blocks, and a frame applies the
+block-diagonal operator :class:`BlockOperator` once: gather the centre
+displacements by domain, one matmul per block into one output array, gather
+the vertices back into mesh order. The blocks are stored transposed in one
+contiguous buffer, so that each product is (3, n_d) by (n_d, m_d), the long
+dimension last, which BLAS does faster than m_d rows by three columns.
 
-Forming the product ``M_d = K_d @ G_d`` at init would make a frame one matmul
-of the same size, but costs an ``m_d x (n_d + 4) x n_d`` product: it was most
-of the init time (~5 ms of ~12 at 350 centres on the Table 1 model) for no
-per-frame gain. Solving with the LU factors per frame (three right-hand sides)
-instead of ``G_d`` was measured ~0.2 ms per frame slower at 350 centres (six
-LAPACK calls through f2py against six small matmuls). For one large system
-(the single-RBF baseline, :data:`LU_SOLVE_MIN` centres or more) it is the other
-way round: ``G`` costs O(n^3) at init and one per-frame solve is cheap, so such
-blocks keep only the LU factors.
+A block of :data:`LU_SOLVE_MIN` centres or more (the single-RBF baselines) is
+not folded: folding costs O(m n^2) at init (~50 ms for one RBF of 350 centres
+on 5,103 vertices) for a per-frame product no smaller than evaluating the
+kernel values, so such a block keeps its LU factors and its kernel values,
+and a frame solves, then evaluates.
 """
 from __future__ import annotations
 
@@ -66,21 +64,90 @@ class EmbeddingResult:
     stages_ms: dict[str, float]
 
 
-@dataclass
-class _Block:
-    centres: slice      # rows of the domain-sorted centre array
-    vertices: slice     # rows of the domain-sorted vertex array
-    K: np.ndarray       # (m_d, n_d + 4) kernel and polynomial values at the domain's vertices
-    Ainv: np.ndarray | None  # (n_d + 4, n_d) = inv(A_d)[:, :n_d], or None: solve with ``fac`` per frame
-    fac: Factored
-
-
 #: From this many centres on, a block solves with its LU factors every frame
-#: (one LAPACK getrs, three right-hand sides) instead of keeping inv(A)[:, :n]:
-#: forming that costs O(n^3) at init (~9 ms for one RBF of 350 centres), while
-#: below it the per-call overhead of getrs (~20 us, six domains a frame) is what
-#: counts.
+#: (one LAPACK getrs, three right-hand sides) instead of being folded into the
+#: operator: folding costs inv(A) (O(n^3)) and an m x (n + 4) x n product at
+#: init, for a per-frame product no smaller than evaluating the kernel values.
 LU_SOLVE_MIN = 128
+
+
+@dataclass
+class BlockOperator:
+    """The per-frame map from centre displacements to vertex displacements, all domains in one operator.
+
+    ``D = M U`` with ``M`` block-diagonal up to a permutation of its rows
+    (vertices) and columns (centres): block d maps domain d's centres to its
+    vertices. Folded blocks hold ``M_d^T`` (n_d, m_d), views into one
+    contiguous buffer; unfolded ones (see :data:`LU_SOLVE_MIN`) their LU
+    factors and ``K_d^T`` (n_d + 4, m_d).
+
+    Attributes
+    ----------
+    n, m : int
+        Centres (columns) and vertices (rows).
+    centres, vertices : list of slices
+        Block d's columns in the domain-sorted centre order, its rows in the domain-sorted vertex order.
+    MT : list of (n_d, m_d) arrays or None
+        Transposed folded blocks (None: unfolded).
+    KT : list of (n_d + 4, m_d) arrays or None
+        Transposed kernel and polynomial values of the unfolded blocks.
+    factors : list of Factored
+    """
+
+    n: int
+    m: int
+    centres: list[slice]
+    vertices: list[slice]
+    MT: list[np.ndarray | None]
+    KT: list[np.ndarray | None]
+    factors: list[Factored]
+    _gather: np.ndarray = field(repr=False)   # (3 n,) flat index into U giving U[corder].T
+    _scatter: np.ndarray = field(repr=False)  # (3 m,) flat index into the sorted D.T giving D in mesh order
+
+    @classmethod
+    def build(cls, blocks: list[tuple[slice, slice, np.ndarray, np.ndarray | None, Factored]],
+              corder: np.ndarray, vinv: np.ndarray) -> "BlockOperator":
+        """Fold every block's kernel values ``K`` (m_d, n_d + 4) and ``G = inv(A_d)[:, :n_d]`` into ``M_d = K G``.
+
+        Parameters
+        ----------
+        blocks : per domain ``(centre slice, vertex slice, K, G or None, factors)``; ``G`` None keeps the block unfolded
+        corder : (n,) int, the centres sorted by domain
+        vinv : (m,) int, the domain-sorted row of every vertex
+        """
+        n, m = corder.shape[0], vinv.shape[0]
+        buf = np.empty(sum(K.shape[0] * G.shape[1] for _, _, K, G, _ in blocks if G is not None))
+        MT, KT, at = [], [], 0
+        for _, _, K, G, _ in blocks:
+            if G is None:
+                MT.append(None)
+                KT.append(np.ascontiguousarray(K.T))
+                continue
+            md, nd = K.shape[0], G.shape[1]
+            view = buf[at : at + md * nd].reshape(nd, md)
+            np.matmul(G.T, K.T, out=view)  # M_d^T = G^T K^T, written in place
+            at += md * nd
+            MT.append(view)
+            KT.append(None)
+        k3 = np.arange(3)
+        gather = (3 * corder[None, :] + k3[:, None]).ravel()  # U[corder].T[k, j] = U.flat[3 corder[j] + k]
+        scatter = (k3[None, :] * m + vinv[:, None]).ravel()   # D[i, k] = DT.flat[k m + vinv[i]]
+        return cls(n, m, [b[0] for b in blocks], [b[1] for b in blocks], MT, KT, [b[4] for b in blocks],
+                   gather, scatter)
+
+    def apply(self, U: np.ndarray) -> np.ndarray:
+        """Vertex displacements (m, 3), C-contiguous, in mesh order, for checked centre displacements ``U`` (n, 3)."""
+        # flat takes: a fancy row index of an (m, 3) array costs four times as much
+        UT = np.take(np.ascontiguousarray(U).ravel(), self._gather).reshape(3, self.n)
+        DT = np.empty((3, self.m))
+        for cs, vs, MT, KT, fac in zip(self.centres, self.vertices, self.MT, self.KT, self.factors):
+            if MT is not None:
+                np.matmul(UT[:, cs], MT, out=DT[:, vs])
+            else:
+                rhs = np.zeros((fac.n + 4, 3), order="F")
+                rhs[: fac.n] = UT[:, cs].T
+                np.matmul(fac.solve(rhs).T, KT, out=DT[:, vs])
+        return np.take(DT.ravel(), self._scatter).reshape(self.m, 3)
 
 
 def coefficient_map(fac: Factored) -> np.ndarray | None:
@@ -125,7 +192,7 @@ class RBFEmbedding:
     partition: DomainPartition | None
     smoothing: SeamSmoothing | None
     loo: list[LooSigma] | None
-    _blocks: list[_Block] = field(repr=False)
+    _operator: BlockOperator = field(repr=False)
     _corder: np.ndarray = field(repr=False)   # centres sorted by domain
     _cslices: list[slice] = field(repr=False)  # each domain's rows of the domain-sorted centres
     _vinv: np.ndarray = field(repr=False)     # domain-sorted vertex row of each vertex
@@ -147,17 +214,7 @@ class RBFEmbedding:
         return self._interpolate(U)
 
     def _interpolate(self, U: np.ndarray) -> np.ndarray:
-        Us = U[self._corder]
-        Ds = np.empty((self._vinv.shape[0], 3))
-        for b in self._blocks:
-            if b.Ainv is not None:
-                coef = b.Ainv @ Us[b.centres]
-            else:
-                coef = np.zeros((b.fac.n + 4, 3))
-                coef[: b.fac.n] = Us[b.centres]
-                coef = b.fac.solve(coef)
-            np.matmul(b.K, coef, out=Ds[b.vertices])
-        return Ds[self._vinv]
+        return self._operator.apply(U)
 
     def deform(self, U: np.ndarray) -> EmbeddingResult:
         """Deformed surface for centre displacements ``U``.
@@ -201,8 +258,8 @@ class RBFEmbedding:
             raise ValueError("the geodesic RBF is defined on the surface's vertices only; use deform()")
         U = as_displacements(U, self.n_centres)
         X = as_points(X, "X")
-        if not 0 <= domain < len(self._blocks):
-            raise ValueError(f"domain must be in 0..{len(self._blocks) - 1}, got {domain}")
+        if not 0 <= domain < len(self._factors):
+            raise ValueError(f"domain must be in 0..{len(self._factors) - 1}, got {domain}")
         idx = self._corder[self._cslices[domain]]
         Cd = self.C[idx]
         rhs = np.zeros((idx.size + 4, 3))
@@ -245,8 +302,8 @@ def _assemble(
         cstart = np.searchsorted(cdom[corder], np.arange(nd + 1))
         vstart = np.searchsorted(vdom[vorder], np.arange(nd + 1))
     blocks = [
-        _Block(slice(cstart[d], cstart[d + 1]), slice(vstart[d], vstart[d + 1]),
-               np.ascontiguousarray(s[5]), s[6] if len(s) > 6 else coefficient_map(s[3]), s[3])
+        (slice(cstart[d], cstart[d + 1]), slice(vstart[d], vstart[d + 1]), s[5],
+         s[6] if len(s) > 6 else coefficient_map(s[3]), s[3])
         for d, s in enumerate(systems)
     ]
     return RBFEmbedding(
@@ -255,7 +312,7 @@ def _assemble(
         C=C,
         sigmas=np.array([s[2] for s in systems]),
         conds=np.array([s[3].cond for s in systems]),
-        _blocks=blocks,
+        _operator=BlockOperator.build(blocks, corder, vinv),
         _corder=corder,
         _vinv=vinv,
         _factors=[s[3] for s in systems],
