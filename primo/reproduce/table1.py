@@ -133,6 +133,15 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
     multi, single = multis[-1], singles[-1]
     multi.deform(Us[0]), single.deform(Us[0])  # warm caches before timing
     rm = [multi.deform(U) for U in Us]
+    # the memory-bound floor of a frame: reading the folded operator's bytes once
+    ops = [M for M in multi._operator.MT if M is not None]
+    read = []
+    if ops:
+        buf = ops[0].base if ops[0].base is not None else ops[0]
+        for _ in Us:
+            t0 = time.perf_counter()
+            buf.sum()
+            read.append((time.perf_counter() - t0) * 1e3)
     rs = [single.deform(U) for U in Us]
     eps = 1.0 / single.sigmas[0]  # same width as our single RBF
     RBFInterpolator(s.C, Us[0], kernel="gaussian", epsilon=eps, degree=1)(V)
@@ -155,6 +164,8 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
             **{f"init:{k}": med([e.init_stages_ms[k] for e in multis]) for k in multi.init_stages_ms},
         },
         "max_disp": float(np.abs(Us).max()),
+        "operator_mb": sum(M.nbytes for M in ops) / 1e6,
+        "operator_read_ms": med(read) if read else float("nan"),
         "scipy_vs_single": agree,
         "report": multi.partition.report(),
         "sigmas": multi.sigmas.copy(),
@@ -384,7 +395,9 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "system, its LU factors and condition estimate, inv(A)[:, :n] (centre values to coefficients), the kernel and "
         "polynomial values at the domain's vertices, the band's smoothing operator, and packing; all of it depends on the "
         "centres. Not in init: Poisson-disk sampling (the paper's init excludes it too) and the mesh-only analysis above.",
-        "- runtime (ours): per domain coef = inv(A)[:, :n] @ U_d and D_d = K_d @ coef, then the band smoothing. "
+        "- runtime (ours): one block-diagonal operator, D = M U, whose block M_d = K_d inv(A_d)[:, :n_d] was folded "
+        "at init (one matmul per domain block into one output, blocks stored transposed in one buffer), then the band "
+        "smoothing. "
         "single (one system of n + 4 >= 128 unknowns) keeps only its LU factors and solves per frame instead: "
         "forming inv(A)[:, :n] would cost O(n^3) at init. single's init is mostly memory: filling a fresh "
         "5103 x (n + 4) kernel array (14 MB at 350 centres).",
@@ -459,11 +472,11 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
     res = results[last]
     L += [
         "",
-        "`interpolate` is the per-domain matmuls (centre displacements to vertex displacements), `smooth` the band iterations; "
+        "`interpolate` is the block-diagonal operator (centre displacements to vertex displacements), `smooth` the band iterations; "
         "`init:*` are the precompute stages: `surface` the mesh-only analysis when not shared (0 here), `domains` "
         "validation + partition + merging + seam band, `sigma` centre distances and the sigma rule, `systems` per-domain "
         "Gaussian system, LU, condition estimate, inv(A)[:, :n] and the vertex kernel values, `smoothing` the band "
-        "operator, `assemble` packing. Stage medians need not add up to the init median: a pause for a core lands in "
+        "operator, `assemble` packing and folding each domain's kernel values and inv(A)[:, :n] into the operator. Stage medians need not add up to the init median: a pause for a core lands in "
         "one stage of one repeat. `init CPU` is the median process CPU time of a multi init (`time.process_time`): the "
         "init's own work, without the waits for a core that the wall time includes when the machine is loaded; about a "
         "third of it is first-touch page faults of the ~2.5 MB of vertex kernel values at 350 centres (a fresh 2.5 MB "
@@ -471,7 +484,11 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "",
         f"## Speed bar at {last} centres",
         "",
-        f"- multi runtime {res['multi'][1]:.3f} ms (bar 1 ms), init {res['multi'][0]:.3f} ms median, "
+        f"- multi interpolation (the folded operator) {res['stages']['interpolate']:.3f} ms a frame (bar 0.3 ms), "
+        f"{res['scipy'][1] / max(res['stages']['interpolate'], 1e-12):.1f}x below scipy in the same run (bar 20x); "
+        f"reading the operator's {res['operator_mb']:.2f} MB once takes {res['operator_read_ms']:.3f} ms. The seam "
+        f"smoothing is timed separately ({res['stages']['smooth']:.3f} ms).",
+        f"- multi runtime (interpolation and smoothing) {res['multi'][1]:.3f} ms (bar 1 ms), init {res['multi'][0]:.3f} ms median, "
         f"{res['init_min']['multi']:.3f} ms fastest of {settings['init_repeats']}, {res['init_cpu']:.3f} ms CPU time "
         f"median (bar 10 ms, wall), "
         f"{res['scipy'][1] / max(res['multi'][1], 1e-12):.1f}x faster than scipy (bar 20x).",
@@ -552,7 +569,7 @@ def _plot(results, samples) -> bytes:
 
 def run(out_dir: str | os.PathLike = "results/table1", **kw) -> list[dict]:
     """Table 1 on the paper's model (``primo.models.paper.table1_model()``), written to ``out_dir``."""
-    from primo.models.paper import table1_model
+    from primo.models.catalogue import character_model
 
-    model = table1_model()
+    model = character_model("table1")  # built once, then read from the model cache
     return table1(out_dir, model.V, model.F, model.W, model_name=model.name, **kw)
