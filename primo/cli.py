@@ -132,7 +132,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     from primo.run import describe, format_info
 
     scene = _load_scene(args)
-    print(format_info(describe(pipeline_precompute(scene, progress=False))))
+    print(format_info(describe(pipeline_precompute(scene, progress=False, solver=False))))  # no factorisation
     return 0
 
 

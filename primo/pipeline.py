@@ -217,7 +217,7 @@ def _poses(scene: Scene, model: Model, parents: np.ndarray, keyed: list[int]) ->
     return forward_kinematics(model.C, model.BE, parents, R_local)
 
 
-def pipeline_precompute(scene: Scene, *, progress: bool = False) -> Pipeline:
+def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = True) -> Pipeline:
     """Build everything the frames of ``scene`` reuse.
 
     Parameters
@@ -226,6 +226,9 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False) -> Pipeline:
         A validated scene (:func:`primo.scene.load_scene`).
     progress : bool
         Print one line per set-up step.
+    solver : bool
+        Build the solver (its factorisation). ``False`` (``primo info``)
+        leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
     from primo.cage import point_cells, voxelize
     from primo.models.characters import bone_parents
@@ -298,11 +301,14 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False) -> Pipeline:
         point_cells(cage, soft_points)  # a drag point outside the cage is an error now, not mid-run
         soft_targets = np.stack(tgts, axis=1)  # (frames, s, 3)
 
-    t = time.perf_counter()
-    solver = PrimoSolver(cage, handle_cells, soft_points, soft_weight, backend=c["backend"])
-    ms["solver"] = (time.perf_counter() - t) * 1e3
-    say(f"solver: {len(handle_cells)} handle cells on {len(driving)} bones, {cage.n_cells - len(handle_cells)} free, "
-        f"back-end {solver.backend} ({ms['solver']:.0f} ms)")
+    if solver:
+        t = time.perf_counter()
+        solver = PrimoSolver(cage, handle_cells, soft_points, soft_weight, backend=c["backend"])
+        ms["solver"] = (time.perf_counter() - t) * 1e3
+        say(f"solver: {len(handle_cells)} handle cells on {len(driving)} bones, {cage.n_cells - len(handle_cells)} free, "
+            f"back-end {solver.backend} ({ms['solver']:.0f} ms)")
+    else:
+        solver = None
 
     e = scene.embedding
     t = time.perf_counter()

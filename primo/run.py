@@ -248,15 +248,22 @@ def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dic
 
 
 def describe(pipe: Pipeline) -> dict:
-    """What ``primo info`` prints: what the scene builds, without solving."""
+    """What ``primo info`` prints: what the scene builds, without solving (``pipe.solver`` may be None)."""
     m = pipe.model
+    if pipe.solver is not None:
+        backend = str(pipe.solver.backend)
+    else:  # the back-end a run would use, without paying for its factorisation
+        from primo.linalg import available_backends
+
+        backend = pipe.scene.cage["backend"]
+        backend = available_backends()[0] if backend == "auto" else backend
     counts = np.bincount(pipe.handle_bone, minlength=m.n_bones)
     return {
         "model": m.name, "vertices": m.n_vertices, "triangles": int(len(m.F)), "bones": m.n_bones,
         "cells": int(pipe.cage.n_cells), "cell_size": float(pipe.cage.h), "coupled_faces": int(pipe.cage.n_faces),
         "handle_cells": {m.bone_names[b]: int(c) for b, c in enumerate(counts) if c},
         "free_cells": int(pipe.cage.n_cells - len(pipe.handle_cells)),
-        "solver_backend": str(pipe.solver.backend),
+        "solver_backend": backend,
         "method": pipe.scene.embedding["method"],
         "centres": 0 if pipe.centres is None else len(pipe.centres),
         "domains": domain_facts(pipe),

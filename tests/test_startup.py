@@ -1,0 +1,77 @@
+"""Start-up: ``primo info`` neither factors, solves nor renders; the heavy libraries stay unimported when not needed."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from meshes import capsule_bar
+from primo.run import write_mesh
+
+SCENE = """
+[scene]
+name = "bar"
+[model]
+mesh = "bar.obj"
+joints = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]]
+bones = [[0, 1], [1, 2]]
+[cage]
+cells = 10
+[embedding]
+centres = 40
+[animation]
+frames = 3
+fixed = ["bone0"]
+[[animation.keys]]
+bone = "bone1"
+frames = [0, 2]
+rotations = [[0, 0, 0], [0, 0, 30]]
+[output]
+dir = "out"
+"""
+
+
+@pytest.fixture
+def scene(tmp_path):
+    V, F = capsule_bar(4.0, 0.5, 12, 24)
+    write_mesh(tmp_path / "bar.obj", V, F)
+    p = tmp_path / "bar.toml"
+    p.write_text(textwrap.dedent(SCENE))
+    return p
+
+
+def test_info_builds_no_solver_and_renders_nothing(scene, tmp_path, monkeypatch, capsys):
+    import primo.run
+    import primo.solver
+    from primo.cli import main
+
+    def refuse(*a, **k):
+        raise AssertionError("primo info must not build the solver, solve or render")
+
+    monkeypatch.setattr(primo.solver.PrimoSolver, "__init__", refuse)
+    monkeypatch.setattr(primo.solver.PrimoSolver, "solve", refuse)
+    monkeypatch.setattr(primo.run, "render_outputs", refuse)
+    assert main(["info", str(scene)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    from primo.linalg import available_backends
+
+    assert info["solver_backend"] == available_backends()[0]
+    assert info["centres"] == 40 and info["cells"] > 10 and "solver" not in info["setup_ms"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_info_imports_no_plotting_and_no_visualisation(scene):
+    """In a fresh process: matplotlib, open3d's visualisation stack (dash, plotly) and pymeshlab stay out."""
+    code = (
+        "import sys\n"
+        "from primo.cli import main\n"
+        f"main(['info', {str(scene)!r}])\n"
+        "heavy = [m for m in ('matplotlib', 'open3d.visualization', 'dash', 'plotly', 'pymeshlab', 'skimage') "
+        "if m in sys.modules]\n"
+        "print('HEAVY', heavy)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "HEAVY []" in out, out
