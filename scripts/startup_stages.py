@@ -5,13 +5,16 @@
 Each stage's time excludes the stages nested in it; ``imports`` is all time
 spent importing modules, wherever the import happens. The process is run
 ``--repeat`` times (the first run may fill the character cache); one JSON line
-per run, with the load average beside it.
+per run: wall and CPU seconds per stage, the process's CPU time (user + system,
+about what the wall time would be on an idle core: BLAS runs one thread in the
+frames), and the load average beside it.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -21,20 +24,23 @@ import json, sys, time
 T0 = time.perf_counter()
 import importlib._bootstrap as _ib
 
-acc = {}
-stack = []  # [name, start, child_time]
+acc = {}  # name -> [wall, cpu], exclusive of nested stages
+stack = []  # [name, wall start, cpu start, nested wall, nested cpu]
 
 
 def _enter(name):
-    stack.append([name, time.perf_counter(), 0.0])
+    stack.append([name, time.perf_counter(), time.process_time(), 0.0, 0.0])
 
 
 def _leave():
-    name, t0, child = stack.pop()
-    dt = time.perf_counter() - t0
-    acc[name] = acc.get(name, 0.0) + dt - child
+    name, t0, c0, cw, cc = stack.pop()
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    a = acc.setdefault(name, [0.0, 0.0])
+    a[0] += dt - cw
+    a[1] += dc - cc
     if stack:
-        stack[-1][2] += dt
+        stack[-1][3] += dt
+        stack[-1][4] += dc
 
 
 _orig_find_and_load = _ib._find_and_load
@@ -87,7 +93,9 @@ wrap(primo.run, "render_outputs", "pictures")
 rc = primo.cli.main(sys.argv[1:])
 _leave()
 total = time.perf_counter() - T0
-print("STAGES " + json.dumps({"in_process_s": round(total, 3), **{k: round(v, 3) for k, v in sorted(acc.items())}}))
+print("STAGES " + json.dumps({"in_process_s": round(total, 3), "cpu_s": round(time.process_time(), 3),
+                              "wall": {k: round(v[0], 3) for k, v in sorted(acc.items())},
+                              "cpu": {k: round(v[1], 3) for k, v in sorted(acc.items())}}))
 sys.exit(rc)
 """
 
@@ -100,14 +108,17 @@ def main() -> int:
     args = ap.parse_args()
     for k in range(args.repeat):
         t = time.perf_counter()
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         p = subprocess.run([sys.executable, "-c", _CHILD, "run", args.scene, "--out", args.out, "--quiet"],
                            capture_output=True, text=True, env=os.environ.copy())
         wall = time.perf_counter() - t
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         if p.returncode != 0:
             sys.stderr.write(p.stdout + p.stderr)
             return p.returncode
         line = next(s for s in p.stdout.splitlines() if s.startswith("STAGES "))
-        rec = {"run": k + 1, "wall_s": round(wall, 3), **json.loads(line[7:]),
+        rec = {"run": k + 1, "wall_s": round(wall, 3), "process_cpu_s": round(cpu, 3), **json.loads(line[7:]),
                "loadavg": open("/proc/loadavg").read().split()[:3]}
         print(json.dumps(rec), flush=True)
     return 0

@@ -75,3 +75,27 @@ def test_info_imports_no_plotting_and_no_visualisation(scene):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "HEAVY []" in out, out
+
+
+def test_open3d_core_then_the_full_package_share_one_extension():
+    """The core alone leaves dash/plotly out; a later ``import open3d`` reuses it (no second registration)."""
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from embedding._open3d import open3d_core\n"
+        "o3d = open3d_core()\n"
+        "assert 'open3d.visualization' not in sys.modules and 'plotly' not in sys.modules\n"
+        "V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]], np.float32)\n"
+        "F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.uint32)\n"
+        "s = o3d.t.geometry.RaycastingScene()\n"
+        "s.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))\n"
+        "occ = s.compute_occupancy(o3d.core.Tensor(np.array([[.1, .1, .1], [2, 2, 2]], np.float32))).numpy()\n"
+        "assert occ.tolist() == [1.0, 0.0], occ\n"
+        "import open3d\n"
+        "assert open3d.pybind is o3d and open3d.t.geometry.RaycastingScene is o3d.t.geometry.RaycastingScene\n"
+        "assert open3d_core() is open3d\n"
+        "open3d.t.geometry.RaycastingScene()\n"
+        "print('OK')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and "OK" in out.stdout, out.stderr
