@@ -20,10 +20,11 @@ contiguous buffer, so that each product is (3, n_d) by (n_d, m_d), the long
 dimension last, which BLAS does faster than m_d rows by three columns.
 
 A block of :data:`LU_SOLVE_MIN` centres or more (the single-RBF baselines) is
-not folded: folding costs O(m n^2) at init (~50 ms for one RBF of 350 centres
-on 5,103 vertices) for a per-frame product no smaller than evaluating the
-kernel values, so such a block keeps its LU factors and its kernel values,
-and a frame solves, then evaluates.
+not folded: folding costs O(m n^2) at init (for one RBF of 350 centres on
+5,103 vertices, measured at 0.3 to 0.8 times the rest of its init) for a
+per-frame product no smaller than evaluating the kernel values, so such a
+block keeps its LU factors and its kernel values, and a frame solves, then
+evaluates.
 """
 from __future__ import annotations
 
@@ -79,7 +80,8 @@ class BlockOperator:
     (vertices) and columns (centres): block d maps domain d's centres to its
     vertices. Folded blocks hold ``M_d^T`` (n_d, m_d), views into one
     contiguous buffer; unfolded ones (see :data:`LU_SOLVE_MIN`) their LU
-    factors and ``K_d^T`` (n_d + 4, m_d).
+    factors and kernel values ``K_d`` (m_d, n_d + 4), as given (not copied:
+    for one RBF of 350 centres that is 14 MB).
 
     Attributes
     ----------
@@ -89,8 +91,8 @@ class BlockOperator:
         Block d's columns in the domain-sorted centre order, its rows in the domain-sorted vertex order.
     MT : list of (n_d, m_d) arrays or None
         Transposed folded blocks (None: unfolded).
-    KT : list of (n_d + 4, m_d) arrays or None
-        Transposed kernel and polynomial values of the unfolded blocks.
+    K : list of (m_d, n_d + 4) arrays or None
+        Kernel and polynomial values of the unfolded blocks.
     factors : list of Factored
     """
 
@@ -99,7 +101,7 @@ class BlockOperator:
     centres: list[slice]
     vertices: list[slice]
     MT: list[np.ndarray | None]
-    KT: list[np.ndarray | None]
+    K: list[np.ndarray | None]
     factors: list[Factored]
     _gather: np.ndarray = field(repr=False)   # (3 n,) flat index into U giving U[corder].T
     _scatter: np.ndarray = field(repr=False)  # (3 m,) flat index into the sorted D.T giving D in mesh order
@@ -117,22 +119,22 @@ class BlockOperator:
         """
         n, m = corder.shape[0], vinv.shape[0]
         buf = np.empty(sum(K.shape[0] * G.shape[1] for _, _, K, G, _ in blocks if G is not None))
-        MT, KT, at = [], [], 0
+        MT, Ks, at = [], [], 0
         for _, _, K, G, _ in blocks:
             if G is None:
                 MT.append(None)
-                KT.append(np.ascontiguousarray(K.T))
+                Ks.append(K)
                 continue
             md, nd = K.shape[0], G.shape[1]
             view = buf[at : at + md * nd].reshape(nd, md)
             np.matmul(G.T, K.T, out=view)  # M_d^T = G^T K^T, written in place
             at += md * nd
             MT.append(view)
-            KT.append(None)
+            Ks.append(None)
         k3 = np.arange(3)
         gather = (3 * corder[None, :] + k3[:, None]).ravel()  # U[corder].T[k, j] = U.flat[3 corder[j] + k]
         scatter = (k3[None, :] * m + vinv[:, None]).ravel()   # D[i, k] = DT.flat[k m + vinv[i]]
-        return cls(n, m, [b[0] for b in blocks], [b[1] for b in blocks], MT, KT, [b[4] for b in blocks],
+        return cls(n, m, [b[0] for b in blocks], [b[1] for b in blocks], MT, Ks, [b[4] for b in blocks],
                    gather, scatter)
 
     def apply(self, U: np.ndarray) -> np.ndarray:
@@ -140,13 +142,13 @@ class BlockOperator:
         # flat takes: a fancy row index of an (m, 3) array costs four times as much
         UT = np.take(np.ascontiguousarray(U).ravel(), self._gather).reshape(3, self.n)
         DT = np.empty((3, self.m))
-        for cs, vs, MT, KT, fac in zip(self.centres, self.vertices, self.MT, self.KT, self.factors):
+        for cs, vs, MT, K, fac in zip(self.centres, self.vertices, self.MT, self.K, self.factors):
             if MT is not None:
                 np.matmul(UT[:, cs], MT, out=DT[:, vs])
             else:
                 rhs = np.zeros((fac.n + 4, 3), order="F")
                 rhs[: fac.n] = UT[:, cs].T
-                np.matmul(fac.solve(rhs).T, KT, out=DT[:, vs])
+                DT[:, vs] = (K @ fac.solve(rhs)).T
         return np.take(DT.ravel(), self._scatter).reshape(self.m, 3)
 
 
