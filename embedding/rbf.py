@@ -21,10 +21,9 @@ dimension last, which BLAS does faster than m_d rows by three columns.
 
 A block of :data:`LU_SOLVE_MIN` centres or more (the single-RBF baselines) is
 not folded: folding costs O(m n^2) at init (for one RBF of 350 centres on
-5,103 vertices, measured at 0.3 to 0.8 times the rest of its init) for a
-per-frame product no smaller than evaluating the kernel values, so such a
-block keeps its LU factors and its kernel values, and a frame solves, then
-evaluates.
+5,103 vertices, about as much as the rest of its init) for a per-frame
+product no smaller than evaluating the kernel values, so such a block keeps
+its LU factors and its kernel values, and a frame solves, then evaluates.
 """
 from __future__ import annotations
 
