@@ -255,8 +255,8 @@ def describe(pipe: Pipeline) -> dict:
     else:  # the back-end a run would use, without paying for its factorisation
         from primo.linalg import available_backends
 
-        backend = pipe.scene.cage["backend"]
-        backend = available_backends()[0] if backend == "auto" else backend
+        avail, backend = available_backends(), pipe.scene.cage["backend"]
+        backend = avail[0] if backend == "auto" else backend if backend in avail else f"{backend} (not installed here)"
     counts = np.bincount(pipe.handle_bone, minlength=m.n_bones)
     return {
         "model": m.name, "vertices": m.n_vertices, "triangles": int(len(m.F)), "bones": m.n_bones,
