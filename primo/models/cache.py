@@ -36,15 +36,19 @@ _ARRAYS = ("V", "F", "C", "BE", "W")
 
 
 def cache_dir() -> Path | None:
-    """The cache folder (not created here), or ``None`` when ``PRIMO_CACHE=0``."""
+    """The cache folder (not created here), or ``None`` when ``PRIMO_CACHE=0`` or there is no home folder."""
     if os.environ.get("PRIMO_CACHE", "1").strip().lower() in ("0", "off", "no", "false"):
         return None
     env = os.environ.get("PRIMO_CACHE_DIR")
     if env:
         return Path(env).expanduser()
     xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg and Path(xdg).is_absolute() else Path.home() / ".cache"
-    return base / "primo"
+    if xdg and Path(xdg).is_absolute():  # the XDG spec: a relative path is ignored
+        return Path(xdg) / "primo"
+    try:
+        return Path.home() / ".cache" / "primo"
+    except (RuntimeError, KeyError):  # no home folder to be found: no cache rather than a failure
+        return None
 
 
 @functools.lru_cache(maxsize=1)
