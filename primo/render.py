@@ -210,7 +210,7 @@ def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, poin
     lw = 0.25 if edges else 0.3
     ec = (0.1, 0.1, 0.1, 0.6) if edges else fc
     pc = PolyCollection(polys, facecolors=fc, edgecolors=ec, linewidths=lw, antialiaseds=False)
-    ax.add_collection(pc)
+    ax.add_collection(pc, autolim=False)  # limits are set below: no extents pass over every triangle
 
     if skeleton is not None:
         C, BE = skeleton
