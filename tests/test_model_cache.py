@@ -66,7 +66,7 @@ def test_code_version_hashes_the_generating_sources():
     assert len(cache.code_version()) == 64
 
 
-@pytest.mark.parametrize("damage", ["flip_byte", "truncate", "empty", "garbage", "other_key"])
+@pytest.mark.parametrize("damage", ["flip_byte", "truncate", "empty", "garbage", "other_key", "bad_faces"])
 def test_damaged_entry_is_rebuilt_not_trusted(folder, capsys, damage):
     good = _model(0)
     cache.cached_model("toy", {"n": 1}, Builder(good))
@@ -80,8 +80,13 @@ def test_damaged_entry_is_rebuilt_not_trusted(folder, capsys, damage):
         data = b""
     elif damage == "garbage":
         data = b"not a cache entry at all"
-    else:  # a well-formed entry written for another key: its checksum holds, its key does not
+    elif damage == "other_key":  # a well-formed entry written for another key: its checksum holds, its key does not
         data = cache._encode(_model(1), "toy-someotherkey")
+    else:  # checksum and key hold, but the faces name vertices that do not exist
+        key = path.stem
+        broken = _model(0)
+        broken.F = broken.F + 10
+        data = cache._encode(broken, key)
     path.write_bytes(bytes(data))
     b = Builder(_model(0))
     got = cache.cached_model("toy", {"n": 1}, b)

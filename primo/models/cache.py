@@ -103,8 +103,26 @@ def _decode(data: bytes, key: str) -> Model:
         arrays = {k: z[k] for k in record["arrays"]}
     if set(arrays) - set(_ARRAYS) or "V" not in arrays or "F" not in arrays:
         raise ValueError("unexpected arrays")
+    _check_shapes(arrays)
     return Model(**{k: arrays.get(k) for k in _ARRAYS}, bone_names=list(record["bone_names"]),
                  name=str(record["name"]))
+
+
+def _check_shapes(a: dict) -> None:
+    """Refuse arrays that cannot be one model (a checksum only says the bytes are the ones written)."""
+    V, F = a["V"], a["F"]
+    if V.dtype != np.float64 or V.ndim != 2 or V.shape[1] != 3 or F.dtype != np.int64 or F.ndim != 2 or F.shape[1] != 3:
+        raise ValueError("V or F of the wrong type or shape")
+    if F.size and (F.min() < 0 or F.max() >= len(V)):
+        raise ValueError("F indexes vertices that do not exist")
+    C, BE, W = a.get("C"), a.get("BE"), a.get("W")
+    if C is not None and (C.ndim != 2 or C.shape[1] != 3):
+        raise ValueError("C of the wrong shape")
+    if BE is not None and (BE.ndim != 2 or BE.shape[1] != 2 or C is None or BE.min(initial=0) < 0
+                           or BE.max(initial=-1) >= len(C)):
+        raise ValueError("BE of the wrong shape or naming joints that do not exist")
+    if W is not None and (W.ndim != 2 or W.shape[0] != len(V) or BE is None or W.shape[1] != len(BE)):
+        raise ValueError("W of the wrong shape")
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
