@@ -99,3 +99,17 @@ def test_open3d_core_then_the_full_package_share_one_extension():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr
+
+
+def test_info_names_the_backend_a_run_would_use(scene, capsys):
+    from primo.cli import main
+    from primo.linalg import BACKENDS, available_backends
+
+    avail = available_backends()
+    assert main(["info", str(scene), "--set", f"cage.backend={avail[-1]}"]) == 0
+    assert json.loads(capsys.readouterr().out)["solver_backend"] == avail[-1]
+    missing = [b for b in BACKENDS if b not in avail]
+    if not missing:
+        pytest.skip("every back-end is installed here")
+    assert main(["info", str(scene), "--set", f"cage.backend={missing[0]}"]) == 0
+    assert json.loads(capsys.readouterr().out)["solver_backend"] == f"{missing[0]} (not installed here)"
