@@ -151,3 +151,22 @@ def test_character_from_cache_equals_a_fresh_build(folder):
     _same(again, built)
     _same(again, fresh)
     assert again.W.shape == (1500, 11)
+
+
+def test_least_recently_used_entries_are_pruned(folder, monkeypatch):
+    monkeypatch.setattr(cache, "MAX_ENTRIES", 3)
+    b = Builder(_model())
+    stranger = folder / "notes.txt"
+    folder.mkdir(parents=True)
+    stranger.write_text("not an entry")
+    for n in range(3):
+        cache.cached_model("toy", {"n": n}, b)
+    first = next(p for p in folder.glob("toy-*.npz") if p.name.startswith(cache.entry_key("toy", {"n": 0})))
+    os.utime(first, (1, 1))  # the oldest...
+    cache.cached_model("toy", {"n": 0}, b)  # ...until it is read again
+    assert b.calls == 3
+    cache.cached_model("toy", {"n": 3}, b)  # a fourth entry: the least recently used (n=1) goes
+    names = {p.name for p in folder.glob("toy-*.npz")}
+    assert len(names) == 3
+    assert f"{cache.entry_key('toy', {'n': 0})}.npz" in names and f"{cache.entry_key('toy', {'n': 1})}.npz" not in names
+    assert stranger.read_text() == "not an entry"

@@ -33,6 +33,9 @@ _PRIMO = Path(__file__).resolve().parents[1]
 _LIBRARIES = ("numpy", "scipy", "scikit-image", "pymeshlab", "libigl", "open3d")
 _FORMAT = 1
 _ARRAYS = ("V", "F", "C", "BE", "W")
+#: Entries kept in the folder; the least recently used beyond this are deleted
+#: when a new one is written (every edit of the model code makes new keys).
+MAX_ENTRIES = 32
 
 
 def cache_dir() -> Path | None:
@@ -170,13 +173,52 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
         data = None
     if data is not None:
         try:
-            return _decode(data, key)
+            model = _decode(data, key)
         except Exception as exc:  # noqa: BLE001 -- whatever is wrong with an entry, it is rebuilt, not trusted
             print(f"primo: cache entry {path} is damaged ({exc}); rebuilding it", file=sys.stderr)
+        else:
+            try:
+                os.utime(path)  # recently used: pruned last
+            except OSError:
+                pass
+            return model
     model = build()
     try:
         _write_atomic(path, _encode(model, key))
     except OSError as exc:
         print(f"primo: cannot write the model cache in {folder} ({exc}); set PRIMO_CACHE_DIR or PRIMO_CACHE=0",
               file=sys.stderr)
+    else:
+        prune(folder)
     return model
+
+
+def prune(folder: Path, keep: int | None = None) -> list[Path]:
+    """Delete all but the ``keep`` (default :data:`MAX_ENTRIES`) most recently used entries of ``folder``.
+
+    Only files named like entries (``<kind>-<32 hex digits>.npz``) are
+    touched; returns the deleted paths.
+    """
+    import re
+
+    keep = MAX_ENTRIES if keep is None else int(keep)
+    pattern = re.compile(r"^[a-z0-9_-]+-[0-9a-f]{32}\.npz$")
+    entries = []
+    try:
+        names = list(folder.iterdir())
+    except OSError:
+        return []
+    for p in names:
+        if pattern.match(p.name):
+            try:
+                entries.append((p.stat().st_mtime_ns, p))
+            except OSError:
+                continue
+    gone = []
+    for _, p in sorted(entries, reverse=True)[keep:]:
+        try:
+            p.unlink()
+            gone.append(p)
+        except OSError:
+            pass
+    return gone
