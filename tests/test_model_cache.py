@@ -28,7 +28,7 @@ class Builder:
 def folder(tmp_path, monkeypatch):
     monkeypatch.setenv("PRIMO_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.delenv("PRIMO_CACHE", raising=False)
-    return tmp_path / "cache"
+    return tmp_path / "cache" / "models"
 
 
 def _same(a: Model, b: Model):

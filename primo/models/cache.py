@@ -1,6 +1,6 @@
 """An on-disk cache of built models, so that a built-in character is built once per code version.
 
-An entry is one file ``<folder>/<key>.npz`` whose first line is the SHA-256
+An entry is one file ``<cache folder>/models/<key>.npz`` whose first line is the SHA-256
 of the rest (an uncompressed ``.npz`` of the model's arrays and a JSON
 record). The key hashes the model's parameters, the source of the code that
 builds it (every ``primo/models/*.py`` and ``primo/data.py``), the versions
@@ -159,9 +159,10 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
         A fresh, writable model either way. A cache folder that cannot be
         written only costs the rebuild, with a warning on standard error.
     """
-    folder = cache_dir()
-    if folder is None:
+    root = cache_dir()
+    if root is None:
         return build()
+    folder = root / "models"
     key = entry_key(kind, params)
     path = folder / f"{key}.npz"
     try:
