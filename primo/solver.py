@@ -29,9 +29,14 @@ branch): PCG then returns the negative-curvature direction it met (Newton-CG),
 the direct path shifts the matrix until it factorises (Levenberg-Marquardt).
 PCG's tolerance is a forcing term ``min(cg_tol, sqrt(|g| / |g0|))``.
 
-Stopping: when an iteration's decrease and the estimate of the decrease still to
-come (from the ratio of the last two decreases) are below ``rel_tol`` times the
-energy. An optional saddle probe (``probe=True``, off by default) first runs a
+Stopping. A frame counts as converged only on a first-order criterion (:data:`STOP_REASONS`):
+the Newton decrement, ``lambda^2 = g^T H^-1 g`` of the step just computed (CG returns it as
+``-g . d``), says that the quadratic model's decrease still to come, ``lambda^2 / 2``, is below
+``rel_tol`` times the energy along a direction of positive curvature; or the scaled gradient's
+largest entry is below ``grad_tol``; or the energy is (numerically) zero. A small relative decrease
+alone ends nothing: a solve crawling down a long valley with tiny steps (the energy far above its
+minimum) runs on to ``max_iter`` and says ``"max_iter"``. An optional saddle probe (``probe=True``,
+off by default) first runs a
 few warm-started LOBPCG steps for the exact Hessian's softest mode (tracked from
 frame to frame) and steps along it when its curvature is negative or the energy
 left along it exceeds the tolerance. Measured on the Armadillo arm raise at 40
@@ -56,7 +61,45 @@ from .constraints import check_cells, check_rotations, check_vectors
 from .energy import CouplingEnergy, rodrigues, skew
 from .linalg import BlockPattern, make_factorization
 
-STOP_RULES = ("zero_energy", "rel_decrease", "gradient", "max_iter", "line_search", "no_free_cells", "lbfgs")
+# Defaults of one frame's solve, shared with the scene keys ``[cage] tolerance`` and ``max_iterations``
+# (primo.scene reads them from here), so that a scene and a library call stop at the same point.
+# A decrement of 1e-6 of the energy is far below what a picture or a mesh shows (the surface moves by
+# about sqrt(1e-6) of the typical gap between cells) and one Newton step short of machine precision.
+DEFAULT_REL_TOL = 1e-6
+# Newton needs 2-6 iterations a frame when warm-started; 50 leaves room for a snap, and a frame that
+# needs more is reported as not converged rather than hidden behind a longer loop.
+DEFAULT_MAX_ITER = 50
+# The scaled gradient (rotation part dimensionless, translation part times h) of a dimensionless energy:
+# 1e-10 is a few hundred times the rounding noise of the gradient of an O(1) energy.
+DEFAULT_GRAD_TOL = 1e-10
+# Energies below this are the rounding of an exactly rigid solution (cells' gaps of 1e-12 cell sizes).
+DEFAULT_ZERO_TOL = 1e-24
+# Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
+ARMIJO_C = 1e-4
+LINE_SEARCH_TRIALS = 30
+# CG relative residual at which an L-BFGS end point's Newton decrement is measured: tight, since it is
+# the certificate, and paid once per solve.
+CERTIFICATE_CG_TOL = 1e-6
+
+#: Every ``PrimoResult.stop_reason``: whether it is convergence (a first-order criterion met), and what it means.
+STOP_REASONS = {
+    "zero_energy": (True, "the energy is below zero_tol: an exactly rigid solution"),
+    "gradient": (True, "the scaled gradient's largest entry is below grad_tol"),
+    "decrement": (True, "the Newton decrement: the decrease still to come, g^T H^-1 g / 2, is below rel_tol "
+                        "times the energy, along positive curvature"),
+    "no_free_cells": (True, "every cell is a handle: nothing to solve"),
+    "max_iter": (False, "the iteration cap (L-BFGS: the cap on energy evaluations) was reached first"),
+    "line_search": (False, "no step along the computed direction lowered the energy, and the first-order "
+                           "test fails"),
+    "stalled": (False, "L-BFGS stopped (nlopt: relative decrease or step below its tolerance, or round-off) "
+                       "where the first-order test fails"),
+}
+STOP_RULES = tuple(STOP_REASONS)
+CONVERGED_STOPS = frozenset(k for k, (ok, _) in STOP_REASONS.items() if ok)
+
+
+class NonFiniteEnergyError(FloatingPointError):
+    """The energy or its gradient is infinite or NaN (overflowing inputs or state): a failure, never a result."""
 
 
 @dataclass
@@ -74,7 +117,7 @@ class PrimoResult:
     iterations : int
         Outer (Gauss-Newton or L-BFGS) iterations.
     stop_reason : str
-        One of :data:`STOP_RULES`.
+        One of :data:`STOP_REASONS` (what each means, and whether it is convergence).
     inner_iterations : int
         CG iterations summed over the solve (0 for direct solves).
     time_total, time_assembly, time_solve, time_line_search : float
@@ -106,7 +149,8 @@ class PrimoResult:
 
     @property
     def converged(self) -> bool:
-        return self.stop_reason in ("zero_energy", "rel_decrease", "gradient", "no_free_cells", "lbfgs")
+        """True only when a first-order criterion was met (:data:`CONVERGED_STOPS`)."""
+        return self.stop_reason in CONVERGED_STOPS
 
 
 class PrimoSolver:
@@ -225,8 +269,8 @@ class PrimoSolver:
 
     # ------------------------------------------------------------------ solve
     def solve(self, handle_R, handle_t, soft_targets: np.ndarray | None = None, init=None, *,
-              method: str = "gn", rel_tol: float = 1e-7, grad_tol: float = 1e-10, zero_tol: float = 1e-24,
-              max_iter: int = 100) -> PrimoResult:
+              method: str = "gn", rel_tol: float = DEFAULT_REL_TOL, grad_tol: float = DEFAULT_GRAD_TOL,
+              zero_tol: float = DEFAULT_ZERO_TOL, max_iter: int = DEFAULT_MAX_ITER) -> PrimoResult:
         """Solve one frame.
 
         Parameters
@@ -238,30 +282,39 @@ class PrimoSolver:
         soft_targets : (s, 3) float, optional
             Targets of the soft points (required when the solver has soft points).
         init : PrimoResult or (R, t), optional
-            Warm start (the previous frame); identity when omitted.
+            Warm start (the previous frame, or :func:`extrapolate` of the last two); identity when omitted.
         method : {"gn", "lbfgs"}
-            Gauss-Newton, or nlopt's L-BFGS on the same energy (cross-check).
+            Gauss-Newton / Newton, or nlopt's L-BFGS on the same energy (cross-check).
         rel_tol : float
-            Stop when an iteration lowers the energy by less than ``rel_tol`` times its value and the
-            geometric estimate of the decrease still to come (from the last two decreases) is as small,
-            and (``probe``, Newton only) the saddle probe finds no negative curvature.
+            Converged when the Newton decrement's predicted decrease ``g^T H^-1 g / 2`` is below
+            ``rel_tol`` times the energy, the step along positive curvature, and (``probe``, Newton only)
+            the saddle probe finds no negative curvature. The step is then still taken when it lowers the
+            energy.
         grad_tol : float
-            Stop when the scaled gradient's largest entry is below this.
+            Converged when the scaled gradient's largest entry is below this.
         zero_tol : float
-            Stop when the energy is below this (an exactly rigid solution).
+            Converged when the energy is below this (an exactly rigid solution).
         max_iter : int
-            Iteration cap.
+            Iteration cap (L-BFGS: the cap on energy evaluations, nlopt counting no iterations).
 
         Returns
         -------
         PrimoResult
+            ``converged`` only when one of the criteria above was met (:data:`STOP_REASONS`).
+
+        Raises
+        ------
+        NonFiniteEnergyError
+            The energy or gradient of the start state is infinite or NaN.
         """
         if method not in ("gn", "lbfgs"):
             raise ValueError(f"method: expected 'gn' or 'lbfgs', got {method!r}")
+        if not rel_tol > 0:
+            raise ValueError(f"rel_tol: expected a positive tolerance, got {rel_tol!r}")
         T0 = time.perf_counter()
         R, t, y = self._check_frame(handle_R, handle_t, soft_targets, init)
         if method == "lbfgs":
-            return self._lbfgs(R, t, y, rel_tol, max_iter, T0)
+            return self._lbfgs(R, t, y, rel_tol, grad_tol, zero_tol, max_iter, T0)
         en, free = self.energy, self.free
         nf = len(free)
         newton = self.hessian == "newton"
@@ -270,11 +323,11 @@ class PrimoSolver:
         inner = n_neg = n_escape = 0
         tic = time.perf_counter()
         E, g, K = self._eval(R, t, y, newton)
+        _check_finite(E, g, "the start state")
         ta += time.perf_counter() - tic
         energies = [E]
         stop = "max_iter"
         it = 0
-        prev_dec = 0.0
         g0 = float(np.linalg.norm(g[free]))  # the first gradient, for the CG forcing term
         if nf == 0:
             stop = "no_free_cells"
@@ -301,10 +354,13 @@ class PrimoSolver:
             ts += time.perf_counter() - tic
             d = d.reshape(nf, 6)
             slope = float(np.dot(gf.reshape(-1), d.reshape(-1)))
+            # the Newton decrement: -g.d = g^T H^-1 g (CG: its estimate from below, exact as eta -> 0); the
+            # quadratic model loses half of it along the full step. Negative curvature certifies nothing.
+            small = (not neg) and slope < 0 and -0.5 * slope <= rel_tol * E
             tic = time.perf_counter()
-            alpha, accepted, gn = 1.0, False, None
+            alpha, accepted, gn, trial = 1.0, False, None, 0
             Rf, tf_ = R[free], t[free]
-            for trial in range(30):
+            for trial in range(LINE_SEARCH_TRIALS):
                 Rn, tn = R.copy(), t.copy()
                 Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
                 tn[free] = tf_ + alpha * d[:, 3:]
@@ -312,10 +368,12 @@ class PrimoSolver:
                     En, gn, Kn = self._eval(Rn, tn, y, newton)
                 else:
                     En, gn = en.value(Rn, tn, y), None
-                if En <= E + 1e-4 * alpha * slope and En <= E:
+                if En <= E + ARMIJO_C * alpha * slope and En <= E:
                     accepted = True
                     break
                 alpha *= 0.5
+                if small:  # converged already: the full step is a free bonus, not worth a search
+                    break
             if accepted and neg and trial == 0:
                 # along negative curvature the full step is only a guess: go further while it pays
                 for _ in range(6):
@@ -328,42 +386,66 @@ class PrimoSolver:
                     alpha, Rn, tn, En, gn = 2 * alpha, Rx, tx, Ex, None
             tl += time.perf_counter() - tic
             if not accepted:
-                stop = "line_search"
+                stop = "decrement" if small else "line_search"
                 break
             it += 1
             R, t = Rn, tn
-            dec = E - En
+            if small and not (newton and self.probe and self.linear != "frozen"):
+                E = En
+                energies.append(E)
+                stop = "decrement"
+                break
             tic = time.perf_counter()
             E, g, K = (En, gn, Kn) if gn is not None else self._eval(R, t, y, newton)
             ta += time.perf_counter() - tic
             energies.append(E)
-            # with the last two decreases' ratio q the energy still to go is about dec q / (1 - q)
-            # (Gauss-Newton's linear tail; for Newton's quadratic tail q -> 0 and this is dec)
-            q = dec / prev_dec if prev_dec > 0 else 0.0
-            togo = dec * q / (1.0 - q) if q < 1.0 else np.inf
-            if max(dec, togo) <= rel_tol * E:
-                if newton and self.probe and self.linear != "frozen" and it < max_iter:
-                    # small decreases also happen on the way to a saddle (the arm about to snap), where the
-                    # gradient barely sees the unstable mode: probe the exact Hessian's softest mode and,
-                    # if its curvature is negative, step along it and carry on
-                    tic = time.perf_counter()
-                    moved = self._escape(R, t, y, E, K, g, rel_tol)
-                    ts += time.perf_counter() - tic
-                    if moved is not None:
-                        R, t, E, g, K = moved
-                        energies.append(E)
-                        it += 1
-                        n_escape += 1
-                        prev_dec = 0.0
-                        continue
-                stop = "rel_decrease"
-                break
-            prev_dec = dec
+            if small:
+                # probe: small decrements also happen on the way to a saddle (the arm about to snap), where
+                # the gradient barely sees the unstable mode: probe the exact Hessian's softest mode and, if
+                # its curvature is negative, step along it and carry on
+                tic = time.perf_counter()
+                moved = self._escape(R, t, y, E, K, g, rel_tol) if it < max_iter else None
+                ts += time.perf_counter() - tic
+                if moved is None:
+                    stop = "decrement"
+                    break
+                R, t, E, g, K = moved
+                energies.append(E)
+                it += 1
+                n_escape += 1
         return PrimoResult(R=R, t=t, energies=np.array(energies), iterations=it, stop_reason=stop,
                            inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
                            time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear,
                            extra={"hessian": self.hessian, "negative_curvature_steps": n_neg,
                                   "saddle_escapes": n_escape})
+
+    def first_order_test(self, R: np.ndarray, t: np.ndarray, soft_targets: np.ndarray | None = None, *,
+                         rel_tol: float = DEFAULT_REL_TOL, grad_tol: float = DEFAULT_GRAD_TOL,
+                         zero_tol: float = DEFAULT_ZERO_TOL) -> tuple[str | None, float]:
+        """The convergence test of :meth:`solve` at a given state, with one tight linear solve.
+
+        Returns ``(reason, decrement)``: the criterion met (a key of :data:`CONVERGED_STOPS`) or None,
+        and ``g^T H^-1 g / 2`` relative to the energy (inf along negative curvature).
+        """
+        free = self.free
+        if not len(free):
+            return "no_free_cells", 0.0
+        E, g, K = self._eval(R, t, soft_targets, self.hessian == "newton")
+        _check_finite(E, g, "the state tested")
+        if E <= zero_tol:
+            return "zero_energy", 0.0
+        gf = g[free]
+        Kf = None if K is None else K[free]
+        eta, self._eta = self._eta, CERTIFICATE_CG_TOL
+        try:
+            d, _, neg = self._step(self._bsr(R, K=Kf) if self.linear != "frozen" else None, gf, R, Kf)
+        finally:
+            self._eta = eta
+        dec = -0.5 * float(np.dot(gf.reshape(-1), d)) / E
+        dec = np.inf if neg or dec < 0 else dec
+        if self._grad_norm(gf) <= grad_tol:
+            return "gradient", dec
+        return ("decrement" if dec <= rel_tol else None), dec
 
     def is_local_minimum(self, result: "PrimoResult", soft_targets: np.ndarray | None = None) -> bool:
         """True when the exact Hessian (Gauss-Newton plus geometric stiffness) at ``result`` is positive
@@ -542,17 +624,19 @@ class PrimoSolver:
         return x, k, neg
 
     # ------------------------------------------------------------------ L-BFGS cross-check
-    def _lbfgs(self, R0, t0, y, rel_tol, max_iter, T0):
+    def _lbfgs(self, R0, t0, y, rel_tol, grad_tol, zero_tol, max_iter, T0):
         import nlopt
 
         en, free, h = self.energy, self.free, self.cage.h
         nf = len(free)
+        E0, g0 = en.value_and_gradient(R0, t0, y)
+        _check_finite(E0, g0, "the start state")
         if nf == 0:
-            E = en.value(R0, t0, y)
-            return PrimoResult(R=R0, t=t0, energies=np.array([E]), iterations=0, stop_reason="no_free_cells",
+            return PrimoResult(R=R0, t=t0, energies=np.array([E0]), iterations=0, stop_reason="no_free_cells",
                                linear="lbfgs", time_total=time.perf_counter() - T0)
         Rf0, tf0 = R0[free], t0[free]
         hist = []
+        best = [E0, np.zeros(6 * nf)]  # nlopt returns no point when it stops on round-off: keep the best seen
 
         def unpack(x):
             X = x.reshape(nf, 6)
@@ -577,23 +661,34 @@ class PrimoSolver:
                 gw = np.einsum("nji,nj->ni", Jl, gf[:, :3])
                 grad[:] = np.concatenate([gw, h * gf[:, 3:]], axis=1).reshape(-1)
             hist.append(E)
+            if E < best[0]:
+                best[0], best[1] = E, x.copy()
             return E
 
         opt = nlopt.opt(nlopt.LD_LBFGS, 6 * nf)
         opt.set_min_objective(f)
         opt.set_ftol_rel(rel_tol)
-        opt.set_maxeval(max(10 * max_iter, 1000))
+        opt.set_maxeval(max(int(max_iter), 1))  # nlopt counts evaluations, not iterations
         opt.set_vector_storage(20)
-        x0 = np.zeros(6 * nf)
         try:
-            x = opt.optimize(x0)
+            opt.optimize(np.zeros(6 * nf))
+            code = opt.last_optimize_result()
         except nlopt.RoundoffLimited:
-            x = opt.last_optimum_result() if hasattr(opt, "last_optimum_result") else x0
-        _, R, t = unpack(np.asarray(x))
-        E = en.value(R, t, y)
+            code = nlopt.ROUNDOFF_LIMITED
+        _, R, t = unpack(best[1])
+        E = float(best[0])
+        reason, _ = self.first_order_test(R, t, y, rel_tol=rel_tol, grad_tol=grad_tol, zero_tol=zero_tol)
+        stop = reason or ("max_iter" if code == nlopt.MAXEVAL_REACHED else "stalled")
         mono = np.minimum.accumulate(np.array(hist)) if hist else np.array([E])
-        return PrimoResult(R=R, t=t, energies=mono, iterations=opt.get_numevals(), stop_reason="lbfgs",
-                           time_total=time.perf_counter() - T0, backend="nlopt", linear="lbfgs")
+        return PrimoResult(R=R, t=t, energies=mono, iterations=opt.get_numevals(), stop_reason=stop,
+                           time_total=time.perf_counter() - T0, backend="nlopt", linear="lbfgs",
+                           extra={"nlopt_result": int(code)})
+
+
+def _check_finite(E: float, g: np.ndarray, where: str) -> None:
+    if not (np.isfinite(E) and np.isfinite(g).all()):
+        raise NonFiniteEnergyError(f"energy: {'the gradient' if np.isfinite(E) else E} is not finite at {where} "
+                                   f"(coordinates or targets too large?)")
 
 
 def _psd(K: np.ndarray) -> np.ndarray:
