@@ -70,10 +70,13 @@ class CouplingEnergy:
         lambda in the module formula.
     soft_cells : (s,) int, optional
         Cell of each soft point; looked up when omitted.
+    compiled : bool, optional
+        Evaluate with the compiled loops of :mod:`primo.assembly` (numba) instead of the numpy
+        expressions below, which stay as the reference. Default: compiled when numba is installed.
     """
 
     def __init__(self, cage: Cage, soft_points: np.ndarray | None = None, soft_weight: float = 1.0,
-                 soft_cells: np.ndarray | None = None):
+                 soft_cells: np.ndarray | None = None, compiled: bool | None = None):
         from .cage import CORNERS
 
         self.cage = cage
@@ -125,6 +128,24 @@ class CouplingEnergy:
             self.sscale = float(soft_weight) / (len(soft_points) * h * h)
         s = len(self.sc)
         self.Ss = sp.csr_matrix((np.ones(s), (self.sc, np.arange(s))), shape=(n, s))
+        self.compiled = _numba_available() if compiled is None else bool(compiled)
+        if self.compiled:
+            from . import assembly
+
+            self._asm = assembly
+            c64 = lambda x, dt=np.float64: np.ascontiguousarray(x, dtype=dt)  # one signature: no recompiles
+            self._cdata = dict(centers=c64(cage.centers), a=c64(self.a), idx_i=c64(self.idx_i, np.int64),
+                               idx_j=c64(self.idx_j, np.int64), mass=c64(MASS), sc=c64(self.sc, np.int64),
+                               sq=c64(self.sq), fi=c64(self.fi, np.int64), fj=c64(self.fj, np.int64),
+                               Kij=c64(self.Kij), abar_i=c64(self.abar_i), abar_j=c64(self.abar_j),
+                               Ksum=c64(self.Ksum), asum=c64(self.asum), count=c64(self.count))
+
+    def _compiled_eval(self, R, t, targets, want_grad, geometric):
+        c = self._cdata
+        y = np.zeros((0, 3)) if targets is None or not len(self.sc) else np.ascontiguousarray(targets, np.float64)
+        return self._asm.value_gradient(np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64),
+                                        c["centers"], c["a"], c["idx_i"], c["idx_j"], c["mass"], self.scale,
+                                        c["sc"], c["sq"], y, self.sscale, want_grad, geometric)
 
     # ------------------------------------------------------------------ values
     def _levers(self, R):
@@ -145,6 +166,8 @@ class CouplingEnergy:
 
     def value(self, R: np.ndarray, t: np.ndarray, targets: np.ndarray | None = None) -> float:
         """Energy E of cell motions ``R`` (n, 3, 3), ``t`` (n, 3)."""
+        if self.compiled:
+            return float(self._compiled_eval(R, t, targets, False, False)[0])
         d = self.residuals(R, t).reshape(-1, 12)
         E = self.scale * float(np.einsum("mi,mi->", d, d @ self.Mk))
         if len(self.sc):
@@ -165,6 +188,9 @@ class CouplingEnergy:
         E is exactly quadratic in the points, so ``H_GN + blockdiag(K_i, 0)`` is the exact Hessian.
         Returns ``(E, g)`` or ``(E, g, K)``.
         """
+        if self.compiled:
+            E, g, K = self._compiled_eval(R, t, targets, True, geometric)
+            return (E, g, K) if geometric else (E, g)
         b = self._levers(R)
         d = self.residuals(R, t, b).reshape(-1, 12)
         Md = d @ self.Mk
@@ -212,6 +238,11 @@ class CouplingEnergy:
         ``H = 2 sum J^T W J``; it depends on the state only through the rotated lever arms,
         so the diagonal needs per cell only ``R_i`` and the constant moment sums.
         """
+        if self.compiled:
+            c = self._cdata
+            return self._asm.gn_blocks(np.ascontiguousarray(R, np.float64), c["Ksum"], c["asum"], c["count"],
+                                       c["fi"], c["fj"], c["Kij"], c["abar_i"], c["abar_j"], self.scale,
+                                       c["sc"], c["sq"], self.sscale)
         RT = R.transpose(0, 2, 1)
         ra = np.matmul(R, self.asum[:, :, None])[:, :, 0]
         D = self._block(R @ self.Ksum @ RT, ra, ra, self.count, True)
@@ -225,6 +256,12 @@ class CouplingEnergy:
             Bs = self._block(b[:, :, None] * b[:, None, :], b, b, 1.0, True) * (2 * self.sscale)
             D += (self.Ss @ Bs.reshape(-1, 36)).reshape(-1, 6, 6)
         return D, O
+
+
+def _numba_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
 
 
 def coupling_energy(cage: Cage, R: np.ndarray, t: np.ndarray) -> float:

@@ -41,8 +41,9 @@ class FrameResult:
     iterations : int
     energy : float
     stop_reason : str
+        See :data:`primo.solver.STOP_REASONS`.
     converged : bool
-        The solver's own verdict (``PrimoResult.converged``).
+        The solve met a first-order criterion (:attr:`primo.solver.PrimoResult.converged`).
     """
 
     V: np.ndarray
@@ -132,6 +133,7 @@ class Pipeline:
     embedding: object
     setup_ms: dict
     _state: object = field(default=None, repr=False)
+    _history: list = field(default_factory=list, repr=False)  # [(frame, PrimoResult)], the last two solves
 
     @property
     def n_frames(self) -> int:
@@ -140,10 +142,13 @@ class Pipeline:
     def reset(self) -> None:
         """Forget the warm start, so that the next frame starts from the rest state."""
         self._state = None
+        self._history = []
 
     def frame(self, f: int) -> FrameResult:
-        """Solve frame ``f`` warm-started from the previous call."""
+        """Solve frame ``f`` warm-started from the previous call (extrapolated from the last two when
+        they were frames ``f - 2`` and ``f - 1``: constant angular and linear velocity per cell)."""
         from primo.cage import rigid_transform_points
+        from primo.solver import extrapolate
 
         c = self.scene.cage
         t0 = time.perf_counter()
@@ -154,10 +159,15 @@ class Pipeline:
         ht = np.einsum("kij,kj->ki", Rb, centres) + tb - centres
         soft = None if self.soft_targets is None else self.soft_targets[f]
         t1 = time.perf_counter()
-        res = self.solver.solve(hR, ht, soft, self._state, method="gn" if c["solver"] == "gauss-newton" else "lbfgs",
+        h = self._history
+        init = self._state
+        if len(h) == 2 and h[0][0] == f - 2 and h[1][0] == f - 1 and init is h[1][1]:
+            init = extrapolate(h[1][1], h[0][1])
+        res = self.solver.solve(hR, ht, soft, init, method="gn" if c["solver"] == "gauss-newton" else "lbfgs",
                                 rel_tol=c["tolerance"], max_iter=c["max_iterations"])
         t2 = time.perf_counter()
         self._state = res
+        self._history = (h + [(f, res)])[-2:]
         if self.centres is None:  # trilinear cage: vertices follow the grid directly
             V = self.embedding(res.R, res.t)
             t3 = t4 = time.perf_counter()

@@ -31,6 +31,7 @@ from typing import Any
 
 from primo.errors import InputError
 from primo.models.catalogue import CHARACTERS
+from primo.solver import DEFAULT_MAX_ITER, DEFAULT_REL_TOL
 
 METHODS = ("multi", "single", "geodesic", "trilinear")
 SOLVERS = ("gauss-newton", "lbfgs")
@@ -59,8 +60,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "cell_size": ("float", None),
         "solver": ("choice:" + "|".join(SOLVERS), "gauss-newton"),
         "backend": ("str", "auto"),
-        "tolerance": ("float", 1e-6),
-        "max_iterations": ("int", 50),
+        "tolerance": ("float", DEFAULT_REL_TOL),
+        "max_iterations": ("int", DEFAULT_MAX_ITER),
         "handle_radius": ("float", 1.0),
     },
     "embedding": {

@@ -58,7 +58,7 @@ import numpy as np
 
 from .cage import Cage
 from .constraints import check_cells, check_rotations, check_vectors
-from .energy import CouplingEnergy, rodrigues, skew
+from .energy import CouplingEnergy, _numba_available, rodrigues, skew
 from .linalg import BlockPattern, make_factorization
 
 # Defaults of one frame's solve, shared with the scene keys ``[cage] tolerance`` and ``max_iterations``
@@ -702,16 +702,37 @@ def extrapolate(prev: PrimoResult, prev2: PrimoResult | None) -> tuple[np.ndarra
 
     ``R = (R1 R0^T) R1``, ``t = 2 t1 - t0``; with ``prev2`` None it is ``prev`` itself. Handle
     cells are overwritten by the solve anyway.
+
+    Returns
+    -------
+    R : (n, 3, 3) float64
+        Rotations (orthonormal to rounding, det +1).
+    t : (n, 3) float64
     """
     if prev2 is None:
         return prev.R, prev.t
-    dR = prev.R @ prev2.R.transpose(0, 2, 1)
-    R = dR @ prev.R
-    # project back onto rotations (the product of rotations drifts by rounding only, but keep det = 1 exact)
-    U, _, Vt = np.linalg.svd(R)
-    S = np.ones((len(R), 3))
-    S[:, 2] = np.sign(np.linalg.det(U @ Vt))
-    return (U * S[:, None, :]) @ Vt, 2 * prev.t - prev2.t
+    R1, R0 = np.ascontiguousarray(prev.R, np.float64), np.ascontiguousarray(prev2.R, np.float64)
+    if _numba_available():
+        from .assembly import extrapolate_rotations
+
+        R = extrapolate_rotations(R1, R0)
+    else:
+        R = polar_step((R1 @ R0.transpose(0, 2, 1)) @ R1)
+    return R, 2 * prev.t - prev2.t
+
+
+def polar_step(R: np.ndarray) -> np.ndarray:
+    """One Newton-Schulz step of the polar decomposition, ``R (3 I - R^T R) / 2``, of (n, 3, 3) matrices.
+
+    For a product of rotations (orthonormal to rounding, ``|R^T R - I| ~ 1e-16``) the error squares, so
+    one step is the rotation nearest to ``R`` (what a batched SVD gives) to rounding, at the cost of two
+    3x3 products per matrix. Not for matrices far from orthonormal: the iteration converges only when
+    ``|I - R^T R| < 1``.
+    """
+    G = np.einsum("nki,nkj->nij", R, R, optimize=False)
+    G *= -0.5
+    G[:, [0, 1, 2], [0, 1, 2]] += 1.5
+    return np.einsum("nij,njk->nik", R, G, optimize=False)
 
 
 def primo_precompute(cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0,

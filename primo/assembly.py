@@ -1,0 +1,259 @@
+"""Compiled (numba) loops of the coupling energy, its gradient, geometric stiffness and Gauss-Newton blocks.
+
+The same quantities as the numpy reference in :class:`primo.energy.CouplingEnergy` (which stays the
+oracle of the tests), computed face by face and cell by cell: numpy's batched 3x3 products call BLAS
+once per small matrix, a loop does them in registers. Every function takes the precomputed arrays of
+a :class:`~primo.energy.CouplingEnergy` and is compiled on first use; ``cache=True`` keeps the machine
+code on disk (numba's ``__pycache__`` beside this file, or ``$NUMBA_CACHE_DIR``), so only the first run
+on a machine pays the compilation.
+
+Notation as in :mod:`primo.energy`: ``n`` cells, ``m`` coupled faces, ``s`` soft points; flat corner
+indices ``8 * cell + corner`` into the cells' eight corners; ``scale`` and ``sscale`` the coupling and
+soft weights.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import numba
+except ImportError as exc:  # numba is a dependency; say what to do rather than fail deep inside a solve
+    raise ImportError("primo.assembly needs numba (pip install 'numba>=0.68'); "
+                      "or pass compiled=False to CouplingEnergy for the numpy path") from exc
+
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+
+
+@_jit
+def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets, sscale, want_grad, geometric):
+    """Energy and, on request, gradient and geometric stiffness of cell motions.
+
+    Parameters
+    ----------
+    R : (n, 3, 3) float64
+    t : (n, 3) float64
+    centers : (n, 3) float64
+        Rest cell centres.
+    a : (8, 3) float64
+        Corner offsets from a cell centre.
+    idx_i, idx_j : (4 m,) int64
+        Flat corner index of every face corner on its lower and upper cell.
+    mass : (4, 4) float64
+        Bilinear mass matrix of the unit square.
+    scale : float
+    sc : (s,) int64
+        Cell of every soft point.
+    sq : (s, 3) float64
+        Soft points' lever arms from their cell centre.
+    targets : (s, 3) float64
+    sscale : float
+    want_grad, geometric : bool
+        Compute the gradient; the geometric stiffness too.
+
+    Returns
+    -------
+    E : float
+    g : (n, 6) float64
+        Gradient w.r.t. ``(w_i, v_i)`` (zeros unless ``want_grad``).
+    K : (n, 3, 3) float64
+        Geometric stiffness rotation blocks (zeros unless ``geometric``).
+    """
+    n = R.shape[0]
+    m = idx_i.shape[0] // 4
+    b = np.empty((8 * n, 3))
+    X = np.empty((8 * n, 3))
+    for i in range(n):
+        for c in range(8):
+            for r in range(3):
+                v = R[i, r, 0] * a[c, 0] + R[i, r, 1] * a[c, 1] + R[i, r, 2] * a[c, 2]
+                b[8 * i + c, r] = v
+                X[8 * i + c, r] = v + centers[i, r] + t[i, r]
+    U = np.zeros((8 * n, 3))
+    d = np.empty((4, 3))
+    E = 0.0
+    two = 2.0 * scale
+    for f in range(m):
+        for k in range(4):
+            p, q = idx_i[4 * f + k], idx_j[4 * f + k]
+            for r in range(3):
+                d[k, r] = X[p, r] - X[q, r]
+        for k in range(4):
+            p, q = idx_i[4 * f + k], idx_j[4 * f + k]
+            for r in range(3):
+                md = mass[k, 0] * d[0, r] + mass[k, 1] * d[1, r] + mass[k, 2] * d[2, r] + mass[k, 3] * d[3, r]
+                E += d[k, r] * md
+                if want_grad:
+                    U[p, r] += two * md
+                    U[q, r] -= two * md
+    E *= scale
+    g = np.zeros((n, 6))
+    K = np.zeros((n, 3, 3))
+    if want_grad:
+        for i in range(n):
+            ub = 0.0
+            for c in range(8):
+                u0, u1, u2 = U[8 * i + c, 0], U[8 * i + c, 1], U[8 * i + c, 2]
+                b0, b1, b2 = b[8 * i + c, 0], b[8 * i + c, 1], b[8 * i + c, 2]
+                g[i, 0] += b1 * u2 - b2 * u1
+                g[i, 1] += b2 * u0 - b0 * u2
+                g[i, 2] += b0 * u1 - b1 * u0
+                g[i, 3] += u0
+                g[i, 4] += u1
+                g[i, 5] += u2
+                if geometric:
+                    K[i, 0, 0] += u0 * b0
+                    K[i, 0, 1] += u0 * b1
+                    K[i, 0, 2] += u0 * b2
+                    K[i, 1, 0] += u1 * b0
+                    K[i, 1, 1] += u1 * b1
+                    K[i, 1, 2] += u1 * b2
+                    K[i, 2, 0] += u2 * b0
+                    K[i, 2, 1] += u2 * b1
+                    K[i, 2, 2] += u2 * b2
+    s = sc.shape[0]
+    for k in range(s):
+        i = sc[k]
+        bs = np.empty(3)
+        rr = np.empty(3)
+        for r in range(3):
+            bs[r] = R[i, r, 0] * sq[k, 0] + R[i, r, 1] * sq[k, 1] + R[i, r, 2] * sq[k, 2]
+            rr[r] = bs[r] + centers[i, r] + t[i, r] - targets[k, r]
+        E += sscale * (rr[0] * rr[0] + rr[1] * rr[1] + rr[2] * rr[2])
+        if want_grad:
+            tw = 2.0 * sscale
+            g[i, 0] += tw * (bs[1] * rr[2] - bs[2] * rr[1])
+            g[i, 1] += tw * (bs[2] * rr[0] - bs[0] * rr[2])
+            g[i, 2] += tw * (bs[0] * rr[1] - bs[1] * rr[0])
+            for r in range(3):
+                g[i, 3 + r] += tw * rr[r]
+            if geometric:
+                for r in range(3):
+                    for c in range(3):
+                        K[i, r, c] += tw * rr[r] * bs[c]
+    if geometric:
+        for i in range(n):
+            # sym(sum u b^T) - (sum u . b) I; the trace of the unsymmetrised sum is sum u . b
+            tr = K[i, 0, 0] + K[i, 1, 1] + K[i, 2, 2]
+            for r in range(3):
+                for c in range(r + 1, 3):
+                    v = 0.5 * (K[i, r, c] + K[i, c, r])
+                    K[i, r, c] = v
+                    K[i, c, r] = v
+                K[i, r, r] -= tr
+    return E, g, K
+
+
+@_jit
+def _add_block(B, C, bp, bq, cnt, transpose, f):
+    """``B += f * [[tr(C) I - C', [bp]x], [-[bq]x, cnt I]]`` with ``C' = C^T`` if ``transpose`` else ``C``."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    for r in range(3):
+        for c in range(3):
+            v = C[c, r] if transpose else C[r, c]
+            B[r, c] -= f * v
+        B[r, r] += f * tr
+        B[3 + r, 3 + r] += f * cnt
+    # upper right [bp]x
+    B[0, 4] -= f * bp[2]
+    B[0, 5] += f * bp[1]
+    B[1, 3] += f * bp[2]
+    B[1, 5] -= f * bp[0]
+    B[2, 3] -= f * bp[1]
+    B[2, 4] += f * bp[0]
+    # lower left -[bq]x
+    B[4, 0] -= f * bq[2]
+    B[5, 0] += f * bq[1]
+    B[3, 1] += f * bq[2]
+    B[5, 1] -= f * bq[0]
+    B[3, 2] -= f * bq[1]
+    B[4, 2] += f * bq[0]
+
+
+@_jit
+def _rcrt(Ra, C, Rb, out):
+    """out = Ra C Rb^T for 3x3 matrices."""
+    tmp = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            tmp[r, c] = Ra[r, 0] * C[0, c] + Ra[r, 1] * C[1, c] + Ra[r, 2] * C[2, c]
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = tmp[r, 0] * Rb[c, 0] + tmp[r, 1] * Rb[c, 1] + tmp[r, 2] * Rb[c, 2]
+
+
+@_jit
+def gn_blocks(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale):
+    """Gauss-Newton blocks: per-cell diagonal (n, 6, 6) and per-face (i, j) block (m, 6, 6).
+
+    Parameters
+    ----------
+    R : (n, 3, 3) float64
+    Ksum : (n, 3, 3), asum : (n, 3), count : (n,) float64
+        Per-cell sums over its faces of the lever arms' second moments, mean lever arms, and faces.
+    fi, fj : (m,) int64
+        The lower and upper cell of every face.
+    Kij : (m, 3, 3), abar_i, abar_j : (m, 3) float64
+        Per-face cross moments and mean lever arms.
+    scale, sscale : float
+    sc : (s,) int64, sq : (s, 3) float64
+        Soft points' cells and lever arms.
+    """
+    n, m = R.shape[0], fi.shape[0]
+    D = np.zeros((n, 6, 6))
+    O = np.zeros((m, 6, 6))
+    C = np.empty((3, 3))
+    bp = np.empty(3)
+    bq = np.empty(3)
+    two = 2.0 * scale
+    for i in range(n):
+        _rcrt(R[i], Ksum[i], R[i], C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * asum[i, 0] + R[i, r, 1] * asum[i, 1] + R[i, r, 2] * asum[i, 2]
+        _add_block(D[i], C, bp, bp, count[i], False, two)
+    for f in range(m):
+        i, j = fi[f], fj[f]
+        _rcrt(R[i], Kij[f], R[j], C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
+            bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
+        _add_block(O[f], C, bp, bq, 1.0, True, -two)
+    for k in range(sc.shape[0]):
+        i = sc[k]
+        for r in range(3):
+            bp[r] = R[i, r, 0] * sq[k, 0] + R[i, r, 1] * sq[k, 1] + R[i, r, 2] * sq[k, 2]
+        for r in range(3):
+            for c in range(3):
+                C[r, c] = bp[r] * bp[c]
+        _add_block(D[i], C, bp, bp, 1.0, False, 2.0 * sscale)
+    return D, O
+
+
+@_jit
+def extrapolate_rotations(R1, R0):
+    """``P(R1 R0^T R1)`` per cell, (n, 3, 3), with ``P`` one Newton-Schulz polar step ``X (3 I - X^T X) / 2``.
+
+    Parameters
+    ----------
+    R1, R0 : (n, 3, 3) float64
+        The last two frames' rotations.
+    """
+    n = R1.shape[0]
+    out = np.empty((n, 3, 3))
+    D = np.empty((3, 3))
+    X = np.empty((3, 3))
+    G = np.empty((3, 3))
+    for i in range(n):
+        for r in range(3):
+            for c in range(3):
+                D[r, c] = R1[i, r, 0] * R0[i, c, 0] + R1[i, r, 1] * R0[i, c, 1] + R1[i, r, 2] * R0[i, c, 2]
+        for r in range(3):
+            for c in range(3):
+                X[r, c] = D[r, 0] * R1[i, 0, c] + D[r, 1] * R1[i, 1, c] + D[r, 2] * R1[i, 2, c]
+        for r in range(3):
+            for c in range(3):
+                G[r, c] = -0.5 * (X[0, r] * X[0, c] + X[1, r] * X[1, c] + X[2, r] * X[2, c])
+            G[r, r] += 1.5
+        for r in range(3):
+            for c in range(3):
+                out[i, r, c] = X[r, 0] * G[0, c] + X[r, 1] * G[1, c] + X[r, 2] * G[2, c]
+    return out
