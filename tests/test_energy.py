@@ -136,3 +136,43 @@ def test_gauss_newton_plus_geometric_stiffness_is_the_exact_hessian(cage):
             ei[i], ej[j] = eps, eps
             fd = (f(ei + ej) - f(ei - ej) - f(ej - ei) + f(-ei - ej)) / (4 * eps * eps)
             assert abs(fd - H[i, j]) < 1e-6 * np.abs(H).max()
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_compiled_assembly_matches_the_numpy_reference(cage, soft):
+    # the numba loops (primo.assembly) against the vectorised numpy expressions, the oracle: energy,
+    # gradient, geometric stiffness and both kinds of Gauss-Newton blocks, on a cage with a hole and an
+    # irregular face set, at a large deformation
+    kw = {}
+    if soft:
+        kw = dict(soft_points=cage.centers[[0, 3, 3, 7]] + np.array([0.1, -0.2, 0.05]), soft_weight=3.0)
+    ref = CouplingEnergy(cage, compiled=False, **kw)
+    fast = CouplingEnergy(cage, compiled=True, **kw)
+    assert fast.compiled and not ref.compiled
+    R, t = random_state(cage.n_cells, 7, ang=1.5, tr=0.5)
+    y = kw["soft_points"] + np.random.default_rng(3).normal(size=(4, 3)) if soft else None
+    E0, g0, K0 = ref.value_and_gradient(R, t, y, geometric=True)
+    E1, g1, K1 = fast.value_and_gradient(R, t, y, geometric=True)
+    assert E0 > 0.1 and abs(E1 - E0) <= 1e-12 * E0
+    assert np.abs(g1 - g0).max() <= 1e-12 * np.abs(g0).max()
+    assert np.abs(K1 - K0).max() <= 1e-12 * np.abs(K0).max()
+    assert np.array_equal(fast.value_and_gradient(R, t, y)[1], g1)
+    assert abs(fast.value(R, t, y) - E0) <= 1e-12 * E0
+    (D0, O0), (D1, O1) = ref.hessian_blocks(R), fast.hessian_blocks(R)
+    assert D1.shape == D0.shape and O1.shape == O0.shape
+    assert np.abs(D1 - D0).max() <= 1e-12 * np.abs(D0).max()
+    assert np.abs(O1 - O0).max() <= 1e-12 * np.abs(O0).max()
+
+
+def test_compiled_assembly_accepts_any_array_layout(cage):
+    # broadcast (read-only, zero strides) and non-contiguous inputs give the same numbers as C-ordered ones
+    en = CouplingEnergy(cage, compiled=True)
+    n = cage.n_cells
+    R, t = random_state(n, 9)
+    E = en.value(R, t)
+    Rf = np.asfortranarray(R.transpose(2, 1, 0)).transpose(2, 1, 0)
+    assert en.value(Rf, t[:, :]) == E
+    I = np.broadcast_to(np.eye(3), (n, 3, 3))
+    D0, O0 = en.hessian_blocks(np.tile(np.eye(3), (n, 1, 1)))
+    D1, O1 = en.hessian_blocks(I)
+    assert np.array_equal(D0, D1) and np.array_equal(O0, O1)

@@ -241,3 +241,27 @@ def test_short_bone_in_a_coarse_cage_still_drives_cells(bar_scene):
     assert (pipe.handle_bone == tip).sum() >= 1
     r = [pipe.frame(f) for f in range(pipe.n_frames)][-1]
     assert np.isfinite(r.V).all()
+
+
+def test_frames_warm_start_from_the_last_two_extrapolated(bar_scene, monkeypatch):
+    # frame f starts from extrapolate(f - 1, f - 2) when the last two solves were those frames, else from
+    # the last solve; the result is the same minimum either way
+    import primo.solver as S
+
+    pipe = pipeline_precompute(load_scene(bar_scene(method="trilinear")))
+    seen = []
+    real_solve = pipe.solver.solve
+    monkeypatch.setattr(pipe.solver, "solve", lambda *a, **k: seen.append(a[3]) or real_solve(*a, **k))
+    out = [pipe.frame(f) for f in range(4)]
+    assert seen[0] is None  # frame 0 from rest
+    assert isinstance(seen[1], S.PrimoResult) and np.array_equal(seen[1].R, out[0].R)  # frame 1 from frame 0
+    assert isinstance(seen[2], tuple)  # (R, t) extrapolated from frames 0 and 1
+    R, t = S.extrapolate(S.PrimoResult(R=out[1].R, t=out[1].t, energies=np.zeros(1), iterations=0, stop_reason="x"),
+                         S.PrimoResult(R=out[0].R, t=out[0].t, energies=np.zeros(1), iterations=0, stop_reason="x"))
+    assert np.array_equal(seen[2][0], R) and np.array_equal(seen[2][1], t)
+    pipe.frame(1)  # out of order: from the last solve, not extrapolated
+    assert isinstance(seen[-1], S.PrimoResult)
+    assert all(r.converged for r in out)
+    pipe.reset()
+    cold = [pipe.frame(f) for f in (0, 3)]
+    assert abs(cold[1].energy - out[3].energy) <= 1e-5 * out[3].energy

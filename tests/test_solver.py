@@ -238,3 +238,148 @@ def test_indefinite_hessian_is_escaped_downhill():
         assert r.converged and (np.diff(r.energies) <= 0).all()
         assert r.extra["negative_curvature_steps"] > 0
         assert r.energy < 0.02 * straight.energy
+
+
+# ----------------------------------------------------------------------- honest convergence (issue 9)
+
+def crawl_case():
+    # one end fixed, a soft point on the other end pulled 20 cell sizes away with a stiff weight: the exact
+    # Hessian is indefinite almost everywhere on the way and Newton-CG crawls; a relative-decrease rule
+    # would call many of those tiny steps "converged"
+    c = box_cage((12, 3, 3), h=1.0, origin=(-6, -1.5, -1.5))
+    x = c.centers[:, 0]
+    a = np.flatnonzero(x == x.min())
+    q = c.centers[[np.argmax(x)]] + 0.3
+    return c, a, q, q + np.array([[20.0, 6.0, 0.0]])
+
+
+def test_a_crawling_solve_is_reported_not_converged():
+    c, a, q, y = crawl_case()
+    s = PrimoSolver(c, a, soft_points=q, soft_weight=1e6)
+    r = s.solve(np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-6, max_iter=30)
+    # an upper bound of the minimum: plain Gauss-Newton with direct solves, many iterations
+    ref = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, linear="direct", hessian="gn").solve(
+        np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-12, max_iter=300)
+    assert r.energy > 10 * ref.energy  # the case really is far from its minimum after 30 iterations
+    assert not r.converged and r.stop_reason == "max_iter"
+    reason, dec = s.first_order_test(r.R, r.t, y, rel_tol=1e-6)
+    assert reason is None and dec > 1e-6
+
+
+def test_converged_means_a_first_order_criterion_holds():
+    c = bar(10, 2, 2)
+    a, b = ends(c)
+    Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(np.array([0, 0, 1.2]))], [None, c.centers[b].mean(0)])
+    for linear in ("pcg", "direct"):
+        s = PrimoSolver(c, np.r_[a, b], linear=linear)
+        r = s.solve(Rh, th, rel_tol=1e-8)
+        assert r.converged and r.stop_reason == "decrement"
+        ref = s.solve(Rh, th, init=r, rel_tol=1e-15, grad_tol=1e-14)
+        assert ref.energy <= r.energy <= ref.energy * (1 + 1e-8)
+        reason, dec = s.first_order_test(r.R, r.t, rel_tol=1e-8)
+        assert reason in ("decrement", "gradient") and dec <= 1e-8
+
+
+def test_every_stop_reason_is_documented_and_classified():
+    from primo.solver import CONVERGED_STOPS, STOP_REASONS, STOP_RULES
+
+    assert set(STOP_RULES) == set(STOP_REASONS)
+    assert CONVERGED_STOPS == {"zero_energy", "gradient", "decrement", "no_free_cells"}
+    assert all(isinstance(ok, bool) and len(text) > 20 for ok, text in STOP_REASONS.values())
+    assert "rel_decrease" not in STOP_REASONS  # a small decrease alone is not convergence
+
+
+def test_lbfgs_honours_max_iter_and_reports_its_real_stop():
+    c = bar(6, 2, 2)
+    a, b = ends(c)
+    s = PrimoSolver(c, np.r_[a, b])
+    Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(np.array([0.5, 0.3, 0.8]))], [None, c.centers[b].mean(0)])
+    for cap in (1, 5):
+        r = s.solve(Rh, th, method="lbfgs", max_iter=cap)
+        assert r.iterations <= cap and r.stop_reason == "max_iter" and not r.converged
+    r = s.solve(Rh, th, method="lbfgs", rel_tol=1e-10, max_iter=5000)
+    gn = s.solve(Rh, th, rel_tol=1e-12)
+    assert r.converged == (r.stop_reason in ("decrement", "gradient"))
+    assert r.energy <= gn.energy * (1 + 1e-6) or not r.converged
+
+
+def test_non_finite_energy_is_an_error_never_a_result():
+    from primo.solver import NonFiniteEnergyError
+
+    c = bar(4, 2, 2)
+    a, _ = ends(c)
+    s = PrimoSolver(c, a, soft_points=c.centers[[5]], soft_weight=1.0)
+    huge = c.centers[[5]] + 1e200  # finite input whose squared distance overflows
+    for method in ("gn", "lbfgs"):
+        with pytest.raises(NonFiniteEnergyError, match="energy"):
+            s.solve(np.eye(3), np.zeros(3), soft_targets=huge, method=method)
+
+
+def test_big_drag_on_the_armadillo_converges_or_says_not(tmp_path):
+    # issue 9's case: built-in armadillo, torso and right shin fixed, vertex 4517 dragged from its rest
+    # position to x + 100 over the frames with weight 1e6. Frame 1 asks for a 4.3-unit stretch of a
+    # 2-unit model. The run must either reach the minimum (within 1e-6 of a tight reference; here: of an
+    # upper bound of it from L-BFGS, which suffices to refute a false claim) or report not converged.
+    import textwrap
+
+    from primo.models.catalogue import character_model
+    from primo.pipeline import pipeline_precompute
+    from primo.scene import load_scene
+
+    x, y, z = (float(v) for v in character_model("armadillo").V[4517])
+    f = tmp_path / "drag.toml"
+    f.write_text(textwrap.dedent(f"""
+            [model]
+            character = "armadillo"
+            [cage]
+            cells = 24
+            [embedding]
+            method = "trilinear"
+            [animation]
+            frames = 24
+            fixed = ["torso", "right_shin"]
+            [[animation.drag]]
+            vertex = 4517
+            frames = [0, 23]
+            targets = [[{x!r}, {y!r}, {z!r}], [{x + 100!r}, {y!r}, {z!r}]]
+            weight = 1e6
+            """))
+    P = pipeline_precompute(load_scene(f))
+    frames = [P.frame(k) for k in range(2)]
+    assert frames[0].converged and frames[0].energy < 1e-20
+    fr = frames[1]
+    Rb = P.pose_R[1][P.handle_bone]
+    cc = P.cage.centers[P.handle_cells]
+    ht = np.einsum("kij,kj->ki", Rb, cc) + P.pose_t[1][P.handle_bone] - cc
+    bound = P.solver.solve(Rb, ht, P.soft_targets[1], method="lbfgs", rel_tol=1e-12, max_iter=1000).energy
+    assert np.isfinite(fr.energy) and bound < 10.0
+    assert fr.converged == (fr.stop_reason in ("decrement", "gradient", "zero_energy"))
+    assert not fr.converged or fr.energy <= bound * (1 + 1e-6), (fr.stop_reason, fr.energy, bound)
+
+
+# ----------------------------------------------------------------------- extrapolation (issue 12)
+
+def test_polar_extrapolation_matches_the_svd_projection():
+    from primo.solver import PrimoResult, polar_step
+
+    rng = np.random.default_rng(5)
+    n = 500
+    R0 = rodrigues(rng.normal(size=(n, 3)) * 2.0)
+    R1 = rodrigues(rng.normal(size=(n, 3)) * 0.3) @ R0
+    res = [PrimoResult(R=R, t=rng.normal(size=(n, 3)), energies=np.zeros(1), iterations=0, stop_reason="gradient")
+           for R in (R0, R1)]
+    R, t = extrapolate(res[1], res[0])
+    X = (R1 @ R0.transpose(0, 2, 1)) @ R1
+    U, _, Vt = np.linalg.svd(X)
+    assert (np.linalg.det(U @ Vt) > 0).all()
+    assert np.abs(R - U @ Vt).max() <= 4e-15
+    assert np.abs(polar_step(X) - U @ Vt).max() <= 4e-15
+    assert np.abs(np.einsum("nki,nkj->nij", R, R) - np.eye(3)).max() <= 2e-15
+    assert np.allclose(t, 2 * res[1].t - res[0].t, rtol=0, atol=0)
+    # constant angular velocity is extrapolated exactly: exp(2w) R from exp(w) R and R
+    w = rng.normal(size=(n, 3)) * 0.2
+    Ra = [PrimoResult(R=rodrigues(k * w) @ R0, t=np.zeros((n, 3)), energies=np.zeros(1), iterations=0,
+                      stop_reason="gradient") for k in (1, 2)]
+    assert np.abs(extrapolate(Ra[1], Ra[0])[0] - rodrigues(3 * w) @ R0).max() <= 1e-14
+    assert extrapolate(Ra[1], None)[0] is Ra[1].R
+
