@@ -22,6 +22,7 @@ except ImportError as exc:  # numba is a dependency; say what to do rather than 
                       "or pass compiled=False to CouplingEnergy for the numpy path") from exc
 
 _jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+_inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")  # 3x3 helpers of the loops
 
 
 @_jit
@@ -143,7 +144,7 @@ def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets,
     return E, g, K
 
 
-@_jit
+@_inline
 def _add_block(B, C, bp, bq, cnt, transpose, f):
     """``B += f * [[tr(C) I - C', [bp]x], [-[bq]x, cnt I]]`` with ``C' = C^T`` if ``transpose`` else ``C``."""
     tr = C[0, 0] + C[1, 1] + C[2, 2]
@@ -169,7 +170,7 @@ def _add_block(B, C, bp, bq, cnt, transpose, f):
     B[4, 2] += f * bq[0]
 
 
-@_jit
+@_inline
 def _rcrt(Ra, C, Rb, out):
     """out = Ra C Rb^T for 3x3 matrices."""
     tmp = np.empty((3, 3))

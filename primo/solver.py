@@ -179,12 +179,19 @@ class PrimoSolver:
         Tighten the CG tolerance as the gradient falls (superlinear inexact Newton).
     probe, probe_iter : bool, int
         Saddle probe before stopping (module doc) and its LOBPCG iterations.
+    projected : bool
+        Where the step meets negative curvature (Newton only), also try the projected Newton step
+        (Gauss-Newton plus the positive semidefinite part of each geometric stiffness block) and keep
+        whichever lowers the energy more. Off by default: it turns a stiff pull's crawl (a drag of 20 cell
+        sizes at weight 1e6: energy 1041 after 50 iterations, minimum 1.033) into a walk (1.037), but each
+        such step costs a second linear solve, and with PCG far from the rest state (poor preconditioner)
+        that solve takes tens of CG steps.
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0, *,
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
-                 probe_iter: int = 4):
+                 probe_iter: int = 4, projected: bool = False):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -215,6 +222,7 @@ class PrimoSolver:
         self.linear, self.cg_tol, self.cg_maxiter = linear, float(cg_tol), int(cg_maxiter)
         self.hessian, self.forcing = hessian, bool(forcing)
         self.probe, self.probe_iter = bool(probe), int(probe_iter)
+        self.projected = bool(projected)
         self._soft = None  # softest mode of the exact Hessian, tracked from frame to frame
         self.fac = make_factorization(self.pattern, backend)
         self.backend = self.fac.name
@@ -320,7 +328,7 @@ class PrimoSolver:
         newton = self.hessian == "newton"
         self._mu = 0.0
         ta = ts = tl = 0.0
-        inner = n_neg = n_escape = 0
+        inner = n_neg = n_escape = n_proj = 0
         tic = time.perf_counter()
         E, g, K = self._eval(R, t, y, newton)
         _check_finite(E, g, "the start state")
@@ -358,32 +366,23 @@ class PrimoSolver:
             # quadratic model loses half of it along the full step. Negative curvature certifies nothing.
             small = (not neg) and slope < 0 and -0.5 * slope <= rel_tol * E
             tic = time.perf_counter()
-            alpha, accepted, gn, trial = 1.0, False, None, 0
-            Rf, tf_ = R[free], t[free]
-            for trial in range(LINE_SEARCH_TRIALS):
-                Rn, tn = R.copy(), t.copy()
-                Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
-                tn[free] = tf_ + alpha * d[:, 3:]
-                if trial == 0:  # the full step is usually taken: get its gradient in the same pass
-                    En, gn, Kn = self._eval(Rn, tn, y, newton)
-                else:
-                    En, gn = en.value(Rn, tn, y), None
-                if En <= E + ARMIJO_C * alpha * slope and En <= E:
-                    accepted = True
-                    break
-                alpha *= 0.5
-                if small:  # converged already: the full step is a free bonus, not worth a search
-                    break
-            if accepted and neg and trial == 0:
-                # along negative curvature the full step is only a guess: go further while it pays
-                for _ in range(6):
-                    Rx, tx = R.copy(), t.copy()
-                    Rx[free] = rodrigues(2 * alpha * d[:, :3]) @ Rf
-                    tx[free] = tf_ + 2 * alpha * d[:, 3:]
-                    Ex = en.value(Rx, tx, y)
-                    if not Ex < En:
-                        break
-                    alpha, Rn, tn, En, gn = 2 * alpha, Rx, tx, Ex, None
+            accepted, Rn, tn, En, gn, Kn = self._line_search(R, t, y, E, d, slope, neg, small, newton)
+            if neg and newton and self.projected:
+                # along negative curvature Newton-CG can crawl (a stiff pull: indefinite almost everywhere on
+                # the way); the projected Newton step (Gauss-Newton plus the PSD part of K) often goes much
+                # further: take whichever lowers the energy more
+                tl += time.perf_counter() - tic
+                tic = time.perf_counter()
+                dp, kp, _ = self._step(self._bsr(R, K=_psd(Kf)), gf, R, None)
+                inner += kp
+                ts += time.perf_counter() - tic
+                tic = time.perf_counter()
+                dp = dp.reshape(nf, 6)
+                sp_ = float(np.dot(gf.reshape(-1), dp.reshape(-1)))
+                alt = self._line_search(R, t, y, E, dp, sp_, False, False, newton)
+                if alt[0] and (not accepted or alt[3] < En):
+                    accepted, Rn, tn, En, gn, Kn = alt
+                    n_proj += 1
             tl += time.perf_counter() - tic
             if not accepted:
                 stop = "decrement" if small else "line_search"
@@ -417,7 +416,42 @@ class PrimoSolver:
                            inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
                            time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear,
                            extra={"hessian": self.hessian, "negative_curvature_steps": n_neg,
-                                  "saddle_escapes": n_escape})
+                                  "saddle_escapes": n_escape, "projected_steps": n_proj})
+
+    def _line_search(self, R, t, y, E, d, slope, neg, small, newton):
+        """Backtracking (Armijo) along ``d`` (nf, 6); along negative curvature also longer steps.
+
+        Returns ``(accepted, R, t, E, g, K)``; ``g`` and ``K`` are None unless the full step was taken.
+        """
+        en, free = self.energy, self.free
+        alpha, accepted, gn, Kn, trial = 1.0, False, None, None, 0
+        Rf, tf_ = R[free], t[free]
+        Rn, tn, En = R, t, E
+        for trial in range(LINE_SEARCH_TRIALS):
+            Rn, tn = R.copy(), t.copy()
+            Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
+            tn[free] = tf_ + alpha * d[:, 3:]
+            if trial == 0:  # the full step is usually taken: get its gradient in the same pass
+                En, gn, Kn = self._eval(Rn, tn, y, newton)
+            else:
+                En, gn, Kn = en.value(Rn, tn, y), None, None
+            if En <= E + ARMIJO_C * alpha * slope and En <= E:
+                accepted = True
+                break
+            alpha *= 0.5
+            if small:  # converged already: the full step is a free bonus, not worth a search
+                break
+        if accepted and neg and trial == 0:
+            # along negative curvature the full step is only a guess: go further while it pays
+            for _ in range(6):
+                Rx, tx = R.copy(), t.copy()
+                Rx[free] = rodrigues(2 * alpha * d[:, :3]) @ Rf
+                tx[free] = tf_ + 2 * alpha * d[:, 3:]
+                Ex = en.value(Rx, tx, y)
+                if not Ex < En:
+                    break
+                alpha, Rn, tn, En, gn, Kn = 2 * alpha, Rx, tx, Ex, None, None
+        return accepted, Rn, tn, En, gn, Kn
 
     def first_order_test(self, R: np.ndarray, t: np.ndarray, soft_targets: np.ndarray | None = None, *,
                          rel_tol: float = DEFAULT_REL_TOL, grad_tol: float = DEFAULT_GRAD_TOL,

@@ -266,6 +266,17 @@ def test_a_crawling_solve_is_reported_not_converged():
     assert reason is None and dec > 1e-6
 
 
+def test_projected_steps_walk_where_newton_cg_crawls():
+    c, a, q, y = crawl_case()
+    ref = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, linear="direct", hessian="gn").solve(
+        np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-12, max_iter=300)
+    s = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, projected=True)
+    r = s.solve(np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-6, max_iter=50)
+    assert r.extra["projected_steps"] > 0 and (np.diff(r.energies) <= 0).all()
+    assert r.energy < 1.05 * ref.energy
+    assert not r.converged or r.energy <= ref.energy * (1 + 1e-6)
+
+
 def test_converged_means_a_first_order_criterion_holds():
     c = bar(10, 2, 2)
     a, b = ends(c)

@@ -239,7 +239,7 @@ def _readme(scene, pipe, note, table, rows, fs, peak, seconds) -> str:
 
 {m.name}: {m.n_vertices} vertices, {len(m.F)} triangles, {m.n_bones} bones{' — ' + note if note else ''}; {anim}:
 {pipe.n_frames} frames, every bone driven ({len(pipe.handle_cells)} handle cells of {pipe.cage.n_cells}).
-PriMO tolerance {scene.cage['tolerance']:g} (relative energy decrease), at most {scene.cage['max_iterations']} Gauss-Newton
+PriMO tolerance {scene.cage['tolerance']:g} (Newton decrement relative to the energy), at most {scene.cage['max_iterations']} Gauss-Newton
 iterations a frame, warm-started. Times in ms a frame; volume in %; seams in degrees at the most deformed frame.
 Sweep: frames {SWEEP_START}-{SWEEP_START + SWEEP_FRAMES - 1}, solved with each cell count, embedded with each centre count
 (the sweep's embedding times are the best of 3 a frame; the main run's are single measurements, so
