@@ -20,9 +20,45 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 DEFAULT_MAX_GRID_CELLS = 4_000_000
+#: Sub-voxel samples per cell edge for finding the pieces of solid in a voxel: gaps wider
+#: than h / DEFAULT_SUB separate (results/cage/README.md has the measurements behind 12).
+DEFAULT_SUB = 12
+
+
+class CageWarning(UserWarning):
+    """The cage cannot represent part of the model (parts it glues together), said with where."""
 
 # corner k of a cell sits at offset (k>>2 & 1, k>>1 & 1, k & 1) cells from its minimum corner
 CORNERS = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)], dtype=np.int64)
+
+
+@dataclass
+class SplitVoxels:
+    """The voxels of a cage that hold several pieces of solid, and their sub-voxel labels.
+
+    Attributes
+    ----------
+    sub : int
+        Samples per cell edge (sample spacing ``h / sub``).
+    voxels : (q,) int64
+        Flat grid index of every split voxel, sorted.
+    first : (q,) int64
+        Cell index of each split voxel's first piece (its pieces are consecutive cells).
+    count : (q,) int64
+        Pieces per split voxel.
+    nearest : (q, sub, sub, sub) int32
+        Piece (0..count-1) of the inside sample nearest to every sample.
+    dropped : (d,) int64
+        Flat grid index of every voxel the surface touches but no sample of which is inside
+        (a sliver of solid) and that has no cell: its points go to a neighbouring voxel's cell.
+    """
+
+    sub: int
+    voxels: np.ndarray
+    first: np.ndarray
+    count: np.ndarray
+    nearest: np.ndarray = field(repr=False)
+    dropped: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 @dataclass
@@ -46,7 +82,21 @@ class Cage:
     face_axis : (m,) int64
         Axis (0, 1, 2) normal to the shared face.
     grid : (shape) int32
-        Cell index of every grid cell, -1 where none is kept.
+        Cell index of every grid cell, -1 where none is kept; for a split voxel its first cell.
+    pieces : SplitVoxels or None
+        The voxels split into several cells (one per connected piece of solid) and the
+        sub-voxel labels that say which cell a point belongs to; None when no voxel is split.
+    piece_centres : (n, 3) float64 or None
+        Centroid of every cell's piece (split cages only; see :attr:`anchors`).
+    vertex_cells : (m,) int64 or None
+        Cell of every vertex of the mesh the cage was built from (each surface patch of a
+        voxel goes to the piece beneath it).
+    report : dict
+        What the splitting did: voxels split, pieces, cells before, and warnings.
+
+    A split voxel's cells are consecutive, share the voxel's ``ijk`` and centre (the
+    motions and the face integrals are those of the whole cube), and are coupled
+    across a face only to the cells whose pieces continue through that face.
     """
 
     h: float
@@ -57,10 +107,19 @@ class Cage:
     faces: np.ndarray
     face_axis: np.ndarray
     grid: np.ndarray = field(repr=False)
+    pieces: SplitVoxels | None = field(default=None, repr=False)
+    piece_centres: np.ndarray | None = field(default=None, repr=False)
+    vertex_cells: np.ndarray | None = field(default=None, repr=False)
+    report: dict = field(default_factory=dict, repr=False)
 
     @property
     def n_cells(self) -> int:
         return int(self.ijk.shape[0])
+
+    @property
+    def anchors(self) -> np.ndarray:
+        """(n, 3) centroid of every cell's piece of solid; the cube centre for a cell that is a whole voxel."""
+        return self.centers if self.piece_centres is None else self.piece_centres
 
     @property
     def n_faces(self) -> int:
@@ -169,7 +228,8 @@ def _inside(V, F, P):
 
 
 def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int | None = None, *,
-             max_grid_cells: int = DEFAULT_MAX_GRID_CELLS, disconnected: str = "error") -> Cage:
+             max_grid_cells: int = DEFAULT_MAX_GRID_CELLS, disconnected: str = "error", split: bool = True,
+             sub: int = DEFAULT_SUB) -> Cage:
     """Voxelise a closed triangle mesh into a face-connected cage of cubic cells.
 
     Parameters
@@ -187,6 +247,13 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
     disconnected : {"error", "largest", "keep"}
         What to do with cells not face-connected to the largest group: raise
         (saying where), drop them, or keep them (each group then needs its own constraint).
+    split : bool
+        Give a voxel one cell per connected piece of solid inside it (parts that the
+        surface keeps apart are not glued by a shared cell); False keeps one cell per voxel.
+    sub : int
+        Sub-voxel samples per cell edge used to find the pieces: gaps wider than ``h / sub``
+        are resolved. Parts the cage still glues together are reported (:class:`CageWarning`
+        and ``report["glued"]``).
 
     Returns
     -------
@@ -198,6 +265,8 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
         raise ValueError("h, n_cells: give exactly one of the cell size h and the cell count n_cells")
     if disconnected not in ("error", "largest", "keep"):
         raise ValueError(f"disconnected: expected 'error', 'largest' or 'keep', got {disconnected!r}")
+    if isinstance(sub, bool) or int(sub) != sub or not 2 <= sub <= 64:
+        raise ValueError(f"sub: expected an integer number of samples per cell edge in [2, 64], got {sub!r}")
     bmin, bmax = V.min(axis=0), V.max(axis=0)
     extent = bmax - bmin
     if n_cells is not None:
@@ -235,6 +304,17 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
             cage = _build(origin, h, shape, flat[labels == big])
             if cage.n_cells < 2:
                 raise ValueError(f"h: cell size {h:.4g} leaves fewer than two connected cells")
+    cage.report = {"cells_before_split": cage.n_cells, "split_voxels": 0, "pieces_in_split_voxels": 0,
+                   "sub": int(sub) if split else 0, "merged_pieces": 0, "glued": []}
+    if split:
+        from .pieces import voxel_pieces
+
+        keep_flat = np.ravel_multi_index(cage.ijk.T, tuple(shape))
+        vp = voxel_pieces(V, F, origin, h, shape, np.intersect1d(surf, keep_flat), int(sub))
+        if len(vp.split):
+            cage = _split_cage(cage, vp, int(sub))
+    cage.vertex_cells = _bind_vertices(cage, V, F)
+    _report_glued(cage, V, F)
     return cage
 
 
@@ -262,6 +342,254 @@ def _build(origin, h, shape, flat) -> Cage:
 def _adjacency(cage: Cage) -> sp.csr_matrix:
     n, f = cage.n_cells, cage.faces
     return sp.csr_matrix((np.ones(len(f)), (f[:, 0], f[:, 1])), shape=(n, n))
+
+
+# ----------------------------------------------------------------------------- splitting voxels into pieces
+
+def _split_cage(c0: Cage, vp, sub: int) -> Cage:
+    """The cage ``c0`` with every voxel of ``vp`` that holds several pieces split into one cell per piece.
+
+    Faces between sampled voxels are coupled where inside samples meet across them. A sampled
+    voxel with no inside sample (its solid is a sliver thinner than the samples) gets no cell
+    when a neighbouring voxel has one: its surface points go to the nearest piece next door.
+    A piece with no face connection to the rest of its group (its link is thinner than the
+    samples can follow) is merged back into the largest connected piece of its voxel; a whole
+    voxel cut off that way is coupled to its neighbours as in an unsplit cage.
+    """
+    shape = c0.shape
+    n0 = c0.n_cells
+    vflat = np.ravel_multi_index(c0.ijk.T, tuple(shape))  # sorted: c0's cells are in flat order
+    pos = np.full(n0, -1, np.int64)  # sample slot of every c0 cell (-1: interior, not sampled)
+    pos[np.searchsorted(vflat, vp.voxels)] = np.arange(len(vp.voxels))
+    empty = np.zeros(n0, bool)
+    empty[pos >= 0] = vp.count[pos[pos >= 0]] == 0
+    # an empty voxel with no non-empty voxel among its 26 neighbours keeps its cell (a feature thinner
+    # than the samples everywhere around it)
+    solid = np.zeros(tuple(shape), bool)
+    solid.reshape(-1)[vflat[~empty]] = True
+    near_solid = ndimage_dilate(solid)
+    restore = empty & ~near_solid.reshape(-1)[vflat]
+    drop = empty & ~restore
+    split_cells = np.searchsorted(vflat, vp.voxels[vp.split])
+    labels = [vp.labels[k].copy() for k in range(len(vp.split))]
+    nearest = [vp.nearest[k].copy() for k in range(len(vp.split))]
+    sizes = [vp.sizes[k].astype(np.float64) for k in range(len(vp.split))]
+    cents = [vp.centroids[k] for k in range(len(vp.split))]
+    _, old_group = connected_components(_adjacency(c0), directed=False)
+    merged = 0
+    rescue = restore.copy()
+    while True:
+        npc = np.where(drop, 0, 1).astype(np.int64)
+        npc[split_cells] = [len(z) for z in sizes]
+        cage = _assemble(c0, vflat, npc, split_cells, labels, nearest, cents, sub, vp.layers, pos, rescue)
+        _, grp = connected_components(_adjacency(cage), directed=False)
+        voxel_of = np.repeat(np.arange(n0), npc)
+        og = old_group[voxel_of]
+        # within each group of the unsplit cage, the new group with most cells is the main one
+        pairs, freq = np.unique(np.stack([og, grp], 1), axis=0, return_counts=True)
+        main = np.full(old_group.max() + 1, -1, np.int64)
+        top = np.zeros(old_group.max() + 1, np.int64)
+        for (g_old, g_new), f in zip(pairs, freq):
+            if f > top[g_old]:
+                main[g_old], top[g_old] = g_new, f
+        stray = grp != main[og]
+        if not stray.any():
+            break
+        lone = np.unique(voxel_of[stray & (npc[voxel_of] == 1)])
+        lone = lone[~rescue[lone]]
+        changed = len(lone) > 0
+        rescue[lone] = True
+        for k, v in enumerate(split_cells):
+            c = int(cage.grid.reshape(-1)[vflat[v]])
+            cnt = len(sizes[k])
+            bad = np.flatnonzero(stray[c:c + cnt])
+            if not len(bad):
+                continue
+            good = np.setdiff1d(np.arange(cnt), bad)
+            into = good[np.argmax(sizes[k][good])] if len(good) else 0
+            remap = np.arange(cnt)
+            remap[bad] = into
+            keep = np.unique(remap)
+            renum = np.searchsorted(keep, remap)
+            L = labels[k]
+            labels[k] = np.where(L >= 0, renum[np.maximum(L, 0)], -1).astype(np.int32)
+            nearest[k] = renum[nearest[k]].astype(np.int32)
+            w = np.bincount(renum, weights=sizes[k], minlength=len(keep))
+            cents[k] = np.stack([np.bincount(renum, weights=sizes[k] * cents[k][:, a], minlength=len(keep))
+                                 for a in range(3)], 1) / w[:, None]
+            sizes[k] = w
+            merged += len(bad) - (0 if len(good) else 1)
+            changed = True
+        still = [k for k in range(len(split_cells)) if len(sizes[k]) >= 2]
+        split_cells = split_cells[still]
+        labels, nearest, sizes, cents = ([z[k] for k in still] for z in (labels, nearest, sizes, cents))
+        if not len(split_cells):
+            c0.report["merged_pieces"] = merged
+            return c0
+        if not changed:
+            break
+    cnt = np.array([len(z) for z in sizes], np.int64)
+    first = cage.grid.reshape(-1)[vflat[split_cells]].astype(np.int64)
+    cage.pieces = SplitVoxels(sub=sub, voxels=vflat[split_cells], first=first, count=cnt,
+                              nearest=np.stack(nearest).astype(np.int32), dropped=vflat[drop])
+    cage.report = {**c0.report, "split_voxels": int(len(split_cells)), "pieces_in_split_voxels": int(cnt.sum()),
+                   "merged_pieces": int(merged), "sliver_voxels_dropped": int(drop.sum())}
+    return cage
+
+
+def ndimage_dilate(mask: np.ndarray) -> np.ndarray:
+    """Grid cells with a true cell among their 26 neighbours or themselves."""
+    from scipy import ndimage
+
+    return ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool))
+
+
+def _assemble(c0: Cage, vflat, npc, split_cells, labels, nearest, cents, sub, layers, pos, rescue) -> Cage:
+    """Cells, centres and coupled faces of ``c0`` with ``npc`` cells per voxel (0: dropped).
+
+    ``split_cells`` (c0 cells) carry piece labels ``labels``; other sampled voxels their boundary
+    ``layers``; interior voxels and those in ``rescue`` couple over the whole face, a rescued voxel
+    to the piece of a split neighbour nearest most of the face (``nearest``).
+    """
+    shape, h = c0.shape, c0.h
+    n0 = c0.n_cells
+    first = np.concatenate([[0], np.cumsum(npc)[:-1]])
+    ijk = np.repeat(c0.ijk, npc, axis=0)
+    centers = np.repeat(c0.centers, npc, axis=0)
+    pc = centers.copy()
+    for k, v in enumerate(split_cells):
+        pc[first[v]:first[v] + len(cents[k])] = c0.origin + (c0.ijk[v] * sub + cents[k] + 0.5) * (h / sub)
+    grid = np.full(tuple(shape), -1, dtype=np.int32)
+    kept = npc > 0
+    grid.reshape(-1)[vflat[kept]] = first[kept].astype(np.int32)
+    slot = np.full(n0, -1, np.int64)
+    slot[split_cells] = np.arange(len(split_cells))
+    fi, fj, ax = c0.faces[:, 0], c0.faces[:, 1], c0.face_axis
+    live = kept[fi] & kept[fj]
+    plain = live & (slot[fi] < 0) & (slot[fj] < 0)
+    # two whole voxels: coupled when inside samples meet across the face (or either covers it)
+    f = np.flatnonzero(plain)
+    cover = lambda c, side: np.where(((pos[c] < 0) | rescue[c])[:, None, None], True,  # noqa: E731
+                                     layers[np.maximum(pos[c], 0), ax[f], side])
+    meet = (cover(fi[f], 1) & cover(fj[f], 0)).any(axis=(1, 2))
+    pairs = [np.stack([first[fi[f[meet]]], first[fj[f[meet]]]], 1)]
+    axes = [ax[f[meet]]]
+    for f in np.flatnonzero(live & ~plain):
+        a = ax[f]
+        save = rescue[fi[f]] or rescue[fj[f]]
+        sides = []
+        for c, side, layer in ((fi[f], 1, sub - 1), (fj[f], 0, 0)):
+            if slot[c] >= 0:
+                L = np.take((nearest if save else labels)[slot[c]], layer, axis=a).astype(np.int64)
+                if save:  # only the piece nearest most of the face
+                    L = np.full_like(L, np.bincount(L.ravel()).argmax())
+                sides.append(np.where(L >= 0, L + first[c], -1))
+            elif pos[c] < 0 or rescue[c]:
+                sides.append(np.full((sub, sub), first[c], np.int64))
+            else:
+                sides.append(np.where(layers[pos[c], a, side], first[c], -1))
+        ok = (sides[0] >= 0) & (sides[1] >= 0)
+        if ok.any():
+            p = np.unique(np.stack([sides[0][ok], sides[1][ok]], 1), axis=0)
+            pairs.append(p)
+            axes.append(np.full(len(p), a, np.int64))
+    faces = np.concatenate(pairs).astype(np.int64)
+    face_axis = np.concatenate(axes).astype(np.int64)
+    order = np.lexsort((faces[:, 1], faces[:, 0], face_axis))
+    return Cage(h=h, origin=c0.origin, shape=shape, ijk=ijk, centers=centers, faces=faces[order],
+                face_axis=face_axis[order], grid=grid, piece_centres=pc, report=dict(c0.report))
+
+
+def _bind_vertices(cage: Cage, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Cell of every vertex; in a split cage that of the solid just beneath it, by surface patches.
+
+    A vertex votes for the cell holding the point one sample spacing inside the surface (so a
+    sliver of a finger poking into a neighbour's voxel goes with its own finger); every
+    connected patch of surface inside one voxel takes the cell most of its vertices vote for.
+    """
+    cells = point_cells(cage, V, outside="minus_one")  # -1: a part dropped with disconnected="largest"
+    if cage.pieces is None:
+        return cells
+    N = _vertex_normals(V, F)
+    under = point_cells(cage, V - (cage.h / cage.pieces.sub) * N, outside="minus_one")
+    own = cells >= 0
+    cells = np.where(own & (under >= 0), under, cells)
+    voxel = np.ravel_multi_index(np.floor((V - cage.origin) / cage.h).astype(np.int64).clip(0, cage.shape - 1).T,
+                                 tuple(cage.shape))
+    in_split = own
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = E[in_split[E[:, 0]] & (voxel[E[:, 0]] == voxel[E[:, 1]])]
+    n = len(V)
+    _, patch = connected_components(sp.csr_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)),
+                                    directed=False)
+    idx = np.flatnonzero(in_split)
+    pc, inv = np.unique(np.stack([patch[idx], cells[idx]], 1), axis=0, return_inverse=True)
+    votes = np.bincount(inv.ravel(), minlength=len(pc))
+    # the winning cell of every patch: most votes, ties to the lower cell index
+    order = np.lexsort((pc[:, 1], -votes, pc[:, 0]))
+    first_of_patch = order[np.r_[True, pc[order[1:], 0] != pc[order[:-1], 0]]]
+    win = dict(zip(pc[first_of_patch, 0].tolist(), pc[first_of_patch, 1].tolist()))
+    out = cells.copy()
+    out[idx] = [win[p] for p in patch[idx].tolist()]
+    return out
+
+
+def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, (m, 3)."""
+    Fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(N, F[:, k], Fn)
+    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+
+
+def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> None:
+    """Find cells that hold two surface sheets facing each other across a gap, not joined nearby on the surface.
+
+    Such a cell moves both sides of the gap rigidly together: the parts are glued. Recorded in
+    ``cage.report["glued"]`` (cell, location) and said once as a :class:`CageWarning`.
+    """
+    import warnings
+
+    from scipy.spatial import cKDTree
+
+    vc = cage.vertex_cells
+    N = _vertex_normals(V, F)
+    P = cKDTree(V).query_pairs(cage.h, output_type="ndarray")
+    if len(P) == 0:
+        return
+    a, b = P[:, 0], P[:, 1]
+    d = V[b] - V[a]
+    dist = np.linalg.norm(d, axis=1)
+    face = (vc[a] == vc[b]) & (vc[a] >= 0) & (np.einsum("ij,ij->i", N[a], N[b]) < -0.5) & \
+        (np.einsum("ij,ij->i", N[a], d) > 0.5 * dist) & (np.einsum("ij,ij->i", N[b], -d) > 0.5 * dist)
+    a, b = a[face], b[face]
+    if not len(a):
+        return
+    # joined nearby: both in one connected piece of the surface within the cell's 3x3x3 block of voxels
+    vox = np.floor((V - cage.origin) / cage.h).astype(np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    glued = []
+    for c in np.unique(vc[a]):
+        sel = vc[a] == c
+        near = np.flatnonzero((np.abs(vox - cage.ijk[c]) <= 1).all(axis=1))
+        loc = np.full(len(V), -1, np.int64)
+        loc[near] = np.arange(len(near))
+        e = E[(loc[E[:, 0]] >= 0) & (loc[E[:, 1]] >= 0)]
+        _, comp = connected_components(sp.csr_matrix((np.ones(len(e)), (loc[e[:, 0]], loc[e[:, 1]])),
+                                                     shape=(len(near), len(near))), directed=False)
+        apart = comp[loc[a[sel]]] != comp[loc[b[sel]]]
+        if apart.any():
+            k = np.flatnonzero(sel)[np.argmax(apart)]
+            glued.append((int(c), tuple(round(float(x), 4) for x in 0.5 * (V[a[k]] + V[b[k]]))))
+    cage.report["glued"] = glued
+    if glued:
+        where = "; ".join(f"cell {c} at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})" for c, p in glued[:limit])
+        warnings.warn(CageWarning(
+            f"cage: {len(glued)} cell(s) hold two parts of the surface that face each other across a gap the "
+            f"cage cannot resolve at cell size {cage.h:.4g} (sample spacing {cage.h / max(cage.report.get('sub') or 1, 1):.3g}); "
+            f"those parts move together: {where}{' ...' if len(glued) > limit else ''}; use smaller cells"),
+            stacklevel=3)
 
 
 def box_cage(shape: tuple[int, int, int], h: float = 1.0, origin=(0.0, 0.0, 0.0), mask: np.ndarray | None = None) -> Cage:
@@ -295,7 +623,10 @@ def point_cells(cage: Cage, P: np.ndarray, outside: str = "raise", tol: float = 
     """Cell index of every point.
 
     Points on a shared face go to one of the cells; points up to ``tol * h``
-    outside a kept cell's cube (rounding) are given that cell.
+    outside a kept cell's cube (rounding) are given that cell. In a split voxel a
+    point goes to the piece of the sub-voxel sample nearest to it; a point of a dropped
+    sliver voxel to the nearest neighbouring voxel's cell. Surface points are better
+    bound with :func:`surface_point_cells`.
 
     Parameters
     ----------
@@ -329,12 +660,83 @@ def point_cells(cage: Cage, P: np.ndarray, outside: str = "raise", tol: float = 
             c = _lookup(cage, cand)
             take = (cell[miss] < 0) & (c >= 0)
             cell[miss[take]] = c[take]
+    if cage.pieces is not None and len(cage.pieces.dropped) and (cell < 0).any():
+        _from_dropped(cage, u, cell)
     bad = np.flatnonzero(cell < 0)
     if bad.size and outside == "raise":
         p = P[bad[0]]
         raise ValueError(f"P: {bad.size} point(s) lie in no cage cell, e.g. point {bad[0]} at "
                          f"({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})")
+    if cage.pieces is not None:
+        _pick_pieces(cage, u, cell)
     return cell
+
+
+def _from_dropped(cage: Cage, u: np.ndarray, cell: np.ndarray) -> None:
+    """Give points in a dropped sliver voxel, in place, the cell of the nearest kept neighbouring voxel."""
+    miss = np.flatnonzero(cell < 0)
+    v = np.floor(u[miss]).astype(np.int64)
+    inb = ((v >= 0) & (v < cage.shape)).all(axis=1)
+    miss, v = miss[inb], v[inb]
+    flat = np.ravel_multi_index(v.T, tuple(cage.shape))
+    d = cage.pieces.dropped
+    k = np.minimum(np.searchsorted(d, flat), len(d) - 1)
+    miss, v = miss[d[k] == flat], v[d[k] == flat]
+    best = np.full(len(miss), np.inf)
+    for off in np.indices((3, 3, 3)).reshape(3, -1).T - 1:
+        if not off.any():
+            continue
+        c = _lookup(cage, v + off)
+        lo = (v + off).astype(np.float64)
+        gap = np.maximum(0.0, np.maximum(lo - u[miss], u[miss] - lo - 1.0))
+        dist = np.where(c >= 0, np.linalg.norm(gap, axis=1), np.inf)
+        take = dist < best
+        best[take] = dist[take]
+        cell[miss[take]] = c[take]
+
+
+def _pick_pieces(cage: Cage, u: np.ndarray, cell: np.ndarray) -> None:
+    """Replace, in place, the first cell of a split voxel by the piece each point belongs to."""
+    sv = cage.pieces
+    ok = np.flatnonzero(cell >= 0)
+    vox = np.ravel_multi_index(cage.ijk[cell[ok]].T, tuple(cage.shape))
+    k = np.searchsorted(sv.voxels, vox)
+    hit = (k < len(sv.voxels)) & (sv.voxels[np.minimum(k, len(sv.voxels) - 1)] == vox)
+    idx, k = ok[hit], k[hit]
+    s = sv.sub
+    loc = np.clip(np.floor((u[idx] - cage.ijk[cell[idx]]) * s).astype(np.int64), 0, s - 1)
+    cell[idx] = sv.first[k] + sv.nearest[k, loc[:, 0], loc[:, 1], loc[:, 2]]
+
+
+def surface_point_cells(cage: Cage, P: np.ndarray, F: np.ndarray, fid: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Cell of points on the surface the cage was built from: that of the nearest corner of their triangle.
+
+    In a split cage this follows :attr:`Cage.vertex_cells` (a point goes with the piece beneath its
+    part of the surface); otherwise it is :func:`point_cells`.
+
+    Parameters
+    ----------
+    cage : Cage
+    P : (p, 3) float
+        Points on the surface.
+    F : (f, 3) int
+        The surface's triangles.
+    fid : (p,) int
+        Triangle of every point.
+    B : (p, 3) float
+        Barycentric coordinates of every point in its triangle.
+
+    Returns
+    -------
+    (p,) int64
+    """
+    if cage.pieces is None or cage.vertex_cells is None:
+        return point_cells(cage, P)
+    corner = np.asarray(F)[np.asarray(fid), np.argmax(np.asarray(B), axis=1)]
+    cells = cage.vertex_cells[corner]
+    if (cells < 0).any():
+        raise ValueError(f"P: {int((cells < 0).sum())} point(s) lie on a part of the surface that has no cage cell")
+    return cells
 
 
 def _lookup(cage: Cage, ijk: np.ndarray) -> np.ndarray:
@@ -386,30 +788,68 @@ def cell_corners(cage: Cage, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.einsum("nij,kj->nki", R, a) + (cage.centers + t)[:, None, :]
 
 
+def _corner_nodes(cage: Cage) -> tuple[np.ndarray, np.ndarray]:
+    """Grid-node key of every node and node of every cell corner, (nodes,) and (8 n,)."""
+    n = cage.n_cells
+    node_ijk = (cage.ijk[:, None, :] + CORNERS[None]).reshape(-1, 3)
+    key = np.ravel_multi_index(node_ijk.T, tuple(cage.shape + 1))
+    if cage.pieces is None:
+        return np.unique(key, return_inverse=True)
+    ea, eb = [], []
+    fi, fj, ax = cage.faces[:, 0], cage.faces[:, 1], cage.face_axis
+    for k in range(8):  # corner k of the lower cell on its +axis side is corner k - bit of the upper cell
+        for a in range(3):
+            bit = 1 << (2 - a)
+            if not k & bit:
+                continue
+            m = ax == a
+            ea.append(fi[m] * 8 + k)
+            eb.append(fj[m] * 8 + (k - bit))
+    ea, eb = np.concatenate(ea), np.concatenate(eb)
+    _, comp = connected_components(sp.csr_matrix((np.ones(len(ea)), (ea, eb)), shape=(8 * n, 8 * n)),
+                                   directed=False)
+    # nodes numbered by grid key, then by their first corner: an unsplit cage's order
+    first = np.full(comp.max() + 1, 8 * n, np.int64)
+    np.minimum.at(first, comp, np.arange(8 * n))
+    rank = np.lexsort((first, key[first]))
+    renum = np.empty_like(rank)
+    renum[rank] = np.arange(len(rank))
+    return key[first][rank], renum[comp]
+
+
 class TrilinearEmbedding:
     """Trilinear cage: points follow the grid nodes, each node the mean of its cells' corners.
+
+    In a split cage two cell corners at one grid point are one node only when their cells
+    are joined through a chain of coupled faces around that point, so the pieces of one
+    voxel, and cells whose face is not coupled, never share a node.
 
     Parameters
     ----------
     cage : Cage
     P : (p, 3) float
         Rest points inside the cage.
+    cells : (p,) int, optional
+        Cell of every point (e.g. :attr:`Cage.vertex_cells` for the mesh's own vertices);
+        looked up with :func:`point_cells` when omitted.
     """
 
-    def __init__(self, cage: Cage, P: np.ndarray):
+    def __init__(self, cage: Cage, P: np.ndarray, cells: np.ndarray | None = None):
         P = np.asarray(P, dtype=np.float64)
         self.cage = cage
-        self.cells = point_cells(cage, P)
+        self.cells = point_cells(cage, P) if cells is None else np.asarray(cells, np.int64)
+        if self.cells.shape != (len(P),):
+            raise ValueError(f"cells: expected {len(P)} cell indices, got shape {self.cells.shape}")
         n = cage.n_cells
-        node_ijk = (cage.ijk[:, None, :] + CORNERS[None]).reshape(-1, 3)
-        key = np.ravel_multi_index(node_ijk.T, tuple(cage.shape + 1))
-        self.node_keys, cell_node = np.unique(key, return_inverse=True)
+        self.node_keys, cell_node = _corner_nodes(cage)
         self.cell_nodes = cell_node.reshape(n, 8)  # (n,8) node of every cell corner
         n_nodes = len(self.node_keys)
         count = np.bincount(cell_node, minlength=n_nodes).astype(np.float64)
         # averaging operator: node <- mean of the cell corners that coincide at rest
         self.A = sp.csr_matrix((1.0 / count[cell_node], (cell_node, np.arange(8 * n))), shape=(n_nodes, 8 * n))
-        u = np.clip((P - cage.origin) / cage.h - cage.ijk[self.cells], 0.0, 1.0)
+        u = (P - cage.origin) / cage.h - cage.ijk[self.cells]
+        # a point of a dropped sliver voxel lies just outside its cell: extrapolate (exact for affine motions)
+        u = np.clip(u, 0.0, 1.0) if cage.pieces is None else np.clip(u, -1.0, 2.0)
         w = np.ones((len(P), 8))
         for k in range(8):  # the eight trilinear basis functions
             for a in range(3):

@@ -240,7 +240,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         Build the solver (its factorisation). ``False`` (``primo info``)
         leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
-    from primo.cage import point_cells, voxelize
+    from primo.cage import point_cells, surface_point_cells, voxelize
     from primo.models.characters import bone_parents
     from primo.models.weights import point_segment_distances
     from primo.solver import PrimoSolver
@@ -258,10 +258,13 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     t = time.perf_counter()
     cage = voxelize(model.V, model.F, h=c["cell_size"]) if c["cell_size"] else voxelize(model.V, model.F, n_cells=c["cells"])
     ms["cage"] = (time.perf_counter() - t) * 1e3
-    say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces ({ms['cage']:.0f} ms)")
+    rep = cage.report
+    say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces, {rep.get('split_voxels', 0)} "
+        f"voxels split into {rep.get('pieces_in_split_voxels', 0)} pieces ({ms['cage']:.0f} ms)")
 
-    # Handle cells: nearest bone within handle_radius cell sizes, if that bone drives.
-    D, _ = point_segment_distances(cage.centers, model.C[model.BE[:, 0]], model.C[model.BE[:, 1]])
+    # Handle cells: nearest bone within handle_radius cell sizes, if that bone drives. A cell
+    # that is one piece of a split voxel is placed at its piece's centroid (cage.anchors).
+    D, _ = point_segment_distances(cage.anchors, model.C[model.BE[:, 0]], model.C[model.BE[:, 1]])
     nearest = D.argmin(axis=1)
     close = D[np.arange(cage.n_cells), nearest] <= c["handle_radius"] * cage.h
     is_handle = close & np.isin(nearest, driving)
@@ -326,7 +329,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     if e["method"] == "trilinear":
         from primo.cage import TrilinearEmbedding
 
-        emb = TrilinearEmbedding(cage, model.V)
+        emb = TrilinearEmbedding(cage, model.V, cells=cage.vertex_cells)
     else:
         if e.get("sampling") == "quota":
             from embedding.domains import MIN_CENTRES
@@ -338,7 +341,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
             from embedding.sampling import poisson_disk_centres
 
             centres = poisson_disk_centres(model.V, model.F, e["centres"], seed=e["seed"])
-        centre_cells = point_cells(cage, centres.C)
+        centre_cells = surface_point_cells(cage, centres.C, model.F, centres.fid, centres.B)
         emb = build_embedding(model, centres, e)
     ms["embedding"] = (time.perf_counter() - t) * 1e3
     say(f"embedding {e['method']}: {0 if centres is None else len(centres)} centres ({ms['embedding']:.0f} ms)")

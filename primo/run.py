@@ -261,6 +261,8 @@ def describe(pipe: Pipeline) -> dict:
     return {
         "model": m.name, "vertices": m.n_vertices, "triangles": int(len(m.F)), "bones": m.n_bones,
         "cells": int(pipe.cage.n_cells), "cell_size": float(pipe.cage.h), "coupled_faces": int(pipe.cage.n_faces),
+        "cage_split": {k: pipe.cage.report.get(k) for k in ("cells_before_split", "split_voxels", "pieces_in_split_voxels",
+                                                              "sliver_voxels_dropped", "merged_pieces", "sub", "glued")},
         "handle_cells": {m.bone_names[b]: int(c) for b, c in enumerate(counts) if c},
         "free_cells": int(pipe.cage.n_cells - len(pipe.handle_cells)),
         "solver_backend": backend,
