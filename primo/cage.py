@@ -1,8 +1,15 @@
 """The voxel cage: cells of a regular grid covering a closed surface.
 
-A cell is kept when its closed cube intersects a triangle of the surface or
+A voxel is kept when its closed cube intersects a triangle of the surface or
 when its centre lies inside the surface, so every surface point lies in a kept
-cell and the cage is solid. Two kept cells sharing a face are coupled.
+voxel and the cage is solid. Two kept voxels sharing a face are coupled.
+
+Topology: a voxel that holds several connected pieces of the solid (two
+fingers, a leg and a tail) is split into one cell per piece (Nesme et al.
+2009), found on sub-voxel samples (:mod:`primo.pieces`); cells are then
+coupled across a face only where their pieces meet through it, and surface
+points go to the piece beneath them. When no voxel splits, the cage is the
+one-cell-per-voxel cage, bit for bit.
 
 Memory bound: the dense lookup grid (``int32``) and the inside test cover the
 whole bounding grid, so the grid may hold at most ``max_grid_cells`` cells
@@ -376,7 +383,7 @@ def _split_cage(c0: Cage, vp, sub: int) -> Cage:
     sizes = [vp.sizes[k].astype(np.float64) for k in range(len(vp.split))]
     cents = [vp.centroids[k] for k in range(len(vp.split))]
     _, old_group = connected_components(_adjacency(c0), directed=False)
-    merged = 0
+    merged, merged_at = 0, []
     rescue = restore.copy()
     while True:
         npc = np.where(drop, 0, 1).astype(np.int64)
@@ -419,12 +426,14 @@ def _split_cage(c0: Cage, vp, sub: int) -> Cage:
                                  for a in range(3)], 1) / w[:, None]
             sizes[k] = w
             merged += len(bad) - (0 if len(good) else 1)
+            merged_at.append(tuple(round(float(x), 4) for x in c0.centers[v]))
             changed = True
         still = [k for k in range(len(split_cells)) if len(sizes[k]) >= 2]
         split_cells = split_cells[still]
         labels, nearest, sizes, cents = ([z[k] for k in still] for z in (labels, nearest, sizes, cents))
         if not len(split_cells):
             c0.report["merged_pieces"] = merged
+            _warn_merged(merged_at, c0.h)
             return c0
         if not changed:
             break
@@ -434,7 +443,20 @@ def _split_cage(c0: Cage, vp, sub: int) -> Cage:
                               nearest=np.stack(nearest).astype(np.int32), dropped=vflat[drop])
     cage.report = {**c0.report, "split_voxels": int(len(split_cells)), "pieces_in_split_voxels": int(cnt.sum()),
                    "merged_pieces": int(merged), "sliver_voxels_dropped": int(drop.sum())}
+    _warn_merged(merged_at, c0.h)
     return cage
+
+
+def _warn_merged(where: list, h: float, limit: int = 5) -> None:
+    if not where:
+        return
+    import warnings
+
+    at = "; ".join(f"voxel at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})" for p in where[:limit])
+    warnings.warn(CageWarning(
+        f"cage: {len(where)} voxel(s) hold a piece whose link to the rest is thinner than the sub-voxel samples; "
+        f"it is merged with its voxel's main piece (moves with it): {at}{' ...' if len(where) > limit else ''}; "
+        f"use smaller cells or a larger sub"), stacklevel=4)
 
 
 def ndimage_dilate(mask: np.ndarray) -> np.ndarray:
@@ -555,10 +577,13 @@ def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> N
 
     vc = cage.vertex_cells
     N = _vertex_normals(V, F)
-    P = cKDTree(V).query_pairs(cage.h, output_type="ndarray")
-    if len(P) == 0:
+    # vertices b inside the ball of radius h/2 touching the surface at a from outside: in front of a
+    hits = cKDTree(V).query_ball_point(V + 0.5 * cage.h * N, 0.5 * cage.h, return_sorted=False)
+    k = np.fromiter((len(x) for x in hits), np.int64, len(V))
+    if not k.sum():
         return
-    a, b = P[:, 0], P[:, 1]
+    a = np.repeat(np.arange(len(V)), k)
+    b = np.fromiter((j for x in hits for j in x), np.int64, int(k.sum()))
     d = V[b] - V[a]
     dist = np.linalg.norm(d, axis=1)
     face = (vc[a] == vc[b]) & (vc[a] >= 0) & (np.einsum("ij,ij->i", N[a], N[b]) < -0.5) & \
@@ -584,11 +609,13 @@ def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> N
             glued.append((int(c), tuple(round(float(x), 4) for x in 0.5 * (V[a[k]] + V[b[k]]))))
     cage.report["glued"] = glued
     if glued:
+        sub = cage.report.get("sub") or 0
+        how = f"pieces found on samples {cage.h / sub:.3g} apart" if sub else "one cell per voxel"
         where = "; ".join(f"cell {c} at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})" for c, p in glued[:limit])
         warnings.warn(CageWarning(
             f"cage: {len(glued)} cell(s) hold two parts of the surface that face each other across a gap the "
-            f"cage cannot resolve at cell size {cage.h:.4g} (sample spacing {cage.h / max(cage.report.get('sub') or 1, 1):.3g}); "
-            f"those parts move together: {where}{' ...' if len(glued) > limit else ''}; use smaller cells"),
+            f"cage cannot resolve at cell size {cage.h:.4g} ({how}); those parts move together: "
+            f"{where}{' ...' if len(glued) > limit else ''}; use smaller cells{'' if sub else ' or split=True'}"),
             stacklevel=3)
 
 

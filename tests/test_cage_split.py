@@ -324,3 +324,14 @@ meshes = "none"
         out[split] = (pipe.handle_cells, pipe.centre_cells, [pipe.frame(f).V for f in range(3)])
     assert np.array_equal(out[True][0], out[False][0]) and np.array_equal(out[True][1], out[False][1])
     assert all(np.array_equal(a, b) for a, b in zip(out[True][2], out[False][2]))
+
+
+def test_a_link_thinner_than_the_samples_is_merged_and_said():
+    m = np.zeros((48, 16, 16), bool)  # cells of 0.5: two blocks 4 apart, joined by a 0.5 x 0.5 rod
+    m[:20] = True
+    m[28:] = True
+    m[20:28, 7, 7] = True  # y, z in [3.5, 4]: between the samples (spacing 2, at 1, 3, 5, 7)
+    V, F = grid_surface(m, 0.5)
+    with pytest.warns(CageWarning, match=r"thinner than the sub-voxel samples.*voxel at \(12"):
+        c = voxelize(V, F, h=8.0, sub=4)
+    assert c.report["merged_pieces"] == 1 and c.n_cells == 3
