@@ -151,28 +151,40 @@ def voxel_pieces(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float, sha
     d = h / s
     nx, ny = int(shape[0]) * s, int(shape[1]) * s
     col, z = column_crossings(V, F, origin[0], origin[1], d, nx, ny)
-    # one sorted key per crossing: column index plus the height mapped into [0, 0.5]
-    zlo, zspan = origin[2] - h, (shape[2] + 2) * h
-    order = np.lexsort((z, col))
-    key = col[order] + 0.5 * (z[order] - zlo) / zspan
+    nz = int(shape[2]) * s
+    # a crossing at height z flips the inside/outside state of every sample above it: from sample k0 on
+    k0 = np.clip(np.ceil((z - origin[2]) / d - 0.5), 0, nz).astype(np.int64)
+    key = np.sort(col * (nz + 1) + k0)
     ijk = np.stack(np.unravel_index(voxels, tuple(shape)), axis=1)
+    slot_of = np.full(int(np.prod(shape)), -1, np.int64)
+    slot_of[voxels] = np.arange(len(voxels))
+    # the voxel holding each crossing's first flipped sample (crossings above every sample flip nothing)
+    up = k0 < nz
+    cx, cy = col[up] // ny, col[up] % ny
+    cs = slot_of[np.ravel_multi_index((cx // s, cy // s, k0[up] // s), tuple(shape))]
+    cloc = ((cx % s) * s + cy % s) * s + k0[up] % s
+    cloc, cs = cloc[cs >= 0], cs[cs >= 0]
     a = np.arange(s)
-    A, B, C = np.meshgrid(a, a, a, indexing="ij")
-    A, B, C = A.ravel(), B.ravel(), C.ravel()
+    A, B = np.meshgrid(a, a, indexing="ij")
+    A, B = A.ravel(), B.ravel()
     struct = np.zeros((3, 3, 3, 3), bool)
     struct[1] = ndimage.generate_binary_structure(3, 1)  # 6-neighbours inside one voxel, never across voxels
     count = np.zeros(len(voxels), np.int64)
     layers = np.zeros((len(voxels), 3, 2, s, s), bool)
     split_pos, labels, nearest, sizes, cents = [], [], [], [], []
+    A3, B3, C3 = np.meshgrid(a, a, a, indexing="ij")
     per = max(1, budget // s ** 3)
     for c0 in range(0, len(voxels), per):
         v = ijk[c0:c0 + per]
         k = len(v)
-        qc = ((v[:, 0, None] * s + A) * ny + v[:, 1, None] * s + B).ravel()
-        qz = origin[2] + (v[:, 2, None] * s + C + 0.5) * d
-        qkey = qc + 0.5 * (qz.ravel() - zlo) / zspan
-        below = np.searchsorted(key, qkey) - np.searchsorted(key, qc.astype(np.float64))
-        occ = (below & 1).astype(bool).reshape(k, s, s, s)
+        # flips below the voxel's lowest sample, per sub-column: one search per column, not per sample
+        qc = ((v[:, 0, None] * s + A) * ny + v[:, 1, None] * s + B) * (nz + 1)
+        below = np.searchsorted(key, qc + (v[:, 2, None] * s)) - np.searchsorted(key, qc)
+        mine = (cs >= c0) & (cs < c0 + k)
+        flips = np.bincount((cs[mine] - c0) * s ** 3 + cloc[mine], minlength=k * s ** 3).astype(np.uint8)
+        flips = flips.reshape(k, s, s, s)
+        flips[..., 0] += (below.reshape(k, s, s) & 1).astype(np.uint8)
+        occ = (np.cumsum(flips, axis=3, dtype=np.uint8) & 1).astype(bool)  # mod 256 keeps the parity
         lab, _ = ndimage.label(occ, structure=struct)
         flat = lab.reshape(k, -1)
         mx = flat.max(axis=1)
@@ -194,7 +206,7 @@ def voxel_pieces(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float, sha
             sz = np.bincount(lq, minlength=int(cnt[q]))
             sizes.append(sz)
             cents.append(np.stack([np.bincount(lq, weights=X.ravel()[m], minlength=int(cnt[q])) for X in
-                                   (A.reshape(s, s, s), B.reshape(s, s, s), C.reshape(s, s, s))], 1) / sz[:, None])
+                                   (A3, B3, C3)], 1) / sz[:, None])
     split = np.asarray(split_pos, np.int64)
     empty = np.zeros((0, s, s, s), np.int32)
     return VoxelPieces(voxels=np.asarray(voxels, np.int64), count=count, split=split,
