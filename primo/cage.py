@@ -313,15 +313,21 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
                 raise ValueError(f"h: cell size {h:.4g} leaves fewer than two connected cells")
     cage.report = {"cells_before_split": cage.n_cells, "split_voxels": 0, "pieces_in_split_voxels": 0,
                    "sub": int(sub) if split else 0, "merged_pieces": 0, "glued": []}
+    cage.vertex_cells = _bind_vertices(cage, V, F)
+    glued = _find_glued(cage, V, F)
     if split:
         from .pieces import voxel_pieces
 
         keep_flat = np.ravel_multi_index(cage.ijk.T, tuple(shape))
         vp = voxel_pieces(V, F, origin, h, shape, np.intersect1d(surf, keep_flat), int(sub))
-        if len(vp.split):
+        # split where a voxel holds two pieces, or where one cell per voxel glues parts together
+        # (a sliver of one part in its neighbour's voxel, coupled through the shared face)
+        if len(vp.split) or glued:
             cage = _split_cage(cage, vp, int(sub))
-    cage.vertex_cells = _bind_vertices(cage, V, F)
-    _report_glued(cage, V, F)
+            if cage.pieces is not None:
+                cage.vertex_cells = _bind_vertices(cage, V, F)
+                glued = _find_glued(cage, V, F)
+    _warn_glued(cage, glued)
     return cage
 
 
@@ -431,16 +437,13 @@ def _split_cage(c0: Cage, vp, sub: int) -> Cage:
         still = [k for k in range(len(split_cells)) if len(sizes[k]) >= 2]
         split_cells = split_cells[still]
         labels, nearest, sizes, cents = ([z[k] for k in still] for z in (labels, nearest, sizes, cents))
-        if not len(split_cells):
-            c0.report["merged_pieces"] = merged
-            _warn_merged(merged_at, c0.h)
-            return c0
         if not changed:
             break
     cnt = np.array([len(z) for z in sizes], np.int64)
     first = cage.grid.reshape(-1)[vflat[split_cells]].astype(np.int64)
-    cage.pieces = SplitVoxels(sub=sub, voxels=vflat[split_cells], first=first, count=cnt,
-                              nearest=np.stack(nearest).astype(np.int32), dropped=vflat[drop])
+    near = np.stack(nearest).astype(np.int32) if nearest else np.zeros((0, sub, sub, sub), np.int32)
+    cage.pieces = SplitVoxels(sub=sub, voxels=vflat[split_cells], first=first, count=cnt, nearest=near,
+                              dropped=vflat[drop])
     cage.report = {**c0.report, "split_voxels": int(len(split_cells)), "pieces_in_split_voxels": int(cnt.sum()),
                    "merged_pieces": int(merged), "sliver_voxels_dropped": int(drop.sum())}
     _warn_merged(merged_at, c0.h)
@@ -565,14 +568,12 @@ def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
 
-def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> None:
-    """Find cells that hold two surface sheets facing each other across a gap, not joined nearby on the surface.
+def _find_glued(cage: Cage, V: np.ndarray, F: np.ndarray) -> list:
+    """Cells that hold two surface sheets facing each other across a gap, not joined nearby on the surface.
 
-    Such a cell moves both sides of the gap rigidly together: the parts are glued. Recorded in
-    ``cage.report["glued"]`` (cell, location) and said once as a :class:`CageWarning`.
+    Such a cell moves both sides of the gap rigidly together: the parts are glued.
+    Returns ``[(cell, (x, y, z)), ...]``, a point in the gap for each.
     """
-    import warnings
-
     from scipy.spatial import cKDTree
 
     vc = cage.vertex_cells
@@ -581,7 +582,7 @@ def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> N
     hits = cKDTree(V).query_ball_point(V + 0.5 * cage.h * N, 0.5 * cage.h, return_sorted=False)
     k = np.fromiter((len(x) for x in hits), np.int64, len(V))
     if not k.sum():
-        return
+        return []
     a = np.repeat(np.arange(len(V)), k)
     b = np.fromiter((j for x in hits for j in x), np.int64, int(k.sum()))
     d = V[b] - V[a]
@@ -590,7 +591,7 @@ def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> N
         (np.einsum("ij,ij->i", N[a], d) > 0.5 * dist) & (np.einsum("ij,ij->i", N[b], -d) > 0.5 * dist)
     a, b = a[face], b[face]
     if not len(a):
-        return
+        return []
     # joined nearby: both in one connected piece of the surface within the cell's 3x3x3 block of voxels
     vox = np.floor((V - cage.origin) / cage.h).astype(np.int64)
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
@@ -607,6 +608,13 @@ def _report_glued(cage: Cage, V: np.ndarray, F: np.ndarray, limit: int = 5) -> N
         if apart.any():
             k = np.flatnonzero(sel)[np.argmax(apart)]
             glued.append((int(c), tuple(round(float(x), 4) for x in 0.5 * (V[a[k]] + V[b[k]]))))
+    return glued
+
+
+def _warn_glued(cage: Cage, glued: list, limit: int = 5) -> None:
+    """Record ``glued`` in ``cage.report`` and say it once as a :class:`CageWarning`."""
+    import warnings
+
     cage.report["glued"] = glued
     if glued:
         sub = cage.report.get("sub") or 0
@@ -725,6 +733,8 @@ def _from_dropped(cage: Cage, u: np.ndarray, cell: np.ndarray) -> None:
 def _pick_pieces(cage: Cage, u: np.ndarray, cell: np.ndarray) -> None:
     """Replace, in place, the first cell of a split voxel by the piece each point belongs to."""
     sv = cage.pieces
+    if not len(sv.voxels):
+        return
     ok = np.flatnonzero(cell >= 0)
     vox = np.ravel_multi_index(cage.ijk[cell[ok]].T, tuple(cage.shape))
     k = np.searchsorted(sv.voxels, vox)

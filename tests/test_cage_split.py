@@ -100,9 +100,10 @@ def test_glued_arms_are_reported_with_where():
     with pytest.warns(CageWarning, match=r"cell \d+ at \(-?\d"):
         c0 = voxelize(V, F, n_cells=24, split=False)
     assert len(c0.report["glued"]) > 5
-    # a gap below the sample spacing cannot be resolved either: said, not hidden
-    with pytest.warns(CageWarning, match="cannot resolve"):
-        c = voxelize(V, F, n_cells=24, sub=2)
+    # a gap below the sample spacing (h / 12) cannot be resolved either: said, not hidden
+    Vt, Ft = u_tube(gap=1e-4)
+    with pytest.warns(CageWarning, match="cannot resolve.*samples 0.00"):
+        c = voxelize(Vt, Ft, n_cells=24)
     assert c.report["glued"]
     with warnings.catch_warnings():
         warnings.simplefilter("error", CageWarning)
@@ -335,3 +336,17 @@ def test_a_link_thinner_than_the_samples_is_merged_and_said():
     with pytest.warns(CageWarning, match=r"thinner than the sub-voxel samples.*voxel at \(12"):
         c = voxelize(V, F, h=8.0, sub=4)
     assert c.report["merged_pieces"] == 1 and c.n_cells == 3
+
+
+def test_a_sliver_across_a_voxel_boundary_does_not_glue():
+    # at 64 cells a voxel boundary runs 0.0002 inside one arm: no voxel holds two sampled pieces,
+    # but one cell per voxel couples that sliver's voxel (the other arm's) to the arm itself
+    V, F = u_tube(gap=0.012)
+    c0 = quiet_voxelize(V, F, n_cells=64, split=False)
+    assert c0.report["glued"]
+    c = quiet_voxelize(V, F, n_cells=64)
+    assert c.pieces is not None and c.report["glued"] == []
+    held = np.flatnonzero((V[:, 1] < 0) & (V[:, 0] > 0.3))
+    res = bend_one_arm(c, V)
+    W = rigid_transform_points(c, res.R, res.t, V, c.vertex_cells)
+    assert np.linalg.norm(W[held] - V[held], axis=1).max() < 1e-3 * 2.0
