@@ -346,7 +346,9 @@ def test_a_sliver_across_a_voxel_boundary_does_not_glue():
     assert c0.report["glued"]
     c = quiet_voxelize(V, F, n_cells=64)
     assert c.pieces is not None and c.report["glued"] == []
-    held = np.flatnonzero((V[:, 1] < 0) & (V[:, 0] > 0.3))
-    res = bend_one_arm(c, V)
-    W = rigid_transform_points(c, res.R, res.t, V, c.vertex_cells)
-    assert np.linalg.norm(W[held] - V[held], axis=1).max() < 1e-3 * 2.0
+    # no coupled face and no cell joins the arms (so bending one cannot move the other)
+    side = np.sign(c.anchors[:, 1]) * (c.anchors[:, 0] > 0.3)
+    assert not ((side[c.faces[:, 0]] * side[c.faces[:, 1]]) < 0).any()
+    arm = np.where(V[:, 0] > 0.3, np.sign(V[:, 1]), 0)
+    assert not np.intersect1d(c.vertex_cells[arm > 0], c.vertex_cells[arm < 0]).size
+    assert ((side[c.vertex_cells] == arm) | (arm == 0) | (side[c.vertex_cells] == 0)).all()
