@@ -82,6 +82,10 @@ def _load_scene(args: argparse.Namespace):
         overrides["animation.frames"] = args.frames
     if getattr(args, "out", None) is not None:
         overrides["output.dir"] = os.path.abspath(args.out)  # a link stays a link: check_output_dir decides
+    if getattr(args, "export", None) is not None:
+        from primo.export import parse_formats
+
+        overrides["output.export"] = parse_formats(args.export)
     return load_scene(args.scene, overrides)
 
 
@@ -120,6 +124,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"  {mg}")
     print(f"wrote {out}/ (summary.json, timings.csv, frames.png, timings.png"
           f"{', meshes/' if scene.output['meshes'] != 'none' else ''})")
+    if scene.output["export"]:
+        print(f"  exported {', '.join(scene.output['export'])} into {out}/")
     print(f"primo: {convergence_line(s)}")
     if args.strict and not s["converged"]:
         print(f"primo: error: --strict: {len(s['unconverged_frames'])} frame(s) did not converge", file=sys.stderr)
@@ -232,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 3 when a frame's solve did not converge (the outputs are still written)")
+    p.add_argument("--export", metavar="FORMATS",
+                   help="also write the animation as pc2,gltf,obj,gif,mp4 (comma-separated; overrides [output] export)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("info", help="what a scene would build (cells, domains, centres, merges), without solving")

@@ -7,11 +7,19 @@ a headlight (the light sits at the camera).  Back faces are culled by default,
 which for closed, outward-oriented surfaces removes almost all painter's
 artefacts.  ~50k triangles render in about a second per view.
 
-Two entry points:
+Domains (``vertex_labels``) are painted per vertex with smooth borders: a
+triangle whose corners lie in different domains is split along the lines
+through its edge midpoints (and its centroid when all three differ), so a
+border runs across faces instead of following their staircase.  Optional
+overlays: a faint ghost of the rest pose behind the mesh, line segments
+(e.g. the cage, :func:`cage_lines`), points (RBF centres) and a skeleton.
+
+Entry points:
 
 * :func:`render_mesh` -- one mesh, one or several views side by side.
 * :func:`render_meshes_grid` -- several meshes (items) in a grid, for
-  side-by-side comparisons.
+  side-by-side comparisons (no empty panels: the last row is centred).
+* :func:`render_frame_image` -- one frame as an RGB array (for GIF/MP4).
 
 Both write the PNG atomically (temporary name in the same folder, then
 ``os.replace``) and return its :class:`~pathlib.Path`.  Output is
@@ -34,7 +42,8 @@ from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib import colormaps  # noqa: E402
 
-__all__ = ["render_mesh", "render_meshes_grid", "label_colors", "view_basis", "VIEW_NAMES"]
+__all__ = ["render_mesh", "render_meshes_grid", "render_frame_image", "label_colors", "view_basis", "view_title",
+           "cage_lines", "VIEW_NAMES"]
 
 BASE_COLOR = np.array([0.80, 0.78, 0.74])
 AMBIENT = 0.25
@@ -94,24 +103,124 @@ def view_basis(view, up=(0, 1, 0), front=(0, 0, -1)):
 
 
 # --------------------------------------------------------------------------- colours
+def _palette(n: int) -> np.ndarray:
+    """``n`` distinct RGB colours: tab20 (dark shades first), then golden-ratio hues.
+
+    Past 20, hue steps by the golden ratio and lightness/saturation cycle over
+    three levels, so no colour repeats for any ``n`` (checked in the tests).
+    """
+    tab = np.asarray(colormaps["tab20"].colors)[:, :3]
+    pal = np.concatenate([tab[0::2], tab[1::2]])
+    if n <= len(pal):
+        return pal[:n]
+    k = np.arange(n - len(pal))
+    hue = np.mod(0.11 + k * 0.6180339887498949, 1.0)
+    sat = np.array([0.75, 0.55, 0.9])[k % 3]
+    val = np.array([0.85, 0.65, 0.95])[(k // 3) % 3]
+    extra = matplotlib.colors.hsv_to_rgb(np.stack([hue, sat, val], axis=1))
+    return np.concatenate([pal, extra])
+
+
 def label_colors(labels, cmap: str = "tab20") -> np.ndarray:
-    """RGB (n, 3) colours of integer labels from a qualitative palette (cycled)."""
-    labels = np.asarray(labels)
+    """RGB (n, 3) colours of non-negative integer labels, one distinct colour per label value.
+
+    ``cmap="tab20"`` (the default) extends tab20 with golden-ratio hues, so
+    labels >= 20 get new colours rather than repeats; another qualitative
+    colormap name is cycled.
+    """
+    labels = np.asarray(labels).astype(np.int64)
+    if labels.size and labels.min() < 0:
+        raise ValueError(f"labels must be non-negative, got {labels.min()}")
+    if cmap == "tab20":
+        return _palette(int(labels.max()) + 1 if labels.size else 1)[labels]
     pal = np.asarray(colormaps[cmap].colors if hasattr(colormaps[cmap], "colors")
                      else colormaps[cmap](np.linspace(0, 1, 20)))[:, :3]
-    # tab20 interleaves dark/light pairs; take dark ones first for contrast
-    if cmap == "tab20":
-        pal = np.concatenate([pal[0::2], pal[1::2]])
-    return pal[np.mod(labels.astype(np.int64), len(pal))]
+    return pal[np.mod(labels, len(pal))]
 
 
-def _face_mode(lab_f: np.ndarray) -> np.ndarray:
-    """Per face, the label shared by at least two corners, else corner 0's."""
-    a, b, c = lab_f[:, 0], lab_f[:, 1], lab_f[:, 2]
-    out = a.copy()
-    bc = (b == c) & (a != b)
-    out[bc] = b[bc]
-    return out
+def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray):
+    """Split the faces that straddle a label border so that borders run smoothly across faces.
+
+    A face with two labels is cut along the segment joining the midpoints of
+    its two mixed edges (the 0.5 isoline of the odd corner's indicator); a face
+    with three labels is cut into six triangles through its edge midpoints and
+    centroid, each owned by its nearest corner.
+
+    Returns
+    -------
+    Vx : (m + k, 3) the vertices plus the new midpoints / centroids
+    Fx : (fx, 3) triangles (same orientation as their parent)
+    parent : (fx,) parent face of every triangle
+    lab : (fx,) label of every triangle
+    """
+    V = np.asarray(V, dtype=np.float64)
+    L = np.asarray(labels)[F]
+    m, nf = len(V), len(F)
+    same01, same12, same20 = L[:, 0] == L[:, 1], L[:, 1] == L[:, 2], L[:, 2] == L[:, 0]
+    uni = same01 & same12
+    three = ~same01 & ~same12 & ~same20
+    two = ~uni & ~three
+    out_F, out_p, out_l, extra = [F[uni]], [np.flatnonzero(uni)], [L[uni, 0]], []
+    nxt = m
+
+    def new_points(P):
+        nonlocal nxt
+        idx = np.arange(nxt, nxt + len(P))
+        nxt += len(P)
+        extra.append(P)
+        return idx
+
+    # Two labels: the odd corner c (the one whose label differs from both others).
+    f2 = np.flatnonzero(two)
+    if len(f2):
+        Ft, Lt = F[f2], L[f2]
+        c = np.where(same12[f2], 0, np.where(same20[f2], 1, 2))
+        r = np.arange(len(f2))
+        a, b, d = Ft[r, c], Ft[r, (c + 1) % 3], Ft[r, (c + 2) % 3]
+        mab = new_points((V[a] + V[b]) / 2)
+        mda = new_points((V[d] + V[a]) / 2)
+        la, lb = Lt[r, c], Lt[r, (c + 1) % 3]
+        out_F += [np.stack([a, mab, mda], 1), np.stack([mab, b, d], 1), np.stack([mab, d, mda], 1)]
+        out_p += [f2, f2, f2]
+        out_l += [la, lb, lb]
+    f3 = np.flatnonzero(three)
+    if len(f3):
+        Ft, Lt = F[f3], L[f3]
+        v0, v1, v2 = Ft[:, 0], Ft[:, 1], Ft[:, 2]
+        m01, m12, m20 = (new_points((V[x] + V[y]) / 2) for x, y in ((v0, v1), (v1, v2), (v2, v0)))
+        g = new_points(V[Ft].mean(axis=1))
+        for v, mn, mp, lab in ((v0, m01, m20, Lt[:, 0]), (v1, m12, m01, Lt[:, 1]), (v2, m20, m12, Lt[:, 2])):
+            out_F += [np.stack([v, mn, g], 1), np.stack([v, g, mp], 1)]
+            out_p += [f3, f3]
+            out_l += [lab, lab]
+    Vx = np.concatenate([V] + extra) if extra else V
+    parent = np.concatenate(out_p)
+    order = np.argsort(parent, kind="stable")
+    return Vx, np.concatenate(out_F)[order], parent[order], np.concatenate(out_l)[order]
+
+
+def cage_lines(cage, R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+    """Edges (k, 2, 3) of the cage's outer faces, each cell moved by its rigid motion ``(R, t)``."""
+    from primo.cage import cell_corners
+
+    n = cage.n_cells
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)) if R is None else R
+    t = np.zeros((n, 3)) if t is None else t
+    X = cell_corners(cage, R, t)  # (n, 8, 3)
+    quads = {(0, -1): [0, 1, 3, 2], (0, 1): [4, 5, 7, 6], (1, -1): [0, 1, 5, 4], (1, 1): [2, 3, 7, 6],
+             (2, -1): [0, 2, 6, 4], (2, 1): [1, 3, 7, 5]}
+    segs = []
+    shape = np.asarray(cage.grid.shape)
+    for (axis, sign), q in quads.items():
+        nb = cage.ijk.copy()
+        nb[:, axis] += sign
+        inside = np.all((nb >= 0) & (nb < shape), axis=1)
+        outer = np.ones(n, bool)
+        outer[inside] = cage.grid[tuple(nb[inside].T)] < 0
+        cells = np.flatnonzero(outer)
+        for k in range(4):
+            segs.append(np.stack([X[cells, q[k]], X[cells, q[(k + 1) % 4]]], axis=1))
+    return np.concatenate(segs) if segs else np.empty((0, 2, 3))
 
 
 # --------------------------------------------------------------------------- validation
@@ -147,23 +256,28 @@ def _per_vertex(name, arr, m, ncols=None):
 
 
 def _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, color):
+    """Colour per painted triangle: ``(paint, clim)`` with ``paint = (Vx, Fx, parent, colours)``."""
     m = V.shape[0]
     given = [x is not None for x in (vertex_labels, vertex_colors, scalars)]
     if sum(given) > 1:
         raise ValueError("give at most one of vertex_labels, vertex_colors, scalars")
+    ident = np.arange(len(F))
     if vertex_labels is not None:
         lab = _per_vertex("vertex_labels", vertex_labels, m)
         if not np.issubdtype(lab.dtype, np.integer):
             if not np.all(np.mod(lab, 1) == 0):
                 raise ValueError("vertex_labels must be integers")
             lab = lab.astype(np.int64)
-        return label_colors(_face_mode(lab[F])), None
+        if lab.min() < 0:
+            raise ValueError(f"vertex_labels must be non-negative, got {lab.min()}")
+        Vx, Fx, parent, fl = split_label_borders(V, F, lab)
+        return (Vx, Fx, parent, _palette(int(lab.max()) + 1)[fl]), None
     if vertex_colors is not None:
         col = _per_vertex("vertex_colors", vertex_colors, m, ncols=(3, 4)).astype(np.float64)
         col = col[:, :3]
         if col.max() > 1.0:
             col = col / 255.0
-        return np.clip(col[F].mean(axis=1), 0, 1), None
+        return (V, F, ident, np.clip(col[F].mean(axis=1), 0, 1)), None
     if scalars is not None:
         s = _per_vertex("scalars", scalars, m).astype(np.float64)
         sf = s[F].mean(axis=1)
@@ -171,27 +285,25 @@ def _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, c
         if not hi > lo:
             hi = lo + 1.0
         t = np.clip((sf - lo) / (hi - lo), 0, 1)
-        return colormaps[cmap](t)[:, :3], (lo, hi)
+        return (V, F, ident, colormaps[cmap](t)[:, :3]), (lo, hi)
     base = BASE_COLOR if color is None else np.asarray(matplotlib.colors.to_rgb(color))
-    return np.broadcast_to(base, (F.shape[0], 3)), None
+    return (V, F, ident, np.broadcast_to(base, (F.shape[0], 3))), None
 
 
 # --------------------------------------------------------------------------- drawing
-def _common_extent(V, views, up, front):
+def _common_extent(V, views, up, front, ghost=None):
     """Largest half-extents over the views, so all views of a mesh share one scale."""
     e = np.zeros(2)
     for view in views:
         r, s, _ = view_basis(view, up, front)
-        P2 = np.stack([V @ r, V @ s], axis=1)
-        e = np.maximum(e, (P2.max(0) - P2.min(0)) / 2)
+        for X in (V,) if ghost is None else (V, ghost):
+            P2 = np.stack([X @ r, X @ s], axis=1)
+            e = np.maximum(e, (P2.max(0) - P2.min(0)) / 2)
     return e
 
 
-def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, point_size,
-               skeleton, edges, label, extent=None):
-    r, s, w = view_basis(view, up, front)
-    P2 = np.stack([V @ r, V @ s], axis=1)
-    depth = V @ w  # larger = nearer the camera
+def _visible_faces(V, F, w, cull):
+    """Faces facing the camera, far first, with their |cos| to the view direction."""
     tri = V[F]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nn = np.linalg.norm(n, axis=1)
@@ -202,30 +314,55 @@ def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, poin
     if not np.any(keep):  # e.g. inward-oriented mesh: fall back to two-sided
         keep = ok
     idx = np.nonzero(keep)[0]
-    fd = depth[F[idx]].mean(axis=1)
-    order = idx[np.argsort(fd, kind="stable")]  # far first
-    shade = AMBIENT + DIFFUSE * np.abs(cosang[order])
-    fc = np.clip(np.asarray(base)[order] * shade[:, None], 0, 1)
-    polys = P2[F[order]]
+    fd = (V @ w)[F[idx]].mean(axis=1)  # larger = nearer the camera
+    order = idx[np.argsort(fd, kind="stable")]
+    return order, cosang
+
+
+def _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, point_size,
+               skeleton, edges, label, extent=None, ghost=None, lines=None):
+    r, s, w = view_basis(view, up, front)
+    Vx, Fx, parent, base = paint
+    if ghost is not None:  # the rest pose, faint, behind everything else
+        Gorder, _ = _visible_faces(ghost, F, w, cull)
+        G2 = np.stack([ghost @ r, ghost @ s], axis=1)
+        ax.add_collection(PolyCollection(G2[F[Gorder]], facecolors=(0.55, 0.58, 0.65, 0.22),
+                                         edgecolors="none", antialiaseds=False, zorder=1), autolim=False)
+    order, cosang = _visible_faces(V, F, w, cull)
+    # Painted triangles of the visible faces, in their parents' depth order.
+    rank = np.full(len(F), -1)
+    rank[order] = np.arange(len(order))
+    sub = np.flatnonzero(rank[parent] >= 0)
+    sub = sub[np.argsort(rank[parent[sub]], kind="stable")]
+    P2 = np.stack([Vx @ r, Vx @ s], axis=1)
+    shade = AMBIENT + DIFFUSE * np.abs(cosang[parent[sub]])
+    fc = np.clip(np.asarray(base)[sub] * shade[:, None], 0, 1)
+    polys = P2[Fx[sub]]
     lw = 0.25 if edges else 0.3
     ec = (0.1, 0.1, 0.1, 0.6) if edges else fc
-    pc = PolyCollection(polys, facecolors=fc, edgecolors=ec, linewidths=lw, antialiaseds=False)
+    pc = PolyCollection(polys, facecolors=fc, edgecolors=ec, linewidths=lw, antialiaseds=False, zorder=2)
     ax.add_collection(pc, autolim=False)  # limits are set below: no extents pass over every triangle
+    P2 = P2[: len(V)]
 
+    if lines is not None and len(lines):
+        L2 = np.stack([lines @ r, lines @ s], axis=-1)
+        ax.add_collection(LineCollection(L2, colors=[(0.1, 0.3, 0.75, 0.35)], linewidths=0.5, zorder=3),
+                          autolim=False)
     if skeleton is not None:
         C, BE = skeleton
         C2 = np.stack([C @ r, C @ s], axis=1)
         if len(BE):
             segs = C2[BE]
-            ax.add_collection(LineCollection(segs, colors="k", linewidths=3.2, zorder=3))
-            ax.add_collection(LineCollection(segs, colors="#ffd400", linewidths=1.8, zorder=4))
-        ax.scatter(C2[:, 0], C2[:, 1], s=16, c="#d62728", edgecolors="k", linewidths=0.6, zorder=5)
+            ax.add_collection(LineCollection(segs, colors="k", linewidths=3.2, zorder=4))
+            ax.add_collection(LineCollection(segs, colors="#ffd400", linewidths=1.8, zorder=5))
+        ax.scatter(C2[:, 0], C2[:, 1], s=16, c="#d62728", edgecolors="k", linewidths=0.6, zorder=6)
     if points is not None and len(points):
         Q2 = np.stack([points @ r, points @ s], axis=1)
         pcol = "#e41a1c" if point_colors is None else point_colors
-        ax.scatter(Q2[:, 0], Q2[:, 1], s=point_size, c=pcol, edgecolors="k", linewidths=0.3, zorder=6)
-    lo = P2.min(axis=0)
-    hi = P2.max(axis=0)
+        ax.scatter(Q2[:, 0], Q2[:, 1], s=point_size, c=pcol, edgecolors="k", linewidths=0.3, zorder=7)
+    allp = P2 if ghost is None else np.concatenate([P2, np.stack([ghost @ r, ghost @ s], axis=1)])
+    lo = allp.min(axis=0)
+    hi = allp.max(axis=0)
     ctr = (lo + hi) / 2
     ex, ey = ((hi - lo) / 2 if extent is None else extent) * 1.04 + 1e-12
     bbox = ax.get_position()
@@ -239,6 +376,33 @@ def _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, poin
     ax.set_axis_off()
     if label:
         ax.set_title(label, fontsize=9)
+
+
+def view_title(view, up=(0, 1, 0), front=(0, 0, -1)) -> str:
+    """A view in words: ``"front"``, ``"front-right, from above"``, ...
+
+    Names are returned as they are (``three_quarter`` -> ``three-quarter``);
+    a vector is described by the model's own front/back, left/right and
+    above/below components that are at least a third of its length.
+    """
+    if isinstance(view, str):
+        return view.replace("_", "-")
+    u = _unit(up)
+    f = np.asarray(front, dtype=np.float64)
+    f = _unit(f - np.dot(f, u) * u)
+    right = np.cross(f, u)
+    w = _unit(view)
+    a, b, c = float(w @ f), float(w @ right), float(w @ u)
+    horiz = []
+    if abs(a) >= 1 / 3:
+        horiz.append("front" if a > 0 else "back")
+    if abs(b) >= 1 / 3:
+        horiz.append("right" if b > 0 else "left")
+    name = "-".join(horiz)
+    if abs(c) >= 1 / 3:
+        vert = "above" if c > 0 else "below"
+        name = f"{name}, from {vert}" if name else ("top" if c > 0 else "bottom")
+    return name or "front"
 
 
 def _check_overlays(points, point_colors, skeleton):
@@ -294,11 +458,32 @@ def _check_size(size):
 
 
 def _prepare(V, F, vertex_labels=None, vertex_colors=None, scalars=None, points=None,
-             point_colors=None, skeleton=None, cmap="viridis", clim=None, color=None):
+             point_colors=None, skeleton=None, cmap="viridis", clim=None, color=None, ghost=None, lines=None):
     V, F = _check_mesh(V, F)
-    base, lim = _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, color)
+    paint, lim = _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, color)
     points, skeleton = _check_overlays(points, point_colors, skeleton)
-    return V, F, base, lim, points, skeleton
+    if ghost is not None:
+        ghost = np.asarray(ghost, dtype=np.float64)
+        if ghost.shape != V.shape or not np.isfinite(ghost).all():
+            raise ValueError(f"ghost must be finite vertices of the same shape as V {V.shape}, got {ghost.shape}")
+    if lines is not None:
+        lines = np.asarray(lines, dtype=np.float64)
+        if lines.ndim != 3 or lines.shape[1:] != (2, 3):
+            raise ValueError(f"lines must have shape (k, 2, 3), got {lines.shape}")
+    return V, F, paint, lim, points, skeleton, ghost, lines
+
+
+def _figure(w, h):
+    fig = Figure(figsize=(w / _DPI, h / _DPI), dpi=_DPI, facecolor="white")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _views_of(views):
+    views = [views] if isinstance(views, str) else list(views)
+    if not views:
+        raise ValueError("views must name at least one view")
+    return views
 
 
 # --------------------------------------------------------------------------- public
@@ -317,6 +502,8 @@ def render_mesh(
     point_colors=None,
     point_size: float = 14.0,
     skeleton=None,
+    ghost=None,
+    lines=None,
     views: Sequence = ("front",),
     up=(0, 1, 0),
     front=(0, 0, -1),
@@ -333,13 +520,16 @@ def render_mesh(
     path : output PNG (parent folders are created; written atomically).
     V, F : (m, 3) vertices, (f, 3) integer triangles (outward orientation is
         assumed for culling; an inside-out mesh falls back to two-sided).
-    vertex_labels : (m,) ints, e.g. domains -- tab20 qualitative colours.
+    vertex_labels : (m,) non-negative ints, e.g. domains: one distinct colour
+        per label, smooth borders (:func:`split_label_borders`).
     vertex_colors : (m, 3|4) RGB(A) in [0, 1] (or 0-255).
     scalars : (m,) floats mapped through ``cmap`` over ``clim`` (default min..max).
     color : base colour when none of the three above is given.
     points : (k, 3) points drawn on top (e.g. RBF centres); ``point_colors``
         one colour or one per point.
     skeleton : ``(C, BE)`` joints (j, 3) and bones (b, 2), drawn on top.
+    ghost : (m, 3) another pose of the same mesh (e.g. the rest pose), drawn faintly behind.
+    lines : (k, 2, 3) segments drawn thinly on top (e.g. :func:`cage_lines`).
     views : names (see :func:`view_basis`) or 3-vectors toward the camera,
         drawn side by side.
     up, front : the model's up and facing directions.
@@ -347,25 +537,44 @@ def render_mesh(
     edges : draw thin dark triangle edges (wireframe look).
     """
     w, h = _check_size(size)
-    views = [views] if isinstance(views, str) else list(views)
-    if not views:
-        raise ValueError("views must name at least one view")
-    V, F, base, lim, points, skeleton = _prepare(V, F, vertex_labels, vertex_colors, scalars,
-                                                 points, point_colors, skeleton, cmap, clim, color)
-    fig = Figure(figsize=(w / _DPI, h / _DPI), dpi=_DPI, facecolor="white")
+    views = _views_of(views)
+    V, F, paint, lim, points, skeleton, ghost, lines = _prepare(
+        V, F, vertex_labels, vertex_colors, scalars, points, point_colors, skeleton, cmap, clim, color, ghost, lines)
+    fig = _figure(w, h)
+    _draw_row(fig, V, F, paint, points, point_colors, point_size, skeleton, ghost, lines, views, up, front, cull,
+              edges, title, view_titles)
+    return _save(fig, path)
+
+
+def _draw_row(fig, V, F, paint, points, point_colors, point_size, skeleton, ghost, lines, views, up, front, cull,
+              edges, title, view_titles):
     top = 0.93 if title else 0.98
     if view_titles:
         top -= 0.04
     n = len(views)
-    ext = _common_extent(V, views, up, front)
+    ext = _common_extent(V, views, up, front, ghost)
     for k, view in enumerate(views):
         ax = fig.add_axes((k / n + 0.005, 0.01, 1 / n - 0.01, top - 0.01))
-        vt = (view if isinstance(view, str) else "view %s" % np.round(view, 2)) if view_titles else None
-        _draw_view(ax, V, F, base, view, up, front, cull, points, point_colors, point_size,
-                   skeleton, edges, vt, ext)
+        vt = view_title(view, up, front) if view_titles else None
+        _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, point_size,
+                   skeleton, edges, vt, ext, ghost, lines)
     if title:
         fig.suptitle(title, fontsize=11, y=0.99)
-    return _save(fig, path)
+
+
+def render_frame_image(V, F, *, labels=None, ghost=None, lines=None, skeleton=None, views: Sequence = ("front",),
+                       up=(0, 1, 0), front=(0, 0, -1), size: tuple[int, int] = (480, 400),
+                       title: str | None = None) -> np.ndarray:
+    """One frame as an RGB image (h, w, 3) uint8, drawn like :func:`render_mesh` (for GIF/MP4 previews)."""
+    w, h = _check_size(size)
+    views = _views_of(views)
+    V, F, paint, _, _, skeleton, ghost, lines = _prepare(V, F, vertex_labels=labels, skeleton=skeleton,
+                                                         ghost=ghost, lines=lines)
+    fig = _figure(w, h)
+    _draw_row(fig, V, F, paint, None, None, 0, skeleton, ghost, lines, views, up, front, True, False, title, True)
+    canvas = fig.canvas
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
 def _normalise_item(item) -> tuple[np.ndarray, np.ndarray, dict, str | None]:
@@ -391,7 +600,19 @@ def _normalise_item(item) -> tuple[np.ndarray, np.ndarray, dict, str | None]:
 
 
 _ITEM_KEYS = {"vertex_labels", "vertex_colors", "scalars", "points", "point_colors", "skeleton",
-              "cmap", "clim", "color"}
+              "cmap", "clim", "color", "ghost", "lines"}
+
+
+def grid_columns(n_items: int, n_views: int, max_panels: int = 6) -> int:
+    """Items per row: the most that fit ``max_panels`` panels and divide ``n_items`` evenly, if any
+    does with rows at least half full; else the most that fit (the last row is then centred)."""
+    fit = max(1, max_panels // max(n_views, 1))
+    if n_items <= fit:
+        return n_items
+    for c in range(fit, 0, -1):
+        if n_items % c == 0 and 2 * c >= fit:
+            return c
+    return fit
 
 
 def render_meshes_grid(
@@ -413,17 +634,17 @@ def render_meshes_grid(
 
     ``items``: a list of Models or ``(V, F[, kwargs][, title])`` where kwargs
     may hold ``vertex_labels``, ``vertex_colors``, ``scalars``, ``points``,
-    ``point_colors``, ``skeleton``, ``cmap``, ``clim``, ``color``, ``title``.
-    ``size`` is the whole picture in pixels (default: ``cell_size`` per panel).
+    ``point_colors``, ``skeleton``, ``ghost``, ``lines``, ``cmap``, ``clim``,
+    ``color``, ``title``. ``size`` is the whole picture in pixels (default:
+    ``cell_size`` per panel). ``ncols`` defaults to :func:`grid_columns`; a
+    last row with fewer items is centred, so no panel is left blank.
     """
     items = [_normalise_item(it) for it in items]
     if not items:
         raise ValueError("items is empty")
-    views = [views] if isinstance(views, str) else list(views)
+    views = _views_of(views)
     nv = len(views)
-    if nv == 0:
-        raise ValueError("views must name at least one view")
-    ncols = ncols or min(len(items), max(1, 6 // nv))
+    ncols = min(ncols or grid_columns(len(items), nv), len(items))
     nrows = -(-len(items) // ncols)
     if size is None:
         size = (cell_size[0] * ncols * nv, cell_size[1] * nrows + (30 if title else 0))
@@ -434,20 +655,23 @@ def render_meshes_grid(
         if bad:
             raise ValueError(f"unknown item options {sorted(bad)}")
         prepared.append((_prepare(V, F, **kw), kw, t))
-    fig = Figure(figsize=(w / _DPI, h / _DPI), dpi=_DPI, facecolor="white")
+    fig = _figure(w, h)
     top = 1.0 - (30 / h if title else 0.0)
     cw = 1.0 / (ncols * nv)
     ch = top / nrows
-    for i, ((V, F, base, lim, points, skeleton), kw, t) in enumerate(prepared):
+    for i, ((V, F, paint, lim, points, skeleton, ghost, lines), kw, t) in enumerate(prepared):
         rr, cc = divmod(i, ncols)
-        ext = _common_extent(V, views, up, front)
+        in_row = min(ncols, len(items) - rr * ncols)
+        shift = (ncols - in_row) * nv * cw / 2  # centre a short last row
+        ext = _common_extent(V, views, up, front, ghost)
         for k, view in enumerate(views):
-            x0 = (cc * nv + k) * cw
+            x0 = (cc * nv + k) * cw + shift
             y0 = top - (rr + 1) * ch
             ax = fig.add_axes((x0 + 0.003, y0 + 0.005, cw - 0.006, ch * 0.9))
-            label = t if nv == 1 else (f"{t} ({view})" if t else str(view))
-            _draw_view(ax, V, F, base, view, up, front, cull, points, kw.get("point_colors"),
-                       point_size, skeleton, edges, label, ext)
+            vt = view_title(view, up, front)
+            label = t if nv == 1 else (f"{t} ({vt})" if t else vt)
+            _draw_view(ax, V, F, paint, view, up, front, cull, points, kw.get("point_colors"),
+                       point_size, skeleton, edges, label, ext, ghost, lines)
     if title:
         fig.suptitle(title, fontsize=11, y=1 - 4 / h)
     return _save(fig, path)

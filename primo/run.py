@@ -64,7 +64,8 @@ def picture_frames(n_frames: int, wanted: list[int] | None) -> list[int]:
     return sorted({n_frames // 2, n_frames - 1} - {-1})
 
 
-def _run_frame(pipe: Pipeline, f: int, bar, tmp: Path, kind: str, shots: list[int], kept: dict) -> list:
+def _run_frame(pipe: Pipeline, f: int, bar, tmp: Path, kind: str, shots: list[int], kept: dict,
+               exporter=None) -> list:
     r = pipe.frame(f)
     if not np.isfinite(r.V).all():
         raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
@@ -73,7 +74,9 @@ def _run_frame(pipe: Pipeline, f: int, bar, tmp: Path, kind: str, shots: list[in
     if kind != "none":
         write_mesh(tmp / "meshes" / f"frame_{f:04d}.{kind}", r.V, pipe.model.F)
     if f in shots:
-        kept[f] = r.V
+        kept[f] = r
+    if exporter is not None:
+        exporter.add(f, r.V)
     return [f, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
             s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason, bool(r.converged)]
 
@@ -131,9 +134,12 @@ def run_scene(scene: Scene, *, progress: bool = True, force: bool = False, ident
     with atomic_dir(out, force=force, identity=identity) as tmp:
         if kind != "none":
             (tmp / "meshes").mkdir()
+        exporter = make_exporter(tmp, pipe)
         bar = tqdm(range(n), desc="frames", unit="frame", disable=not progress, leave=True)
         with frame_threads(scene):
-            rows += [_run_frame(pipe, f, bar, tmp, kind, shots, kept) for f in bar]
+            rows += [_run_frame(pipe, f, bar, tmp, kind, shots, kept, exporter) for f in bar]
+        if exporter is not None:
+            exporter.close()
         buf = io.StringIO()
         w = csv.writer(buf)
         w.writerow(TIMING_COLUMNS)
@@ -188,22 +194,65 @@ def vertex_domains(pipe: Pipeline) -> np.ndarray:
     return np.asarray(labels) if labels is not None else pipe.model.W.argmax(axis=1)
 
 
-def render_outputs(tmp: Path, pipe: Pipeline, kept: dict[int, np.ndarray], A: np.ndarray) -> None:
-    """``frames.png`` (rest and chosen frames, coloured by domain) and ``timings.png``."""
+def make_exporter(tmp: Path, pipe: Pipeline):
+    """The :class:`primo.export.Exporter` for ``[output] export`` (None when it is empty)."""
+    o = pipe.scene.output
+    if not o.get("export"):
+        return None
+    from primo.export import Exporter
+
+    return Exporter(tmp, o["export"], pipe.model.V, pipe.model.F, pipe.n_frames, labels=vertex_domains(pipe),
+                    name=pipe.scene.name, fps=o.get("fps", 24.0),
+                    picture={"views": o.get("views") or ["front"], "up": o.get("up", (0, 1, 0)),
+                             "front": o.get("front", (0, 0, -1))})
+
+
+def posed_skeleton(pipe: Pipeline, f: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frame ``f``'s bones as ``(C, BE)``: each bone's rest segment moved by its pose."""
+    m = pipe.model
+    seg = m.C[m.BE]  # (b, 2, 3)
+    P = np.einsum("bij,bkj->bki", pipe.pose_R[f], seg) + pipe.pose_t[f][:, None, :]
+    return P.reshape(-1, 3), np.arange(2 * len(m.BE)).reshape(-1, 2)
+
+
+def render_outputs(tmp: Path, pipe: Pipeline, kept: dict, A: np.ndarray) -> None:
+    """``frames.png`` (rest and chosen frames, coloured by domain, rest pose as a ghost) and ``timings.png``.
+
+    ``[output]`` views, up, front choose the views; overlays adds the cage,
+    the skeleton or the RBF centres to the frames.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from primo.render import render_meshes_grid
+    from primo.render import cage_lines, render_meshes_grid, view_title
 
+    o = pipe.scene.output
+    views = o.get("views") or ["front", "side"]
+    up, front = o.get("up", (0, 1, 0)), o.get("front", (0, 0, -1))
+    overlays = set(o.get("overlays") or [])
     m = pipe.model
     labels = vertex_domains(pipe)
     pts = None if pipe.centres is None else pipe.centres.C
-    items = [(m.V, m.F, {"vertex_labels": labels, "points": pts}, "rest, with RBF centres")]
-    items += [(V, m.F, {"vertex_labels": labels}, f"frame {f}") for f, V in sorted(kept.items())]
-    render_meshes_grid(tmp / "frames.png", items, views=("front", "side"), ncols=min(2, len(items)), point_size=3.0,
-                       cell_size=(360, 440), title=f"{pipe.scene.name}: coloured by domain (front and side)")
+    rest_kw = {"vertex_labels": labels, "points": pts}
+    if "cage" in overlays:
+        rest_kw["lines"] = cage_lines(pipe.cage)
+    if "skeleton" in overlays:
+        rest_kw["skeleton"] = (m.C, m.BE)
+    items = [(m.V, m.F, rest_kw, "rest, with RBF centres")]
+    for f, r in sorted(kept.items()):
+        kw = {"vertex_labels": labels, "ghost": m.V}
+        if "cage" in overlays and r.R is not None:
+            kw["lines"] = cage_lines(pipe.cage, r.R, r.t)
+        if "skeleton" in overlays:
+            kw["skeleton"] = posed_skeleton(pipe, f)
+        if "centres" in overlays and pts is not None:
+            kw["points"] = None if pipe.centre_cells is None else _moved_centres(pipe, r)
+        items.append((r.V, m.F, kw, f"frame {f}"))
+    words = " and ".join(view_title(v, up, front) for v in views)
+    render_meshes_grid(tmp / "frames.png", items, views=views, up=up, front=front, point_size=3.0,
+                       cell_size=(360, 440), title=f"{pipe.scene.name}: coloured by domain, rest pose in grey ({words})")
 
     fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
     f = np.arange(len(A))
@@ -219,6 +268,12 @@ def render_outputs(tmp: Path, pipe: Pipeline, kept: dict[int, np.ndarray], A: np
     fig.tight_layout()
     fig.savefig(tmp / "timings.png")
     plt.close(fig)
+
+
+def _moved_centres(pipe: Pipeline, r) -> np.ndarray:
+    from primo.cage import rigid_transform_points
+
+    return rigid_transform_points(pipe.cage, r.R, r.t, pipe.centres.C, pipe.centre_cells)
 
 
 def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dict:

@@ -17,7 +17,7 @@ The schema (every key optional unless marked)::
                  smoothing_iterations, band, smoothing
     [animation]  frames, file, file_start, file_step, rotation_mode,
                  follow_children, fixed, [[animation.keys]], [[animation.drag]]
-    [output]     dir, meshes, pictures
+    [output]     dir, meshes, pictures, export, fps, views, up, front, overlays
 """
 from __future__ import annotations
 
@@ -93,6 +93,12 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "dir": ("outpath", None),  # not resolved: a link stays a link (primo.output decides)
         "meshes": ("choice:ply|obj|none", "ply"),
         "pictures": ("list:int", None),
+        "export": ("list:str", []),        # pc2, gltf, obj, gif, mp4 (primo.export)
+        "fps": ("float", 24.0),
+        "views": ("list:str", ["front", "side"]),
+        "up": ("point", [0.0, 1.0, 0.0]),
+        "front": ("point", [0.0, 0.0, -1.0]),
+        "overlays": ("list:str", []),      # cage, skeleton, centres
     },
 }
 SUBTABLES = {
@@ -318,8 +324,40 @@ def _check_ranges(s: Scene, name: str) -> None:
         if d["weight"] <= 0:
             bad(_where("animation", "drag", i, "weight"), f"must be positive, got {d['weight']}")
     o = s.output
+    _check_output_pictures(o, bad)
     if o["dir"] is None:
         o["dir"] = Path.cwd() / "out" / s.scene["name"]
+
+
+def _check_output_pictures(o: dict, bad) -> None:
+    """[output] export, views, up/front, overlays, fps (the names live in primo.export / primo.render)."""
+    import numpy as np
+
+    from primo.export import parse_formats
+
+    try:
+        o["export"] = parse_formats(o["export"], "[output] export")
+    except InputError as exc:
+        bad("[output] export", str(exc).split(": ", 1)[-1])
+    if o["views"] != ["front", "side"]:  # primo.render imports matplotlib: only for views other than the default
+        from primo.render import VIEW_NAMES
+    else:
+        VIEW_NAMES = o["views"]
+    for v in o["views"]:
+        if v not in VIEW_NAMES:
+            bad("[output] views", f"unknown view {v!r} (choose from {', '.join(VIEW_NAMES)})")
+    if not o["views"]:
+        bad("[output] views", "name at least one view")
+    for k in ("up", "front"):
+        if not np.linalg.norm(o[k]) > 0:
+            bad(f"[output] {k}", "must be a non-zero direction")
+    if np.linalg.norm(np.cross(o["up"], o["front"])) < 1e-6 * np.linalg.norm(o["up"]) * np.linalg.norm(o["front"]):
+        bad("[output] front", "must not be parallel to up")
+    for v in o["overlays"]:
+        if v not in ("cage", "skeleton", "centres"):
+            bad("[output] overlays", f"unknown overlay {v!r} (choose from cage, skeleton, centres)")
+    if not 0 < o["fps"] <= 1000:
+        bad("[output] fps", f"must lie in (0, 1000], got {o['fps']}")
 
 
 def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> Scene:
