@@ -133,6 +133,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_edit(args: argparse.Namespace) -> int:
+    from primo.edit import edit_main
+    from primo.scene import parse_override
+
+    overrides = dict(parse_override(x) for x in (args.set or []))
+    if args.frames is not None:
+        overrides["animation.frames"] = args.frames
+    return edit_main(args.scene, overrides, host=args.host, port=args.port, up=args.up, save=args.save)
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from primo.pipeline import pipeline_precompute
     from primo.run import describe, format_info
@@ -241,6 +251,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="FORMATS",
                    help="also write the animation as pc2,gltf,obj,gif,mp4 (comma-separated; overrides [output] export)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("edit", help="edit a scene in the browser: drag bones and handles, PriMO follows",
+                       description="Start a local web page (viser) showing the scene's deformed surface with a "
+                                   "gizmo per driven bone and drag handle; dragging re-solves PriMO and the "
+                                   "embedding. Save writes the edit as a scene file that primo run accepts.")
+    p.add_argument("scene", type=Path)
+    _add_scene_args(p, out=False)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    p.add_argument("--up", default="+y", help="up axis of the view: +y (default), +z, -y, ...")
+    p.add_argument("--save", type=Path, help="where Save writes (default SCENE_edited.toml beside the scene)")
+    p.set_defaults(func=cmd_edit)
 
     p = sub.add_parser("info", help="what a scene would build (cells, domains, centres, merges), without solving")
     p.add_argument("scene", type=Path)

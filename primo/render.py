@@ -138,7 +138,7 @@ def label_colors(labels, cmap: str = "tab20") -> np.ndarray:
     return pal[np.mod(labels, len(pal))]
 
 
-def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray):
+def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray, *, with_map: bool = False):
     """Split the faces that straddle a label border so that borders run smoothly across faces.
 
     A face with two labels is cut along the segment joining the midpoints of
@@ -152,22 +152,28 @@ def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray):
     Fx : (fx, 3) triangles (same orientation as their parent)
     parent : (fx,) parent face of every triangle
     lab : (fx,) label of every triangle
+    S : (m + k, m) sparse, only with ``with_map``: ``Vx = S @ V`` for any pose ``V`` of the mesh
     """
+    import scipy.sparse as sp
+
     V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
     L = np.asarray(labels)[F]
-    m, nf = len(V), len(F)
+    m = len(V)
     same01, same12, same20 = L[:, 0] == L[:, 1], L[:, 1] == L[:, 2], L[:, 2] == L[:, 0]
     uni = same01 & same12
     three = ~same01 & ~same12 & ~same20
     two = ~uni & ~three
-    out_F, out_p, out_l, extra = [F[uni]], [np.flatnonzero(uni)], [L[uni, 0]], []
+    out_F, out_p, out_l, rows, cols = [F[uni]], [np.flatnonzero(uni)], [L[uni, 0]], [], []
     nxt = m
 
-    def new_points(P):
+    def new_points(*corners):  # new vertices, each the mean of the given corner vertices
         nonlocal nxt
-        idx = np.arange(nxt, nxt + len(P))
-        nxt += len(P)
-        extra.append(P)
+        idx = np.arange(nxt, nxt + len(corners[0]))
+        nxt += len(idx)
+        for c in corners:
+            rows.append(idx)
+            cols.append(c)
         return idx
 
     # Two labels: the odd corner c (the one whose label differs from both others).
@@ -177,8 +183,8 @@ def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray):
         c = np.where(same12[f2], 0, np.where(same20[f2], 1, 2))
         r = np.arange(len(f2))
         a, b, d = Ft[r, c], Ft[r, (c + 1) % 3], Ft[r, (c + 2) % 3]
-        mab = new_points((V[a] + V[b]) / 2)
-        mda = new_points((V[d] + V[a]) / 2)
+        mab = new_points(a, b)
+        mda = new_points(d, a)
         la, lb = Lt[r, c], Lt[r, (c + 1) % 3]
         out_F += [np.stack([a, mab, mda], 1), np.stack([mab, b, d], 1), np.stack([mab, d, mda], 1)]
         out_p += [f2, f2, f2]
@@ -187,16 +193,22 @@ def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray):
     if len(f3):
         Ft, Lt = F[f3], L[f3]
         v0, v1, v2 = Ft[:, 0], Ft[:, 1], Ft[:, 2]
-        m01, m12, m20 = (new_points((V[x] + V[y]) / 2) for x, y in ((v0, v1), (v1, v2), (v2, v0)))
-        g = new_points(V[Ft].mean(axis=1))
+        m01, m12, m20 = new_points(v0, v1), new_points(v1, v2), new_points(v2, v0)
+        g = new_points(v0, v1, v2)
         for v, mn, mp, lab in ((v0, m01, m20, Lt[:, 0]), (v1, m12, m01, Lt[:, 1]), (v2, m20, m12, Lt[:, 2])):
             out_F += [np.stack([v, mn, g], 1), np.stack([v, g, mp], 1)]
             out_p += [f3, f3]
             out_l += [lab, lab]
-    Vx = np.concatenate([V] + extra) if extra else V
+    R = np.concatenate([np.arange(m)] + rows)
+    Cc = np.concatenate([np.arange(m)] + cols)
+    count = np.bincount(R, minlength=nxt)
+    S = sp.csr_matrix((1.0 / count[R], (R, Cc)), shape=(nxt, m))
+    Vx = S @ V
+    Vx[:m] = V  # exact copies of the original vertices
     parent = np.concatenate(out_p)
     order = np.argsort(parent, kind="stable")
-    return Vx, np.concatenate(out_F)[order], parent[order], np.concatenate(out_l)[order]
+    out = (Vx, np.concatenate(out_F)[order], parent[order], np.concatenate(out_l)[order])
+    return out + (S,) if with_map else out
 
 
 def cage_lines(cage, R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:

@@ -81,8 +81,9 @@ def test_split_label_borders_exact():
     V = rng.normal(size=(40, 3))
     F = np.array([rng.choice(40, 3, replace=False) for _ in range(60)])
     lab = rng.integers(0, 3, size=40)
-    Vx, Fx, parent, fl = split_label_borders(V, F, lab)
+    Vx, Fx, parent, fl, S = split_label_borders(V, F, lab, with_map=True)
     assert np.array_equal(Vx[:40], V)
+    assert np.allclose(S @ V, Vx, atol=1e-14)  # the map reproduces the split of any pose
     # The pieces tile every face: same vector area (so same orientation), piece by piece summed.
     A = _tri_areas(V, F)
     Ax = np.zeros_like(A)

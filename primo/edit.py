@@ -1,0 +1,549 @@
+"""``primo edit SCENE``: drag handles in the browser, PriMO and the embedding follow.
+
+Two layers:
+
+* :class:`EditSession` -- the editing state on top of a
+  :class:`~primo.pipeline.Pipeline` (no server): keyframed local bone
+  rotations and drag targets, re-posing, the warm-started solve of the
+  current frame, and writing the edit back as a scene file.
+* :class:`Editor` -- the viser page: the deformed surface coloured by domain
+  (smooth borders), cage / RBF centres / skeleton toggles, one rotation
+  gizmo per driven bone and one move gizmo per drag handle, a frame slider
+  with play/pause, the timings of the last update and a "Save" button.
+
+Gizmo updates from the page are coalesced: the callbacks only record the
+latest state of each gizmo; one worker thread applies whatever is newest
+and solves once, so rapid drags never queue up.
+"""
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from primo.errors import InputError
+from primo.pipeline import FrameResult, Pipeline, _driving_bones, bone_index, pipeline_precompute
+from primo.scene import SCHEMA, Scene, load_scene
+
+UP_AXES = ("+x", "+y", "+z", "-x", "-y", "-z")
+
+
+@dataclass
+class UpdateStats:
+    """What the last update cost, server side."""
+
+    primo_ms: float
+    embed_ms: float
+    total_ms: float
+    iterations: int
+    stop_reason: str
+
+
+class EditSession:
+    """Editable state of a scene: keyframes in, the current frame's surface out.
+
+    Parameters
+    ----------
+    scene : Scene
+        A validated scene.
+    raw : dict, optional
+        The scene file's TOML tables (with any overrides), the base that
+        :meth:`save` edits; read from ``scene.path`` when omitted.
+    pipe : Pipeline, optional
+        An already built pipeline of ``scene``.
+    """
+
+    def __init__(self, scene: Scene, raw: dict | None = None, pipe: Pipeline | None = None):
+        from primo.pose import rotations_from_degrees
+
+        self.scene = scene
+        self.raw = raw if raw is not None else tomllib.loads(Path(scene.path).read_text())
+        self.pipe = pipe if pipe is not None else pipeline_precompute(scene)
+        p, m, a = self.pipe, self.pipe.model, scene.animation
+        self.n_frames = p.n_frames
+        self.file_animation = a["file"] is not None
+        driving, keyed, fixed = _driving_bones(scene, m, p.parents)
+        # Keys: bone -> {frame: local rotation (3, 3)}, as the scene gives them.
+        self.keys: dict[int, dict[int, np.ndarray]] = {}
+        for k, b in zip(a["keys"], keyed):
+            rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"]).as_matrix()
+            self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k["frames"], rot)})
+        self.editable_bones = [] if self.file_animation else [int(b) for b in driving if b not in set(fixed)]
+        self.drag_keys: list[dict[int, np.ndarray]] = [
+            {int(f): np.asarray(t, dtype=np.float64) for f, t in zip(d["frames"], d["targets"])} for d in a["drag"]]
+        self.frame = 0
+        self.edited = False
+        self.last: FrameResult | None = None
+        self.last_stats: UpdateStats | None = None
+        if not self.file_animation:
+            self._R_local = np.tile(np.eye(3), (self.n_frames, m.n_bones, 1, 1))
+            self._repose()
+
+    # ------------------------------------------------------------------ poses
+    def _repose(self) -> None:
+        """Local rotations of every frame from the keys, then world transforms (forward kinematics)."""
+        from primo.pose import BoneKeys, forward_kinematics, local_rotations
+
+        m = self.pipe.model
+        keys = [BoneKeys(bone=b, frames=np.array(sorted(k)), rotations=Rotation.from_matrix(
+            np.stack([k[f] for f in sorted(k)])).as_quat()) for b, k in self.keys.items() if k]
+        self._R_local = local_rotations(keys, m.n_bones, self.n_frames)
+        R, t = forward_kinematics(m.C, m.BE, self.pipe.parents, self._R_local)
+        self.pipe.pose_R[...] = R
+        self.pipe.pose_t[...] = t
+
+    def bone_pose(self, b: int, f: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """World rotation (3, 3) of bone ``b`` at frame ``f`` and the posed position of its root joint."""
+        f = self.frame if f is None else f
+        R, t = self.pipe.pose_R[f, b].copy(), self.pipe.pose_t[f, b]
+        return R, R @ self.pipe.model.C[self.pipe.model.BE[b, 0]] + t
+
+    def set_bone_rotation(self, b: int, R_world: np.ndarray) -> None:
+        """Turn bone ``b`` to world rotation ``R_world`` at the current frame: a key of its local rotation."""
+        if b not in self.editable_bones:
+            raise InputError(f"bone {self.pipe.model.bone_names[b]!r} is not editable "
+                             f"(editable: {', '.join(self.pipe.model.bone_names[i] for i in self.editable_bones)})")
+        par = self.pipe.parents[b]
+        Rp = np.eye(3) if par < 0 else self.pipe.pose_R[self.frame, par]
+        local = Rp.T @ np.asarray(R_world, dtype=np.float64)
+        # Re-orthonormalise (a gizmo's quaternion arrives in float32).
+        local = Rotation.from_matrix(local).as_matrix()
+        k = self.keys.setdefault(b, {})
+        if not k and self.frame != 0:
+            k[0] = np.eye(3)  # a bone keyed for the first time starts at rest
+        k[self.frame] = local
+        self.edited = True
+        self._repose()
+
+    def set_drag_target(self, i: int, target: np.ndarray) -> None:
+        """Move drag handle ``i``'s target at the current frame (a key of that drag)."""
+        if not 0 <= i < len(self.drag_keys):
+            raise InputError(f"drag handle {i} does not exist (the scene has {len(self.drag_keys)})")
+        self.drag_keys[i][self.frame] = np.asarray(target, dtype=np.float64).reshape(3)
+        fr = np.arange(self.n_frames, dtype=np.float64)
+        kf = sorted(self.drag_keys[i])
+        T = np.stack([self.drag_keys[i][f] for f in kf])
+        self.pipe.soft_targets[:, i] = np.stack([np.interp(fr, kf, T[:, c]) for c in range(3)], axis=1)
+        self.edited = True
+
+    def drag_target(self, i: int) -> np.ndarray:
+        return self.pipe.soft_targets[self.frame, i]
+
+    # ------------------------------------------------------------------ solving
+    def solve(self, f: int | None = None) -> FrameResult:
+        """Solve frame ``f`` (default: the current one), warm-started from the current state."""
+        from primo.run import frame_threads
+
+        if f is not None:
+            if not 0 <= f < self.n_frames:
+                raise InputError(f"frame {f} out of range 0..{self.n_frames - 1}")
+            self.frame = int(f)
+        t0 = time.perf_counter()
+        with frame_threads(self.scene):
+            r = self.pipe.frame(self.frame)
+        self.last = r
+        self.last_stats = UpdateStats(r.primo_ms, r.embed_ms, (time.perf_counter() - t0) * 1e3, r.iterations,
+                                      r.stop_reason)
+        return r
+
+    # ------------------------------------------------------------------ saving
+    def scene_toml(self, path: Path) -> str:
+        """The edited scene as TOML text, for a file at ``path`` (paths made relative to it)."""
+        raw = {sec: dict(v) if isinstance(v, dict) else v for sec, v in self.raw.items()}
+        sec_of = {sec: getattr(self.scene, sec) for sec in SCHEMA}
+        here = Path(path).resolve().parent
+        for sec, spec in SCHEMA.items():
+            for key, (kind, _) in spec.items():
+                if kind == "path" and key in raw.get(sec, {}) and sec_of[sec].get(key) is not None:
+                    raw[sec][key] = os.path.relpath(sec_of[sec][key], here)
+        out = Path(self.scene.output["dir"])
+        raw.setdefault("scene", {})["name"] = f"{self.scene.name}-edited"
+        raw.setdefault("output", {})["dir"] = os.path.relpath(out.with_name(out.name + "-edited"), here)
+        anim = raw.setdefault("animation", {})
+        anim["frames"] = self.n_frames
+        if not self.file_animation:
+            names = self.pipe.model.bone_names
+            anim["keys"] = [{"bone": names[b], "frames": sorted(k),
+                             "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f]).as_rotvec())]
+                                           for f in sorted(k)],
+                             "mode": "axis-angle"} for b, k in sorted(self.keys.items()) if k]
+            if not anim["keys"]:
+                anim.pop("keys")
+        if self.drag_keys:
+            drags = [dict(d) for d in anim.get("drag", [])]
+            for d, k in zip(drags, self.drag_keys):
+                d["frames"] = sorted(k)
+                d["targets"] = [[float(x) for x in k[f]] for f in sorted(k)]
+            anim["drag"] = drags
+        return "# Written by primo edit from " + os.path.relpath(self.scene.path, here) + "\n\n" + to_toml(raw)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the edited scene to ``path`` (atomically) and check that it loads."""
+        from primo.output import atomic_write_text
+
+        path = Path(path)
+        atomic_write_text(path, self.scene_toml(path))
+        load_scene(path)  # what was written must be a valid scene
+        return path
+
+
+# ---------------------------------------------------------------------- TOML
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError(f"cannot write {v} to a scene")
+        return repr(v)
+    if isinstance(v, (str, Path)):
+        s = str(v).replace("\\", "\\\\").replace('"', '\\"')
+        return f'"{s}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def to_toml(doc: dict) -> str:
+    """Scene tables (scalars, arrays, arrays of tables one level down) as TOML text."""
+    lines = []
+    for sec, table in doc.items():
+        if not isinstance(table, dict):
+            raise TypeError(f"[{sec}] must be a table")
+        plain = {k: v for k, v in table.items() if not (isinstance(v, list) and v and isinstance(v[0], dict))}
+        lines.append(f"[{sec}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
+        lines.append("")
+        for k, v in table.items():
+            if k in plain:
+                continue
+            for item in v:
+                lines.append(f"[[{sec}.{k}]]")
+                lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
+                lines.append("")
+    return "\n".join(lines)
+
+
+def raw_scene(path: str | os.PathLike, overrides: dict | None = None) -> dict:
+    """A scene file's tables with ``{"section.key": value}`` overrides applied (unvalidated)."""
+    raw = tomllib.loads(Path(path).read_text())
+    for dotted, value in (overrides or {}).items():
+        sec, key = dotted.split(".", 1)
+        raw.setdefault(sec, {})[key] = value
+    return raw
+
+
+# ---------------------------------------------------------------------- the page
+def _rgb255(c) -> tuple[int, int, int]:
+    return tuple(int(round(255 * x)) for x in np.clip(c, 0, 1)[:3])
+
+
+class Editor:
+    """The viser page of an :class:`EditSession` (see the module docstring).
+
+    Parameters
+    ----------
+    session : EditSession
+    host, port : where to listen (127.0.0.1 only by default; viser takes the next free port if taken)
+    up : the scene's up axis, one of :data:`UP_AXES`
+    save_path : where "Save" writes (default ``<scene>_edited.toml`` beside the scene)
+    """
+
+    def __init__(self, session: EditSession, *, host: str = "127.0.0.1", port: int = 8080, up: str = "+y",
+                 save_path: str | os.PathLike | None = None, verbose: bool = False):
+        import viser
+
+        from primo.render import _palette, split_label_borders
+        from primo.run import vertex_domains
+
+        if up not in UP_AXES:
+            raise InputError(f"--up: must be one of {', '.join(UP_AXES)}, got {up!r}")
+        self.s = session
+        p, m = session.pipe, session.pipe.model
+        self.save_path = Path(save_path) if save_path else session.scene.path.with_name(
+            session.scene.path.stem + "_edited.toml")
+        self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        self.server.scene.set_up_direction(up)
+        self.url = f"http://{host}:{self.server.get_port()}"
+
+        # Surface pieces by domain, with smooth borders: Vx = S @ V for any pose.
+        labels = vertex_domains(p)
+        _, Fx, _, fl, self._S = split_label_borders(m.V, m.F, labels, with_map=True)
+        pal = _palette(int(labels.max()) + 1)
+        self._pieces = []
+        for d in np.unique(fl):
+            Fd = Fx[fl == d]
+            used, local = np.unique(Fd, return_inverse=True)
+            self._pieces.append((int(d), used, local.reshape(-1, 3).astype(np.uint32), _rgb255(pal[d])))
+
+        self._lock = threading.Lock()
+        self._pending: dict[str, tuple] = {}
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._busy = False
+        self.solves = 0  # how many solves the worker ran (coalescing shows as solves < gizmo events)
+        self.events = 0
+        self._build_scene()
+        self._build_gui()
+        self._apply_result(session.solve(0))
+        self._worker = threading.Thread(target=self._loop, name="primo-edit-solver", daemon=True)
+        self._worker.start()
+
+    # ------------------------------------------------------------------ scene objects
+    def _build_scene(self) -> None:
+        p, m, sc = self.s.pipe, self.s.pipe.model, self.server.scene
+        V = m.V
+        Vx = self._S @ V
+        self._mesh_handles = [sc.add_mesh_simple(f"/surface/domain_{d}", Vx[used], F, color=col, side="double")
+                              for d, used, F, col in self._pieces]
+        size = float(np.linalg.norm(V.max(0) - V.min(0)))
+        self._size = size
+        centre = (V.max(0) + V.min(0)) / 2
+        # Camera in front of the model (it faces -Z) and a little above.
+        self.server.initial_camera.position = tuple(centre + np.array([0.0, 0.1, -0.95]) * size)
+        self.server.initial_camera.look_at = tuple(centre)
+        from primo.render import cage_lines
+
+        self._cage = sc.add_line_segments("/cage", cage_lines(p.cage).astype(np.float32), (40, 80, 190),
+                                          thickness=1.0, thickness_units="screen", visible=False)
+        pts = np.zeros((1, 3)) if p.centres is None else p.centres.C
+        self._centres = sc.add_point_cloud("/centres", pts.astype(np.float32), colors=(220, 30, 30),
+                                           point_size=0.006 * size, visible=False)
+        self._skeleton = sc.add_line_segments("/skeleton", self._bone_segments(), (255, 200, 0),
+                                              thickness=3.0, thickness_units="screen", visible=False)
+        self._gizmos: dict[str, object] = {}
+        gscale = 0.12 * size
+        for b in self.s.editable_bones:
+            R, pos = self.s.bone_pose(b)
+            name = f"/bone/{m.bone_names[b]}"
+            g = sc.add_transform_controls(name, scale=gscale, disable_axes=True, disable_sliders=True,
+                                          depth_test=False, wxyz=_wxyz(R), position=pos)
+            g.on_update(self._on_gizmo(("bone", b)))
+            self._gizmos[name] = g
+        for i in range(len(self.s.drag_keys)):
+            name = f"/drag/{i}"
+            g = sc.add_transform_controls(name, scale=gscale, disable_rotations=True, depth_test=False,
+                                          position=self.s.drag_target(i))
+            g.on_update(self._on_gizmo(("drag", i)))
+            self._gizmos[name] = g
+
+    def _bone_segments(self) -> np.ndarray:
+        from primo.run import posed_skeleton
+
+        C, BE = posed_skeleton(self.s.pipe, self.s.frame)
+        return C[BE].astype(np.float32)
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        s = self.s
+        gui.add_markdown(f"**{s.scene.name}**: {s.pipe.model.n_vertices} vertices, {s.pipe.cage.n_cells} cells, "
+                         f"{0 if s.pipe.centres is None else len(s.pipe.centres)} centres")
+        self._status = gui.add_markdown("solving...")
+        self._show_cage = gui.add_checkbox("cage", initial_value=False)
+        self._show_centres = gui.add_checkbox("RBF centres", initial_value=False)
+        self._show_skeleton = gui.add_checkbox("skeleton", initial_value=False)
+        self._show_gizmos = gui.add_checkbox("handles", initial_value=True)
+
+        @self._show_cage.on_update
+        def _(_e):
+            self._cage.visible = self._show_cage.value
+            self._push_overlays()
+
+        @self._show_centres.on_update
+        def _(_e):
+            self._centres.visible = self._show_centres.value
+            self._push_overlays()
+
+        @self._show_skeleton.on_update
+        def _(_e):
+            self._skeleton.visible = self._show_skeleton.value
+
+        @self._show_gizmos.on_update
+        def _(_e):
+            for g in self._gizmos.values():
+                g.visible = self._show_gizmos.value
+
+        self._slider = None
+        self._play = None
+        if s.n_frames > 1:
+            self._slider = gui.add_slider("frame", min=0, max=s.n_frames - 1, step=1, initial_value=0)
+            self._play = gui.add_checkbox("play", initial_value=False)
+
+            @self._slider.on_update
+            def _(_e):
+                self.request("frame", ("frame", int(self._slider.value)))
+
+        self._save = gui.add_button("Save")
+        self._saved = gui.add_markdown(f"saves to `{self.save_path}`")
+
+        @self._save.on_click
+        def _(_e):
+            with self._lock:
+                path = self.s.save(self.save_path)
+            self._saved.content = f"saved `{path}`"
+
+        if s.file_animation:
+            gui.add_markdown("an animation file drives this scene: frames can be viewed, not edited")
+
+    # ------------------------------------------------------------------ updates
+    def _on_gizmo(self, what: tuple):
+        def cb(event) -> None:
+            g = event.target
+            self.request(g.name, (what, np.array(g.wxyz, dtype=np.float64), np.array(g.position, dtype=np.float64)))
+        return cb
+
+    def request(self, key: str, state: tuple) -> None:
+        """Record the latest state of one control; the worker applies the newest and solves once."""
+        with self._lock:
+            self._pending[key] = state
+            self.events += 1
+        self._wake.set()
+
+    def move_bone(self, bone, wxyz) -> None:
+        """Script a gizmo rotation of ``bone`` (name or index), as if dragged on the page."""
+        b = bone_index(self.s.pipe.model, bone, "move_bone")
+        name = f"/bone/{self.s.pipe.model.bone_names[b]}"
+        _, pos = self.s.bone_pose(b)
+        self.request(name, (("bone", b), np.asarray(wxyz, dtype=np.float64), pos))
+
+    def idle(self, timeout: float = 30.0) -> bool:
+        """Wait until every requested update is solved and shown."""
+        t = time.time() + timeout
+        while time.time() < t:
+            with self._lock:
+                if not self._pending and not self._busy:
+                    return True
+            time.sleep(0.01)
+        return False
+
+    def _take(self) -> dict:
+        with self._lock:
+            todo, self._pending = self._pending, {}
+            self._busy = bool(todo)
+        return todo
+
+    def update(self, todo: dict) -> UpdateStats:
+        """Apply recorded control states, solve the current frame once and push the result."""
+        t0 = time.perf_counter()
+        frame = None
+        for key, st in todo.items():
+            if st[0] == "frame":
+                frame = st[1]
+        with self._lock:
+            if frame is not None and frame != self.s.frame:
+                self.s.frame = frame
+            for key, st in todo.items():
+                if st[0] == "frame":
+                    continue
+                (kind, idx), wxyz, pos = st
+                if kind == "bone":
+                    self.s.set_bone_rotation(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix())
+                else:
+                    self.s.set_drag_target(idx, pos)
+            r = self.s.solve()
+        self.solves += 1
+        self._apply_result(r, moved=set(todo))
+        st = self.s.last_stats
+        st.total_ms = (time.perf_counter() - t0) * 1e3
+        self._status.content = self._status_text(st)
+        return st
+
+    def _status_text(self, st: UpdateStats) -> str:
+        return (f"frame {self.s.frame}: PriMO **{st.primo_ms:.1f} ms** ({st.iterations} Newton iterations, "
+                f"{st.stop_reason}), embedding **{st.embed_ms:.2f} ms**, whole update {st.total_ms:.1f} ms")
+
+    def _apply_result(self, r: FrameResult, moved: set | None = None) -> None:
+        Vx = (self._S @ r.V).astype(np.float32)
+        with self.server.atomic():
+            for h, (_, used, _, _) in zip(self._mesh_handles, self._pieces):
+                h.vertices = Vx[used]
+            self._skeleton.points = self._bone_segments()
+            self._push_overlays(r)
+            for b in self.s.editable_bones:  # children follow their parents; the dragged one stays put
+                name = f"/bone/{self.s.pipe.model.bone_names[b]}"
+                if moved and name in moved:
+                    continue
+                R, pos = self.s.bone_pose(b)
+                g = self._gizmos[name]
+                g.wxyz, g.position = _wxyz(R), pos
+            for i in range(len(self.s.drag_keys)):
+                if not (moved and f"/drag/{i}" in moved):
+                    self._gizmos[f"/drag/{i}"].position = self.s.drag_target(i)
+        if self.s.last_stats is not None:
+            self._status.content = self._status_text(self.s.last_stats)
+
+    def _push_overlays(self, r: FrameResult | None = None) -> None:
+        r = r or self.s.last
+        if r is None:
+            return
+        p = self.s.pipe
+        if self._show_cage.value if hasattr(self, "_show_cage") else False:
+            from primo.render import cage_lines
+
+            self._cage.points = cage_lines(p.cage, r.R, r.t).astype(np.float32)
+        if (self._show_centres.value if hasattr(self, "_show_centres") else False) and p.centres is not None:
+            from primo.run import _moved_centres
+
+            self._centres.points = _moved_centres(p, r).astype(np.float32)
+
+    def _loop(self) -> None:
+        last_play = time.perf_counter()
+        while not self._stop.is_set():
+            playing = self._play is not None and self._play.value
+            self._wake.wait(timeout=(1.0 / self.s.scene.output["fps"]) if playing else 0.2)
+            self._wake.clear()
+            todo = self._take()
+            if playing and not todo and time.perf_counter() - last_play >= 1.0 / self.s.scene.output["fps"]:
+                last_play = time.perf_counter()
+                nxt = (self.s.frame + 1) % self.s.n_frames
+                todo = {"frame": ("frame", nxt)}
+                self._busy = True
+                self._slider.value = nxt
+            if todo:
+                try:
+                    self.update(todo)
+                finally:
+                    with self._lock:
+                        self._busy = False
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._worker.join(timeout=5)
+        self.server.stop()
+
+
+def _wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
+    q = Rotation.from_matrix(R).as_quat(scalar_first=True)
+    return tuple(float(x) for x in q)
+
+
+def edit_main(scene_path: Path, overrides: dict, *, host: str, port: int, up: str, save: Path | None,
+              progress: bool = True) -> int:
+    """``primo edit``: build the pipeline, start the page, serve until Ctrl-C."""
+    try:
+        import viser  # noqa: F401
+    except ImportError:
+        raise InputError("primo edit needs viser: pip install viser") from None
+    scene = load_scene(scene_path, overrides)
+    if progress:
+        print(f"primo: setting up {scene.name}", flush=True)
+    session = EditSession(scene, raw_scene(scene_path, overrides), pipeline_precompute(scene, progress=progress))
+    ed = Editor(session, host=host, port=port, up=up, save_path=save)
+    print(f"primo edit: open {ed.url} in a browser (Ctrl-C to stop); Save writes {ed.save_path}", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        ed.close()
+    return 0

@@ -1,0 +1,201 @@
+"""primo edit: the editing session (keys, warm-started solves, saving a scene), the coalescing page, a real browser."""
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from primo.errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = {"animation.frames": 6, "cage.cells": 14, "embedding.centres": 120,
+         "animation.keys": [{"bone": "right_upper_arm", "frames": [0, 5], "rotations": [[0, 0, 0], [0, 0, 40]]}]}
+
+
+def _session(tmp_path, extra=None):
+    from primo.edit import EditSession, raw_scene
+    from primo.scene import load_scene
+
+    ov = dict(SMALL, **{"output.dir": str(tmp_path / "out")}, **(extra or {}))
+    scene = load_scene(ROOT / "scenes" / "default.toml", ov)
+    return EditSession(scene, raw_scene(ROOT / "scenes" / "default.toml", ov))
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    return _session(tmp_path_factory.mktemp("edit"))
+
+
+def test_edit_becomes_a_key_and_the_saved_scene_reproduces_it(session, tmp_path):
+    from primo.pipeline import pipeline_precompute
+    from primo.scene import load_scene
+
+    s = session
+    names = s.pipe.model.bone_names
+    assert names.index("right_upper_arm") in s.editable_bones
+    assert names.index("torso") not in s.editable_bones  # fixed bones have no gizmo
+    r0 = s.solve(3)
+    b = names.index("right_upper_arm")
+    R, pivot = s.bone_pose(b)
+    s.set_bone_rotation(b, Rotation.from_rotvec([0.0, 0.0, 0.4]).as_matrix() @ R)
+    assert sorted(s.keys[b]) == [0, 3, 5]
+    R2, pivot2 = s.bone_pose(b)
+    assert np.allclose(R2, Rotation.from_rotvec([0.0, 0.0, 0.4]).as_matrix() @ R, atol=1e-9)
+    assert np.allclose(pivot2, pivot, atol=1e-9)  # a rotation about the bone's own root joint
+    r1 = s.solve()
+    assert np.abs(r1.V - r0.V).max() > 0.01 * np.ptp(s.pipe.model.V, axis=0).max()
+    # The child (forearm) followed its parent in the pose.
+    fa = names.index("right_forearm")
+    assert not np.allclose(s.pipe.pose_R[3, fa], np.eye(3))
+
+    path = s.save(tmp_path / "edited.toml")
+    saved = load_scene(path)
+    assert saved.name.endswith("-edited") and Path(saved.output["dir"]).name.endswith("-edited")
+    pipe = pipeline_precompute(saved)
+    assert np.allclose(pipe.pose_R, s.pipe.pose_R, atol=1e-9) and np.allclose(pipe.pose_t, s.pipe.pose_t, atol=1e-9)
+    # primo run of the saved scene gives the edited surface at the edited frame (cold vs warm start).
+    for f in range(4):
+        r = pipe.frame(f)
+    size = np.ptp(s.pipe.model.V, axis=0).max()
+    assert np.abs(r.V - r1.V).max() < 5e-3 * size
+
+
+def test_warm_start_and_editable_checks(session):
+    s = session
+    s.solve(2)
+    again = s.solve(2)
+    assert again.iterations <= 1  # warm-started from the solution of the same state
+    with pytest.raises(InputError, match="not editable"):
+        s.set_bone_rotation(s.pipe.model.bone_names.index("torso"), np.eye(3))
+    with pytest.raises(InputError, match="frame 99 out of range"):
+        s.solve(99)
+
+
+def test_drag_handles_edit_and_save(tmp_path):
+    from primo.pipeline import pipeline_precompute
+    from primo.scene import load_scene
+
+    s = _session(tmp_path, {"animation.drag": [{"vertex": 10, "frames": [0], "targets": [[0.0, 0.0, 0.0]]}]})
+    V10 = s.pipe.model.V[10]
+    s.pipe.soft_targets[:] = V10  # the scene's target above is a placeholder
+    s.drag_keys[0] = {0: V10.copy()}
+    s.solve(4)
+    s.set_drag_target(0, V10 + [0.0, 0.05, 0.0])
+    assert np.allclose(s.drag_target(0), V10 + [0, 0.05, 0])
+    assert np.allclose(s.pipe.soft_targets[2, 0], V10 + [0, 0.025, 0])  # interpolated between keys
+    path = s.save(tmp_path / "drag.toml")
+    pipe = pipeline_precompute(load_scene(path))
+    assert np.allclose(pipe.soft_targets, s.pipe.soft_targets, atol=1e-12)
+
+
+def test_toml_writer_round_trip():
+    import tomllib
+
+    from primo.edit import to_toml
+
+    doc = {"a": {"x": 1, "y": 2.5e-7, "s": 'q"uote\\', "b": True, "l": [[1.0, 2.0], [3, 4]]},
+           "anim": {"n": 3, "keys": [{"bone": "arm", "frames": [0, 2]}, {"bone": 1, "frames": [1]}]}}
+    assert tomllib.loads(to_toml(doc)) == doc
+
+
+@pytest.fixture(scope="module")
+def editor(session):
+    pytest.importorskip("viser")
+    from primo.edit import Editor
+
+    ed = Editor(session, port=8790)
+    yield ed
+    ed.close()
+
+
+def test_page_serves_and_drags_coalesce(editor):
+    import urllib.request
+
+    assert editor.url.startswith("http://127.0.0.1:")
+    html = urllib.request.urlopen(editor.url, timeout=10).read().decode()
+    assert "<html" in html.lower()
+    s = editor.s
+    b = s.pipe.model.bone_names.index("right_upper_arm")
+    assert editor.idle()
+    solves0 = editor.solves
+    R0, _ = s.bone_pose(b)
+    # 40 gizmo events as fast as a drag sends them: far fewer solves, the last state wins.
+    for k in range(1, 41):
+        q = Rotation.from_matrix(Rotation.from_rotvec([0, 0, 0.01 * k]).as_matrix() @ R0).as_quat(scalar_first=True)
+        editor.move_bone(b, q)
+    assert editor.idle(60)
+    assert editor.solves - solves0 < 40
+    R, _ = s.bone_pose(b)
+    assert np.allclose(R, Rotation.from_rotvec([0, 0, 0.40]).as_matrix() @ R0, atol=1e-5)
+    st = s.last_stats
+    assert st.iterations >= 0 and st.primo_ms > 0 and st.embed_ms > 0
+    assert "Newton iterations" in editor._status.content
+
+
+def test_bad_up_axis(session):
+    pytest.importorskip("viser")
+    from primo.edit import Editor
+
+    with pytest.raises(InputError, match="--up"):
+        Editor(session, up="y-up")
+
+
+def test_cli_edit_bad_scene(tmp_path):
+    from primo.cli import main
+
+    assert main(["edit", str(tmp_path / "missing.toml")]) == 2
+
+
+# ---------------------------------------------------------------------- a real browser
+def test_browser_shows_the_mesh_and_follows_a_drag(editor):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from browser import Browser, chromium_path, wait_for
+
+    if chromium_path() is None:
+        pytest.skip("chromium is not installed (Debian: apt-get install -y chromium; scripts/setup.sh does it as root)")
+    for g in editor._gizmos.values():  # only the surface is saturated colour then
+        g.visible = False
+    br = Browser(800, 600)
+    try:
+        br.goto(editor.url)
+        bg = None
+
+        def mesh_shown():
+            im = br.screenshot()
+            # The background is the page's plain colour; the model's domain colours are saturated.
+            sat = im.max(axis=2).astype(int) - im.min(axis=2)
+            return im if (sat[160:, :460] > 80).sum() > 5000 else None
+
+        im0 = wait_for(mesh_shown, timeout=120, every=1.0)
+        assert im0 is not None, "the page never showed the coloured mesh"
+        bg = np.median(im0[:, :460].reshape(-1, 3), axis=0)
+        model = np.abs(im0[:, :460].astype(int) - bg).max(axis=2) > 30
+        assert model.sum() > 2000  # pixels differ from the background where the model is
+        s = editor.s
+        b = s.pipe.model.bone_names.index("right_upper_arm")
+        R0, _ = s.bone_pose(b)
+        before = s.last.V.copy()
+        editor.move_bone(b, Rotation.from_matrix(Rotation.from_rotvec([0, 0, 0.8]).as_matrix() @ R0)
+                         .as_quat(scalar_first=True))
+        assert editor.idle(60)
+        assert np.abs(s.last.V - before).max() > 0.05 * np.ptp(before, axis=0).max()
+
+        def changed():
+            im = br.screenshot()
+            d = np.abs(im[:, :460].astype(int) - im0[:, :460]).max(axis=2) > 30
+            return im if d.sum() > 300 else None
+
+        im1 = wait_for(changed, timeout=60, every=1.0)
+        assert im1 is not None, "the screenshot did not change after the drag"
+        if os.environ.get("PRIMO_KEEP_SCREENSHOTS"):
+            import imageio.v3 as iio
+
+            iio.imwrite(Path(os.environ["PRIMO_KEEP_SCREENSHOTS"]) / "before.png", im0)
+            iio.imwrite(Path(os.environ["PRIMO_KEEP_SCREENSHOTS"]) / "after.png", im1)
+    finally:
+        br.close()
+        for g in editor._gizmos.values():
+            g.visible = True
