@@ -307,9 +307,11 @@ class Editor:
         size = float(np.linalg.norm(V.max(0) - V.min(0)))
         self._size = size
         centre = (V.max(0) + V.min(0)) / 2
-        # Camera in front of the model (it faces -Z) and a little above.
-        self.server.initial_camera.position = tuple(centre + np.array([0.0, 0.1, -0.95]) * size)
-        self.server.initial_camera.look_at = tuple(centre)
+        # Camera in front of the model (it faces -Z), a little above, shifted so that the
+        # model sits left of the control panel.
+        shift = np.array([-0.22, 0.0, 0.0]) * size
+        self.server.initial_camera.position = tuple(centre + shift + np.array([0.0, 0.1, -0.95]) * size)
+        self.server.initial_camera.look_at = tuple(centre + shift)
         from primo.render import cage_lines
 
         self._cage = sc.add_line_segments("/cage", cage_lines(p.cage).astype(np.float32), (40, 80, 190),
@@ -364,7 +366,10 @@ class Editor:
 
         @self._show_skeleton.on_update
         def _(_e):
+            # The bones are inside the surface: make it see-through while they are shown.
             self._skeleton.visible = self._show_skeleton.value
+            for h in self._mesh_handles:
+                h.opacity = 0.45 if self._show_skeleton.value else None
 
         @self._show_gizmos.on_update
         def _(_e):
@@ -503,10 +508,8 @@ class Editor:
             todo = self._take()
             if playing and not todo and time.perf_counter() - last_play >= 1.0 / self.s.scene.output["fps"]:
                 last_play = time.perf_counter()
-                nxt = (self.s.frame + 1) % self.s.n_frames
-                todo = {"frame": ("frame", nxt)}
-                self._busy = True
-                self._slider.value = nxt
+                self._slider.value = (self.s.frame + 1) % self.s.n_frames  # its callback requests the frame
+                continue
             if todo:
                 try:
                     self.update(todo)

@@ -20,6 +20,20 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
     fi
 fi
 
+# Headless Chromium for the browser test of `primo edit` (tests/test_edit.py
+# skips without it); not needed to run primo, so a failure only warns.
+if ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
+        echo "setup: installing chromium (for the browser test of primo edit; log: /tmp/primo-apt-chromium.log)"
+        export DEBIAN_FRONTEND=noninteractive
+        if ! { apt-get update -qq && apt-get install -y -qq chromium; } >/tmp/primo-apt-chromium.log 2>&1; then
+            echo "setup: could not install chromium (see /tmp/primo-apt-chromium.log); the browser test will skip" >&2
+        fi
+    else
+        echo "setup: the browser test of primo edit needs chromium; run: sudo apt-get install chromium"
+    fi
+fi
+
 if [ ! -x .venv/bin/python ]; then
     echo "setup: creating .venv with $($PY --version)"
     "$PY" -m venv .venv
