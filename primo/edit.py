@@ -350,7 +350,7 @@ class Editor:
                          f"{0 if s.pipe.centres is None else len(s.pipe.centres)} centres")
         self._status = gui.add_markdown("solving...")
         self._show_cage = gui.add_checkbox("cage", initial_value=False)
-        self._show_centres = gui.add_checkbox("RBF centres", initial_value=False)
+        self._show_centres = gui.add_checkbox("RBF centres", initial_value=False, disabled=s.pipe.centres is None)
         self._show_skeleton = gui.add_checkbox("skeleton", initial_value=False)
         self._show_gizmos = gui.add_checkbox("handles", initial_value=True)
 

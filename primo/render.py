@@ -338,8 +338,10 @@ def _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, poi
     if ghost is not None:  # the rest pose, faint, behind everything else
         Gorder, _ = _visible_faces(ghost, F, w, cull)
         G2 = np.stack([ghost @ r, ghost @ s], axis=1)
-        ax.add_collection(PolyCollection(G2[F[Gorder]], facecolors=(0.55, 0.58, 0.65, 0.22),
-                                         edgecolors="none", antialiaseds=False, zorder=1), autolim=False)
+        # Opaque and pale, edges in the face colour: a translucent ghost shows its triangle seams.
+        gc = (0.89, 0.87, 0.84)  # warm grey: unlike any tab20 domain colour
+        ax.add_collection(PolyCollection(G2[F[Gorder]], facecolors=gc, edgecolors=gc, linewidths=0.3,
+                                         antialiaseds=False, zorder=1), autolim=False)
     order, cosang = _visible_faces(V, F, w, cull)
     # Painted triangles of the visible faces, in their parents' depth order.
     rank = np.full(len(F), -1)
