@@ -302,7 +302,7 @@ class Editor:
         p, m, sc = self.s.pipe, self.s.pipe.model, self.server.scene
         V = m.V
         Vx = self._S @ V
-        self._mesh_handles = [sc.add_mesh_simple(f"/surface/domain_{d}", Vx[used], F, color=col, side="double")
+        self._mesh_handles = [sc.add_mesh_simple(f"/surface/domain_{d}", Vx[used], F, color=col, side="front")
                               for d, used, F, col in self._pieces]
         size = float(np.linalg.norm(V.max(0) - V.min(0)))
         self._size = size
@@ -370,6 +370,7 @@ class Editor:
             self._skeleton.visible = self._show_skeleton.value
             for h in self._mesh_handles:
                 h.opacity = 0.45 if self._show_skeleton.value else None
+                h.side = "double" if self._show_skeleton.value else "front"  # front only hid the bones
 
         @self._show_gizmos.on_update
         def _(_e):

@@ -96,13 +96,12 @@ def main(argv=None) -> int:
                 res[name] = {"update_ms": _stats(A[:, 0]), "primo_ms": _stats(A[:, 1]), "embed_ms": _stats(A[:, 2]),
                              "iterations": _stats(A[:, 3])}
             if br is not None and args.screenshot:
-                # The README's picture: mid-animation, skeleton shown, the software-WebGL notice dismissed.
+                # The README's picture: mid-animation, the software-WebGL notice dismissed.
                 session.keys = {b: dict(k) for b, k in keys0.items()}
                 session._repose()
                 ed.update({"frame": ("frame", 16)})
                 ed._slider.value = 16
                 ed.idle()
-                ed._show_skeleton.value = True
                 for kind in ("mousePressed", "mouseReleased"):
                     br.call("Input.dispatchMouseEvent", type=kind, x=288, y=81, button="left", clickCount=1)
                 time.sleep(5)
