@@ -17,6 +17,7 @@ and solves once, so rapid drags never queue up.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
@@ -82,6 +83,7 @@ class EditSession:
         self.edited = False
         self.last: FrameResult | None = None
         self.last_stats: UpdateStats | None = None
+        self._held = None
         if not self.file_animation:
             self._R_local = np.tile(np.eye(3), (self.n_frames, m.n_bones, 1, 1))
             self._repose()
@@ -146,12 +148,25 @@ class EditSession:
                 raise InputError(f"frame {f} out of range 0..{self.n_frames - 1}")
             self.frame = int(f)
         t0 = time.perf_counter()
-        with frame_threads(self.scene):
+        # Entering a thread limit costs milliseconds (threadpoolctl scans the loaded libraries):
+        # the editor holds one for its lifetime instead (hold_thread_limit).
+        with contextlib.nullcontext() if self._held is not None else frame_threads(self.scene):
             r = self.pipe.frame(self.frame)
         self.last = r
         self.last_stats = UpdateStats(r.primo_ms, r.embed_ms, (time.perf_counter() - t0) * 1e3, r.iterations,
                                       r.stop_reason)
         return r
+
+    def hold_thread_limit(self, hold: bool = True) -> None:
+        """Keep ``[scene] threads`` as the BLAS thread limit until released (for many quick solves)."""
+        from primo.run import frame_threads
+
+        if hold and self._held is None:
+            self._held = frame_threads(self.scene)
+            self._held.__enter__()
+        elif not hold and self._held is not None:
+            self._held.__exit__(None, None, None)
+            self._held = None
 
     # ------------------------------------------------------------------ saving
     def scene_toml(self, path: Path) -> str:
@@ -291,6 +306,7 @@ class Editor:
         self._busy = False
         self.solves = 0  # how many solves the worker ran (coalescing shows as solves < gizmo events)
         self.events = 0
+        session.hold_thread_limit()
         self._build_scene()
         self._build_gui()
         self._apply_result(session.solve(0))
@@ -523,6 +539,7 @@ class Editor:
         self._wake.set()
         self._worker.join(timeout=5)
         self.server.stop()
+        self.s.hold_thread_limit(False)
 
 
 def _wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
