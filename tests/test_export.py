@@ -37,13 +37,22 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "out"
     scene = load_scene(ROOT / "scenes" / "default.toml",
                        {"animation.frames": 5, "cage.cells": 14, "embedding.centres": 120, "output.dir": str(out),
-                        "output.pictures": [4], "output.export": list(FORMATS)})
+                        "output.pictures": [4], "output.export": list(FORMATS),
+                        "output.overlays": ["cage", "skeleton", "centres"], "output.views": ["front", "three_quarter"]})
     summary = run_scene(scene, progress=False)
     from primo.pipeline import load_scene_model
 
     model = load_scene_model(scene)
     frames = np.stack([_read_ply(out / "meshes" / f"frame_{f:04d}.ply") for f in range(summary["frames"])])
     return out, scene, model, frames
+
+
+def test_run_pictures_with_overlays(run):
+    from matplotlib.image import imread
+
+    out = run[0]
+    img = imread(out / "frames.png")
+    assert img.shape[0] > 100 and img[..., :3].std() > 0.05
 
 
 def test_pc2_reads_back(run):

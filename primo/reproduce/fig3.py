@@ -176,7 +176,10 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
     bone_len = np.linalg.norm(m.C[m.BE[keyed[0], 1]] - joint)
     views = _view_dirs(m, keyed[0]) if view is None else [view]
     case = scene_name.split("_", 1)[1]
-    overview = [(v[3], m.F, {}, v[2]) for v in variants if v[0] in ("lbs", "dqs") or (v[0] == "multi" and v[1] == paper_iters)]
+    # Domains by colour, the rest pose as a ghost behind: the motion shows.
+    over_kw = {"vertex_labels": m.W.argmax(1), "ghost": m.V}
+    overview = [(v[3], m.F, over_kw, v[2]) for v in variants
+                if v[0] in ("lbs", "dqs") or (v[0] == "multi" and v[1] == paper_iters)]
     render_meshes_grid(tmp / f"fig3_{case}.png", overview, views=[views[0]], ncols=3, cell_size=(360, 360),
                        title=f"fig3: {title} ({m.name})")
     # only the two limb segments that meet at the joint, so that nothing else hides it
