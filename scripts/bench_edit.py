@@ -41,9 +41,27 @@ def drag(ed, bone: str, frame: int, step_deg: float, events: int, axis=(0, 0, 1)
     for k in range(1, events + 1):
         q = Rotation.from_matrix(Rotation.from_rotvec(np.deg2rad(step_deg * k) * np.asarray(axis, float)).as_matrix()
                                  @ R0).as_quat(scalar_first=True)
+        c0 = time.process_time()
         st = ed.update({f"/bone/{bone}": (("bone", b), q, pos)})
-        rows.append([st.total_ms, st.primo_ms, st.embed_ms, st.iterations])
+        rows.append([st.total_ms, st.primo_ms, st.embed_ms, st.iterations, (time.process_time() - c0) * 1e3])
     return rows
+
+
+def markdown_table(out: dict) -> str:
+    """The figures as a Markdown table (for results/edit/README.md)."""
+    b = out["batch_frame_ms"]["median"]
+    lines = ["| drag | update ms median / p90 / max | CPU ms median | PriMO ms median | embedding ms median | "
+             "Newton iterations median / max | update / batch frame |", "|---|---|---|---|---|---|---|"]
+    for k, v in out["drags"].items():
+        u = v["update_ms"]
+        lines.append(f"| {k} | {u['median']:.1f} / {u['p90']:.1f} / {u['max']:.1f} | {v['update_cpu_ms']['median']:.1f} | "
+                     f"{v['primo_ms']['median']:.1f} | {v['embed_ms']['median']:.2f} | "
+                     f"{v['iterations']['median']:.0f} / {v['iterations']['max']:.0f} | {u['median'] / b:.2f} |")
+    lines.append(f"| batch frame (baseline) | {b:.1f} / {out['batch_frame_ms']['p90']:.1f} / "
+                 f"{out['batch_frame_ms']['max']:.1f} | {out['batch_frame_cpu_ms']['median']:.1f} | | | | 1 |")
+    lines.append(f"\nload average {' '.join(out['loadavg_before'])} before, {' '.join(out['loadavg_after'])} after; "
+                 f"browser connected: {out['browser_connected']}")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -65,13 +83,18 @@ def main(argv=None) -> int:
     with threadpool_limits(1):
         session = EditSession(scene, raw_scene(args.scene))
         p = session.pipe
-        # Baseline: the batch run's frames of the same scene, same process.
-        base = []
-        for _ in range(args.repeats):
+        # Baseline: the batch run's frames of the same scene, same process, one pass before each
+        # repeat of the drags (interleaved, so that a change of machine load hits both).
+        base, base_cpu = [], []
+
+        def baseline_pass():
             p.reset()
             for f in range(p.n_frames):
+                c0 = time.process_time()
                 r = p.frame(f)
+                base_cpu.append((time.process_time() - c0) * 1e3)
                 base.append(r.primo_ms + r.embed_ms)
+            p.reset()
         ed = Editor(session, port=8765)
         br = None
         if not args.no_browser and chromium_path() is not None:
@@ -91,10 +114,11 @@ def main(argv=None) -> int:
                     # Each repeat starts from the scene's own keys again (the settling solve is not counted).
                     session.keys = {b: dict(k) for b, k in keys0.items()}
                     session._repose()
+                    baseline_pass()
                     rows += drag(ed, bone, f, step, n, axis)
                 A = np.asarray(rows)
-                res[name] = {"update_ms": _stats(A[:, 0]), "primo_ms": _stats(A[:, 1]), "embed_ms": _stats(A[:, 2]),
-                             "iterations": _stats(A[:, 3])}
+                res[name] = {"update_ms": _stats(A[:, 0]), "update_cpu_ms": _stats(A[:, 4]), "primo_ms": _stats(A[:, 1]),
+                             "embed_ms": _stats(A[:, 2]), "iterations": _stats(A[:, 3])}
             if br is not None and args.screenshot:
                 # The README's picture: mid-animation, the software-WebGL notice dismissed.
                 session.keys = {b: dict(k) for b, k in keys0.items()}
@@ -115,10 +139,11 @@ def main(argv=None) -> int:
     out = {"scene": str(args.scene.relative_to(ROOT)), "vertices": p.model.n_vertices, "cells": p.cage.n_cells,
            "centres": 0 if p.centres is None else len(p.centres), "browser_connected": br is not None,
            "blas_threads": 1, "repeats": args.repeats, "loadavg_before": load0, "loadavg_after": load1,
-           "batch_frame_ms": _stats(base), "drags": res,
+           "batch_frame_ms": _stats(base), "batch_frame_cpu_ms": _stats(base_cpu), "drags": res,
            "ratio_update_to_batch_frame": {k: round(v["update_ms"]["median"] / float(np.median(base)), 2)
                                            for k, v in res.items()}}
     print(json.dumps(out, indent=2))
+    print(markdown_table(out))
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "bench.json").write_text(json.dumps(out, indent=2) + "\n")

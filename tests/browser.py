@@ -54,8 +54,21 @@ class Browser:
             args.insert(1, "--no-sandbox")  # Chromium refuses to run as root with its sandbox
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                      start_new_session=True)
+        self.ws = None
+        self.size = (width, height)
+        self._ids = itertools.count(1)
+        self._connect = connect
+        self._attach(timeout=30)
+
+    def _attach(self, timeout: float) -> None:
+        """Connect to the page target (again: a navigation may swap the page's renderer and detach us)."""
+        if self.ws is not None:
+            try:
+                self.ws.close()
+            except Exception:
+                pass
         ws_url = None
-        t_end = time.time() + 30
+        t_end = time.time() + timeout
         while time.time() < t_end and ws_url is None:
             try:
                 pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{self.port}/json/list", timeout=2).read())
@@ -65,12 +78,11 @@ class Browser:
         if ws_url is None:
             self.close()
             raise RuntimeError("chromium did not open its DevTools port")
-        self.ws = connect(ws_url, max_size=None, open_timeout=10)
-        self._ids = itertools.count(1)
-        self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
-                  mobile=False)
+        self.ws = self._connect(ws_url, max_size=None, open_timeout=10)
+        w, h = self.size
+        self._call("Emulation.setDeviceMetricsOverride", width=w, height=h, deviceScaleFactor=1, mobile=False)
 
-    def call(self, method: str, **params):
+    def _call(self, method: str, **params):
         i = next(self._ids)
         self.ws.send(json.dumps({"id": i, "method": method, "params": params}))
         while True:
@@ -80,9 +92,23 @@ class Browser:
                     raise RuntimeError(f"{method}: {msg['error']}")
                 return msg.get("result", {})
 
+    def call(self, method: str, **params):
+        for attempt in range(5):
+            try:
+                return self._call(method, **params)
+            except RuntimeError as exc:
+                if "Not attached" not in str(exc) or attempt == 4:
+                    raise
+            except Exception:  # the socket went away with the old renderer
+                if attempt == 4:
+                    raise
+            time.sleep(1.0)
+            self._attach(timeout=10)
+
     def goto(self, url: str) -> None:
-        self.call("Page.enable")
         self.call("Page.navigate", url=url)
+        time.sleep(1.0)
+        self._attach(timeout=10)  # after the navigation, on the page's current renderer
 
     def screenshot(self) -> np.ndarray:
         """The page as RGB (h, w, 3) uint8."""
