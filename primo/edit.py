@@ -507,11 +507,11 @@ class Editor:
         if r is None:
             return
         p = self.s.pipe
-        if self._show_cage.value if hasattr(self, "_show_cage") else False:
+        if self._show_cage.value:
             from primo.render import cage_lines
 
             self._cage.points = cage_lines(p.cage, r.R, r.t).astype(np.float32)
-        if (self._show_centres.value if hasattr(self, "_show_centres") else False) and p.centres is not None:
+        if self._show_centres.value and p.centres is not None:
             from primo.run import _moved_centres
 
             self._centres.points = _moved_centres(p, r).astype(np.float32)

@@ -339,13 +339,12 @@ def _check_output_pictures(o: dict, bad) -> None:
         o["export"] = parse_formats(o["export"], "[output] export")
     except InputError as exc:
         bad("[output] export", str(exc).split(": ", 1)[-1])
-    if o["views"] != ["front", "side"]:  # primo.render imports matplotlib: only for views other than the default
-        from primo.render import VIEW_NAMES
-    else:
-        VIEW_NAMES = o["views"]
-    for v in o["views"]:
-        if v not in VIEW_NAMES:
-            bad("[output] views", f"unknown view {v!r} (choose from {', '.join(VIEW_NAMES)})")
+    if o["views"] != ["front", "side"]:
+        from primo.render import VIEW_NAMES  # imports matplotlib: only for views other than the default
+
+        for v in o["views"]:
+            if v not in VIEW_NAMES:
+                bad("[output] views", f"unknown view {v!r} (choose from {', '.join(VIEW_NAMES)})")
     if not o["views"]:
         bad("[output] views", "name at least one view")
     for k in ("up", "front"):
