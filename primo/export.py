@@ -212,7 +212,12 @@ class Exporter:
         step = max(1, -(-self.n // PREVIEW_MAX_FRAMES))
         self._shots = set(range(0, self.n, step)) if previews else set()
         self._images: list[np.ndarray] = []
-        self._ghost = None
+        # One framing for the whole preview: the rest pose's box, grown by a third each way
+        # (a limb may leave the rest box; the frames are not known in advance).
+        lo, hi = self.V0.min(axis=0), self.V0.max(axis=0)
+        c, e = (lo + hi) / 2, (hi - lo) / 2 * 1.33
+        self._box = np.array([[c[0] + sx * e[0], c[1] + sy * e[1], c[2] + sz * e[2]]
+                              for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
 
     def add(self, f: int, V: np.ndarray) -> None:
         """Take frame ``f`` (frames arrive in order 0, 1, ...)."""
@@ -231,7 +236,7 @@ class Exporter:
             from primo.render import render_frame_image
 
             self._images.append(render_frame_image(V, self.F, labels=self.labels, ghost=self.V0,
-                                                   title=f"frame {f}", **self.picture))
+                                                   title=f"frame {f}", frame_points=self._box, **self.picture))
 
     def close(self) -> list[Path]:
         """Finish every file; returns the paths written."""

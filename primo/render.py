@@ -332,7 +332,7 @@ def _visible_faces(V, F, w, cull):
 
 
 def _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, point_size,
-               skeleton, edges, label, extent=None, ghost=None, lines=None):
+               skeleton, edges, label, extent=None, ghost=None, lines=None, frame_points=None):
     r, s, w = view_basis(view, up, front)
     Vx, Fx, parent, base = paint
     if ghost is not None:  # the rest pose, faint, behind everything else
@@ -374,7 +374,10 @@ def _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, poi
         Q2 = np.stack([points @ r, points @ s], axis=1)
         pcol = "#e41a1c" if point_colors is None else point_colors
         ax.scatter(Q2[:, 0], Q2[:, 1], s=point_size, c=pcol, edgecolors="k", linewidths=0.3, zorder=7)
-    allp = P2 if ghost is None else np.concatenate([P2, np.stack([ghost @ r, ghost @ s], axis=1)])
+    if frame_points is not None:  # a fixed framing (animation previews: no zooming between frames)
+        allp = np.stack([frame_points @ r, frame_points @ s], axis=1)
+    else:
+        allp = P2 if ghost is None else np.concatenate([P2, np.stack([ghost @ r, ghost @ s], axis=1)])
     lo = allp.min(axis=0)
     hi = allp.max(axis=0)
     ctr = (lo + hi) / 2
@@ -561,31 +564,39 @@ def render_mesh(
 
 
 def _draw_row(fig, V, F, paint, points, point_colors, point_size, skeleton, ghost, lines, views, up, front, cull,
-              edges, title, view_titles):
+              edges, title, view_titles, frame_points=None):
     top = 0.93 if title else 0.98
     if view_titles:
         top -= 0.04
     n = len(views)
-    ext = _common_extent(V, views, up, front, ghost)
+    ext = _common_extent(V, views, up, front, ghost) if frame_points is None else \
+        _common_extent(frame_points, views, up, front)
     for k, view in enumerate(views):
         ax = fig.add_axes((k / n + 0.005, 0.01, 1 / n - 0.01, top - 0.01))
         vt = view_title(view, up, front) if view_titles else None
         _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, point_size,
-                   skeleton, edges, vt, ext, ghost, lines)
+                   skeleton, edges, vt, ext, ghost, lines, frame_points)
     if title:
         fig.suptitle(title, fontsize=11, y=0.99)
 
 
 def render_frame_image(V, F, *, labels=None, ghost=None, lines=None, skeleton=None, views: Sequence = ("front",),
                        up=(0, 1, 0), front=(0, 0, -1), size: tuple[int, int] = (480, 400),
-                       title: str | None = None) -> np.ndarray:
-    """One frame as an RGB image (h, w, 3) uint8, drawn like :func:`render_mesh` (for GIF/MP4 previews)."""
+                       title: str | None = None, frame_points=None) -> np.ndarray:
+    """One frame as an RGB image (h, w, 3) uint8, drawn like :func:`render_mesh` (for GIF/MP4 previews).
+
+    ``frame_points`` (k, 3): when given, every view is framed on these points' bounding box instead of
+    the mesh's, so that consecutive frames share one framing.
+    """
     w, h = _check_size(size)
+    if frame_points is not None:
+        frame_points = np.asarray(frame_points, dtype=np.float64).reshape(-1, 3)
     views = _views_of(views)
     V, F, paint, _, _, skeleton, ghost, lines = _prepare(V, F, vertex_labels=labels, skeleton=skeleton,
                                                          ghost=ghost, lines=lines)
     fig = _figure(w, h)
-    _draw_row(fig, V, F, paint, None, None, 0, skeleton, ghost, lines, views, up, front, True, False, title, True)
+    _draw_row(fig, V, F, paint, None, None, 0, skeleton, ghost, lines, views, up, front, True, False, title, True,
+              frame_points)
     canvas = fig.canvas
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
