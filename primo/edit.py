@@ -299,7 +299,8 @@ class Editor:
             used, local = np.unique(Fd, return_inverse=True)
             self._pieces.append((int(d), used, local.reshape(-1, 3).astype(np.uint32), _rgb255(pal[d])))
 
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the pending control states (held only briefly)
+        self._state_lock = threading.Lock()  # the session: solves and saves
         self._pending: dict[str, tuple] = {}
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -408,7 +409,7 @@ class Editor:
 
         @self._save.on_click
         def _(_e):
-            with self._lock:
+            with self._state_lock:
                 path = self.s.save(self.save_path)
             self._saved.content = f"saved `{path}`"
 
@@ -459,7 +460,7 @@ class Editor:
         for key, st in todo.items():
             if st[0] == "frame":
                 frame = st[1]
-        with self._lock:
+        with self._state_lock:
             if frame is not None and frame != self.s.frame:
                 self.s.frame = frame
             for key, st in todo.items():
