@@ -47,7 +47,8 @@ def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets,
     sq : (s, 3) float64
         Soft points' lever arms from their cell centre.
     targets : (s, 3) float64
-    sscale : float
+    sscale : (s,) float64
+        Each soft point's factor ``lambda_q / (s h^2)``.
     want_grad, geometric : bool
         Compute the gradient; the geometric stiffness too.
 
@@ -119,9 +120,9 @@ def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets,
         for r in range(3):
             bs[r] = R[i, r, 0] * sq[k, 0] + R[i, r, 1] * sq[k, 1] + R[i, r, 2] * sq[k, 2]
             rr[r] = bs[r] + centers[i, r] + t[i, r] - targets[k, r]
-        E += sscale * (rr[0] * rr[0] + rr[1] * rr[1] + rr[2] * rr[2])
+        E += sscale[k] * (rr[0] * rr[0] + rr[1] * rr[1] + rr[2] * rr[2])
         if want_grad:
-            tw = 2.0 * sscale
+            tw = 2.0 * sscale[k]
             g[i, 0] += tw * (bs[1] * rr[2] - bs[2] * rr[1])
             g[i, 1] += tw * (bs[2] * rr[0] - bs[0] * rr[2])
             g[i, 2] += tw * (bs[0] * rr[1] - bs[1] * rr[0])
@@ -195,7 +196,9 @@ def gn_blocks(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, 
         The lower and upper cell of every face.
     Kij : (m, 3, 3), abar_i, abar_j : (m, 3) float64
         Per-face cross moments and mean lever arms.
-    scale, sscale : float
+    scale : float
+    sscale : (s,) float64
+        Each soft point's factor ``lambda_q / (s h^2)``.
     sc : (s,) int64, sq : (s, 3) float64
         Soft points' cells and lever arms.
     """
@@ -225,7 +228,7 @@ def gn_blocks(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, 
         for r in range(3):
             for c in range(3):
                 C[r, c] = bp[r] * bp[c]
-        _add_block(D[i], C, bp, bp, 1.0, False, 2.0 * sscale)
+        _add_block(D[i], C, bp, bp, 1.0, False, 2.0 * sscale[k])
     return D, O
 
 

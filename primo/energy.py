@@ -3,10 +3,11 @@
 Energy (dimensionless)::
 
     E = 1 / (h^2 A) * sum_f  integral_f |T_i(x) - T_j(x)|^2 dA          (coupling)
-      + lambda / (s h^2) * sum_q |T_c(q)(q) - y_q|^2                    (soft points)
+      + 1 / (s h^2) * sum_q lambda_q |T_c(q)(q) - y_q|^2                (soft points)
 
-with ``A = sum_f |f| = m h^2`` the total coupled face area and ``s`` the number
-of soft points. The coupling part is the face-area-weighted mean square gap
+with ``A = sum_f |f| = m h^2`` the total coupled face area, ``s`` the number
+of soft points and ``lambda_q`` the weight of point q (one shared value, or one
+per point). The coupling part is the face-area-weighted mean square gap
 between neighbouring cells measured in cell sizes, so scaling the model and
 ``h`` together leaves ``E`` unchanged, and a tolerance means the same on every
 model. The face integral is exact: ``|f| sum_kl M_kl d_k . d_l`` over the four
@@ -66,8 +67,8 @@ class CouplingEnergy:
     cage : Cage
     soft_points : (s, 3) float, optional
         Rest points pulled towards targets (they move with their cell).
-    soft_weight : float
-        lambda in the module formula.
+    soft_weight : float or (s,) float
+        lambda in the module formula: one weight for every soft point, or one per point.
     soft_cells : (s,) int, optional
         Cell of each soft point; looked up when omitted.
     compiled : bool, optional
@@ -75,7 +76,7 @@ class CouplingEnergy:
         expressions below, which stay as the reference. Default: compiled when numba is installed.
     """
 
-    def __init__(self, cage: Cage, soft_points: np.ndarray | None = None, soft_weight: float = 1.0,
+    def __init__(self, cage: Cage, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0,
                  soft_cells: np.ndarray | None = None, compiled: bool | None = None):
         from .cage import CORNERS
 
@@ -114,18 +115,23 @@ class CouplingEnergy:
         if soft_points is None or len(soft_points) == 0:
             self.sq = np.zeros((0, 3))
             self.sc = np.zeros(0, np.int64)
-            self.sscale = 0.0
+            self.sscale = np.zeros(0)
         else:
             from .cage import point_cells
 
             soft_points = np.asarray(soft_points, dtype=np.float64)
             if soft_points.ndim != 2 or soft_points.shape[1] != 3 or not np.isfinite(soft_points).all():
                 raise ValueError(f"soft_points: expected finite (s, 3) points, got shape {soft_points.shape}")
-            if not (np.isfinite(soft_weight) and soft_weight > 0):
-                raise ValueError(f"soft_weight: expected a positive finite weight, got {soft_weight!r}")
+            lam = np.asarray(soft_weight, dtype=np.float64)
+            if lam.ndim > 1 or (lam.ndim == 1 and len(lam) != len(soft_points)):
+                raise ValueError(f"soft_weight: expected one weight or one per soft point ({len(soft_points)}), "
+                                 f"got shape {lam.shape}")
+            if not (np.isfinite(lam).all() and (lam > 0).all()):
+                raise ValueError(f"soft_weight: expected positive finite weights, got {soft_weight!r}")
             self.sc = point_cells(cage, soft_points) if soft_cells is None else np.asarray(soft_cells, np.int64)
             self.sq = soft_points - cage.centers[self.sc]  # lever arms from the cell centre
-            self.sscale = float(soft_weight) / (len(soft_points) * h * h)
+            # per-point factor lambda_q / (s h^2), (s,)
+            self.sscale = np.ascontiguousarray(np.broadcast_to(lam, (len(soft_points),)) / (len(soft_points) * h * h))
         s = len(self.sc)
         self.Ss = sp.csr_matrix((np.ones(s), (self.sc, np.arange(s))), shape=(n, s))
         self.compiled = _numba_available() if compiled is None else bool(compiled)
@@ -172,7 +178,7 @@ class CouplingEnergy:
         E = self.scale * float(np.einsum("mi,mi->", d, d @ self.Mk))
         if len(self.sc):
             r = self.soft_residuals(R, t, targets)
-            E += self.sscale * float(np.einsum("sa,sa->", r, r))
+            E += float(np.einsum("s,sa,sa->", self.sscale, r, r))
         return E
 
     def value_and_gradient(self, R, t, targets=None, geometric: bool = False):
@@ -200,14 +206,14 @@ class CouplingEnergy:
         if len(self.sc):
             r = self.soft_residuals(R, t, targets)
             bs = np.einsum("sab,sb->sa", R[self.sc], self.sq)
-            E += self.sscale * float(np.einsum("sa,sa->", r, r))
-            g += self.Ss @ (2 * self.sscale * np.concatenate([np.cross(bs, r), r], axis=1))
+            E += float(np.einsum("s,sa,sa->", self.sscale, r, r))
+            g += self.Ss @ (2 * self.sscale[:, None] * np.concatenate([np.cross(bs, r), r], axis=1))
         if not geometric:
             return E, g
         K = np.einsum("nci,ncj->nij", U, b)
         ub = np.einsum("nci,nci->n", U, b)
         if len(self.sc):
-            us = 2 * self.sscale * r
+            us = 2 * self.sscale[:, None] * r
             K += (self.Ss @ (us[:, :, None] * bs[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
             ub += self.Ss @ np.einsum("sa,sa->s", us, bs)
         K = 0.5 * (K + K.transpose(0, 2, 1))
@@ -253,7 +259,7 @@ class CouplingEnergy:
         O *= -2 * self.scale
         if len(self.sc):
             b = np.einsum("sab,sb->sa", R[self.sc], self.sq)
-            Bs = self._block(b[:, :, None] * b[:, None, :], b, b, 1.0, True) * (2 * self.sscale)
+            Bs = self._block(b[:, :, None] * b[:, None, :], b, b, 1.0, True) * (2 * self.sscale[:, None, None])
             D += (self.Ss @ Bs.reshape(-1, 36)).reshape(-1, 6, 6)
         return D, O
 

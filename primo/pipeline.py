@@ -11,7 +11,9 @@ nearest to the cell's centre and the centre lies within ``handle_radius``
 cell sizes of b's segment. Driving bones are the keyed ones (with their
 descendants when ``follow_children``), the fixed ones, and every bone of an
 animation file. A handle cell gets its bone's rigid motion; all other cells
-are free and found by the PriMO solve.
+are free and found by the PriMO solve. Region handles (``[[animation.handles]]``,
+:mod:`primo.handles`) add their hard cells after the bones' and their soft points
+after the drags'; they need no skeleton.
 """
 from __future__ import annotations
 
@@ -77,6 +79,8 @@ def load_scene_model(scene: Scene) -> Model:
         model = Model(V=V, F=F, name=m["mesh"].stem)
         if m["skeleton"] is not None:
             model.C, model.BE = read_tgf(m["skeleton"])
+        elif m["joints"] is None:  # handles only: no skeleton, no weights (primo.handles gives domains)
+            return model
         else:
             model.C = np.asarray(m["joints"], dtype=np.float64)
             model.BE = np.asarray(m["bones"], dtype=np.int64)
@@ -132,8 +136,14 @@ class Pipeline:
     centre_cells: np.ndarray | None
     embedding: object
     setup_ms: dict
+    regions: object = None  # primo.handles.HandleSet of [[animation.handles]], or None
     _state: object = field(default=None, repr=False)
     _history: list = field(default_factory=list, repr=False)  # [(frame, PrimoResult)], the last two solves
+
+    @property
+    def n_hard_cells(self) -> int:
+        """Cells with a prescribed motion: the driving bones' and the hard handles'."""
+        return len(self.handle_cells) + (0 if self.regions is None else len(self.regions.hard_cells))
 
     @property
     def n_frames(self) -> int:
@@ -158,6 +168,10 @@ class Pipeline:
         hR = Rb
         ht = np.einsum("kij,kj->ki", Rb, centres) + tb - centres
         soft = None if self.soft_targets is None else self.soft_targets[f]
+        if self.regions is not None:  # region handles come after the bones' cells and the drags
+            rR, rt, ry = self.regions.frame(f)
+            hR, ht = np.concatenate([hR, rR]), np.concatenate([ht, rt])
+            soft = ry if soft is None else np.concatenate([soft, ry])
         t1 = time.perf_counter()
         h = self._history
         init = self._state
@@ -241,6 +255,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
     from primo.cage import point_cells, surface_point_cells, voxelize
+    from primo.handles import domain_weights, first_target_jump, handles_precompute, jump_message, soft_point_weights
     from primo.models.characters import bone_parents
     from primo.models.weights import point_segment_distances
     from primo.solver import PrimoSolver
@@ -251,7 +266,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     model = load_scene_model(scene)
     ms["model"] = (time.perf_counter() - t) * 1e3
     say(f"model {model.name}: {model.n_vertices} vertices, {model.n_bones} bones ({ms['model']:.0f} ms)")
-    parents = bone_parents(model)
+    parents = bone_parents(model) if model.n_bones else np.zeros(0, np.int64)
     driving, keyed, _ = _driving_bones(scene, model, parents)
 
     c = scene.cage
@@ -262,9 +277,10 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces, {rep.get('split_voxels', 0)} "
         f"voxels split into {rep.get('pieces_in_split_voxels', 0)} pieces ({ms['cage']:.0f} ms)")
 
-    # Handle cells: nearest bone within handle_radius cell sizes, if that bone drives. A cell
-    # that is one piece of a split voxel is placed at its piece's centroid (cage.anchors).
-    D, _ = point_segment_distances(cage.anchors, model.C[model.BE[:, 0]], model.C[model.BE[:, 1]])
+    # Handle cells: nearest bone within handle_radius cell sizes, if that bone drives (none without bones).
+    # A cell that is one piece of a split voxel is placed at its piece's centroid (cage.anchors).
+    ends = (model.C[model.BE[:, 0]], model.C[model.BE[:, 1]]) if model.n_bones else (np.zeros((1, 3)),) * 2
+    D, _ = point_segment_distances(cage.anchors, *ends)
     nearest = D.argmin(axis=1)
     close = D[np.arange(cage.n_cells), nearest] <= c["handle_radius"] * cage.h
     is_handle = close & np.isin(nearest, driving)
@@ -287,14 +303,15 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
 
     # Soft drags: a rest point (or vertex) pulled to targets interpolated between key frames.
     a = scene.animation
-    pose_R, pose_t = _poses(scene, model, parents, keyed)
+    if model.n_bones:
+        pose_R, pose_t = _poses(scene, model, parents, keyed)
+    else:
+        pose_R, pose_t = np.zeros((a["frames"], 0, 3, 3)), np.zeros((a["frames"], 0, 3))
     n_frames = pose_R.shape[0]
-    soft_points, soft_targets, soft_weight = None, None, 1.0
+    soft_points, soft_targets, soft_weight, soft_cells = None, None, 1.0, None
     if a["drag"]:
-        weights = {d["weight"] for d in a["drag"]}
-        if len(weights) > 1:
-            raise InputError(f"{scene.path}: [[animation.drag]] weight: all drags must share one weight, got {sorted(weights)}")
-        soft_weight = weights.pop()
+        soft_weight = np.array([d["weight"] for d in a["drag"]])
+        diag = float(np.linalg.norm(model.V.max(axis=0) - model.V.min(axis=0)))
         pts, tgts = [], []
         for i, d in enumerate(a["drag"]):
             if d["vertex"] is not None:
@@ -305,21 +322,46 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
             else:
                 p = np.asarray(d["point"])
             fr = np.asarray(d["frames"], dtype=np.float64)
-            T = np.asarray(d["targets"], dtype=np.float64)
+            if d["targets"] is None:  # offsets from the rest point
+                T = p + np.asarray(d["offsets"], dtype=np.float64)
+            else:  # absolute positions: the first must be the rest point, or the scene says it jumps
+                T = np.asarray(d["targets"], dtype=np.float64)
+                jump = None if d["jump"] else first_target_jump(p, T[0], diag)
+                if jump is not None:
+                    raise InputError(jump_message(f"{scene.path}: [[animation.drag]] #{i + 1} targets",
+                                                  d["frames"][0], T[0], p, jump))
             f = np.arange(n_frames, dtype=np.float64)
             tg = np.stack([np.interp(f, fr, T[:, k]) for k in range(3)], axis=1)
             pts.append(p)
             tgts.append(tg)
         soft_points = np.asarray(pts)
-        point_cells(cage, soft_points)  # a drag point outside the cage is an error now, not mid-run
+        soft_cells = point_cells(cage, soft_points)  # a drag point outside the cage is an error now, not mid-run
         soft_targets = np.stack(tgts, axis=1)  # (frames, s, 3)
 
+    regions = None
+    if a["handles"]:
+        regions = handles_precompute(a["handles"], model.V, cage, n_frames, str(scene.path), taken=handle_cells)
+        say("handles: " + ", ".join(f"{h.name} ({len(h.cells)} cells, {'hard' if h.weight is None else f'weight {h.weight:g}'})"
+                                    for h in regions.handles))
+    if regions is not None and len(regions.soft_points):
+        # each drag and each soft handle is a group whose weight does not depend on its size or the others'
+        nd = 0 if soft_points is None else len(soft_points)
+        w = np.r_[np.broadcast_to(soft_weight, (nd,)), regions.soft_weights]
+        soft_weight = soft_point_weights(w, np.r_[np.zeros(nd, np.int64), 1 + regions.soft_groups])
+        soft_points = regions.soft_points if soft_points is None else np.concatenate([soft_points, regions.soft_points])
+        soft_cells = regions.soft_cells if nd == 0 else np.concatenate([soft_cells, regions.soft_cells])
+    elif soft_points is not None:
+        soft_weight = soft_point_weights(soft_weight, np.zeros(len(soft_points), np.int64))
+    hard = handle_cells if regions is None else np.concatenate([handle_cells, regions.hard_cells])
+    if model.W is None:  # no skinning weights: the embedding's domains come from the handles
+        model.W, why = domain_weights(scene.embedding["domains"], model.V, cage, regions)
+        say(f"domains: {model.W.shape[1]} ({why})")
     if solver:
         t = time.perf_counter()
-        solver = PrimoSolver(cage, handle_cells, soft_points, soft_weight, backend=c["backend"])
+        solver = PrimoSolver(cage, hard, soft_points, soft_weight, backend=c["backend"], soft_cells=soft_cells)
         ms["solver"] = (time.perf_counter() - t) * 1e3
-        say(f"solver: {len(handle_cells)} handle cells on {len(driving)} bones, {cage.n_cells - len(handle_cells)} free, "
-            f"back-end {solver.backend} ({ms['solver']:.0f} ms)")
+        say(f"solver: {len(hard)} handle cells on {len(driving)} bones and {0 if regions is None else len(regions.handles)} "
+            f"handles, {cage.n_cells - len(hard)} free, back-end {solver.backend} ({ms['solver']:.0f} ms)")
     else:
         solver = None
 
@@ -348,7 +390,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     return Pipeline(scene=scene, model=model, parents=parents, cage=cage, handle_cells=handle_cells,
                     handle_bone=handle_bone, solver=solver, pose_R=pose_R, pose_t=pose_t,
                     soft_targets=soft_targets, centres=centres, centre_cells=centre_cells, embedding=emb,
-                    setup_ms=ms)
+                    setup_ms=ms, regions=regions)
 
 
 def build_embedding(model: Model, centres, e: dict):

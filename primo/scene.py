@@ -14,9 +14,10 @@ The schema (every key optional unless marked)::
                  handle_radius
     [embedding]  method, centres, seed, sigma, sigma_factor, loo_sigma,
                  min_centres, sampling, geodesics,
-                 smoothing_iterations, band, smoothing
+                 smoothing_iterations, band, smoothing, domains
     [animation]  frames, file, file_start, file_step, rotation_mode,
-                 follow_children, fixed, [[animation.keys]], [[animation.drag]]
+                 follow_children, fixed, [[animation.keys]], [[animation.drag]],
+                 [[animation.handles]] (regions moved with no skeleton: primo.handles)
     [output]     dir, meshes, pictures, export, fps, views, up, front, overlays
 """
 from __future__ import annotations
@@ -77,6 +78,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "smoothing_iterations": ("int", 5),
         "band": ("int", 2),
         "smoothing": ("choice:positions|rest-corrected|displacements", "displacements"),
+        "domains": ("choice:auto|one|handles", "auto"),  # without skinning weights (primo.handles)
     },
     "animation": {
         "frames": ("int", None),
@@ -88,6 +90,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "fixed": ("bones", []),
         "keys": ("tables:keys", []),
         "drag": ("tables:drag", []),
+        "handles": ("tables:handles", []),
     },
     "output": {
         "dir": ("outpath", None),  # not resolved: a link stays a link (primo.output decides)
@@ -105,7 +108,14 @@ SUBTABLES = {
     "keys": {"bone": ("bone", "required"), "frames": ("list:int", "required"),
              "rotations": ("points", "required"), "mode": ("str", None)},
     "drag": {"point": ("point", None), "vertex": ("int", None), "frames": ("list:int", "required"),
-             "targets": ("points", "required"), "weight": ("float", 1.0)},
+             "targets": ("points", None), "offsets": ("points", None), "jump": ("bool", False),
+             "weight": ("float", 1.0)},
+    "handles": {"name": ("str", None), "vertices": ("list:int", None), "centre": ("point", None),
+                "radius": ("float", None), "box": ("points", None), "group": ("path", None),
+                "group_id": ("int", None), "fixed": ("bool", False), "frames": ("list:int", None),
+                "targets": ("points", None), "offsets": ("points", None), "rotations": ("points", None),
+                "rotation_mode": ("str", "axis-angle"), "pivot": ("point", None), "weight": ("float", None),
+                "jump": ("bool", False)},
 }
 
 
@@ -251,8 +261,12 @@ def _check_ranges(s: Scene, name: str) -> None:
         bad("[model]", "give exactly one of character or mesh")
     if m["character"] is not None and m["mesh"] is not None:
         bad("[model]", "give exactly one of character or mesh, not both")
-    if m["mesh"] is not None and m["skeleton"] is None and m["joints"] is None:
-        bad("[model] skeleton", "a mesh needs a skeleton (a TGF file, or joints and bones inline)")
+    a = s.animation
+    if m["mesh"] is not None and m["skeleton"] is None and m["joints"] is None and (a["keys"] or a["fixed"] or a["file"]):
+        bad("[model] skeleton", "bone keys, fixed bones and animation files need a skeleton (a TGF file, or joints "
+                                "and bones inline); a mesh moved by [[animation.handles]] needs none")
+    if m["skeleton"] is None and m["joints"] is None and m["weights"] is not None:
+        bad("[model] weights", "skinning weights need a skeleton")
     if (m["joints"] is None) != (m["bones"] is None):
         bad("[model] joints", "joints and bones go together")
     if m["skeleton"] is not None and m["joints"] is not None:
@@ -302,13 +316,14 @@ def _check_ranges(s: Scene, name: str) -> None:
     if a["frames"] is None:
         if a["file"] is None:
             last = [max(k["frames"]) for k in a["keys"]] + [max(d["frames"]) for d in a["drag"]]
+            last += [max(h["frames"]) for h in a["handles"] if h["frames"]]
             a["frames"] = (max(last) + 1) if last else 1
     elif a["frames"] < 1:
         bad("[animation] frames", f"must be at least 1, got {a['frames']}")
     if a["file_step"] < 1 or a["file_start"] < 0:
         bad("[animation] file_step", "file_start must be >= 0 and file_step >= 1")
-    if not (a["keys"] or a["fixed"] or a["drag"] or a["file"]):
-        bad("[animation]", "no constraints: give keys, fixed bones, drags or an animation file")
+    if not (a["keys"] or a["fixed"] or a["drag"] or a["file"] or a["handles"]):
+        bad("[animation]", "no constraints: give keys, fixed bones, drags, handles or an animation file")
     for i, k in enumerate(a["keys"]):
         where = _where("animation", "keys", i, "frames")
         if len(k["frames"]) != len(k["rotations"]):
@@ -319,10 +334,19 @@ def _check_ranges(s: Scene, name: str) -> None:
         where = _where("animation", "drag", i, "point")
         if (d["point"] is None) == (d["vertex"] is None):
             bad(where, "give exactly one of point or vertex")
-        if len(d["frames"]) != len(d["targets"]):
-            bad(_where("animation", "drag", i, "targets"), f"{len(d['frames'])} frames but {len(d['targets'])} targets")
+        if (d["targets"] is None) == (d["offsets"] is None):
+            bad(_where("animation", "drag", i, "targets"), "give targets (absolute positions) or offsets (from the "
+                                                          "rest point), exactly one")
+        key = "targets" if d["targets"] is not None else "offsets"
+        if len(d["frames"]) != len(d[key]):
+            bad(_where("animation", "drag", i, key), f"{len(d['frames'])} frames but {len(d[key])} {key}")
+        if d["jump"] and d["targets"] is None:
+            bad(_where("animation", "drag", i, "jump"), "only goes with targets")
         if d["weight"] <= 0:
             bad(_where("animation", "drag", i, "weight"), f"must be positive, got {d['weight']}")
+    from primo.handles import check_handle_specs
+
+    check_handle_specs(a["handles"], name)
     o = s.output
     _check_output_pictures(o, bad)
     if o["dir"] is None:

@@ -163,8 +163,8 @@ class PrimoSolver:
         Cells whose rigid motion is prescribed (fixed cells are handles with the identity).
     soft_points : (s, 3) float, optional
         Rest points pulled towards per-frame targets with weight ``soft_weight``.
-    soft_weight : float
-        Weight of the soft terms (see :mod:`primo.energy`).
+    soft_weight : float or (s,) float
+        Weight of the soft terms, shared or one per point (see :mod:`primo.energy`).
     linear : {"pcg", "direct"}
         Linear step (module doc).
     backend : {"auto", "pardiso", "cholmod", "cholespy", "splu"}
@@ -186,12 +186,14 @@ class PrimoSolver:
         sizes at weight 1e6: energy 1041 after 50 iterations, minimum 1.033) into a walk (1.037), but each
         such step costs a second linear solve, and with PCG far from the rest state (poor preconditioner)
         that solve takes tens of CG steps.
+    soft_cells : (s,) int, optional
+        Cell of each soft point (e.g. a vertex's own piece of a split voxel); looked up when omitted.
     """
 
-    def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0, *,
+    def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0, *,
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
-                 probe_iter: int = 4, projected: bool = False):
+                 probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -208,7 +210,7 @@ class PrimoSolver:
             raise ValueError(f"cg_tol: expected a value in (0, 1), got {cg_tol!r}")
         self.cage = cage
         self.handles = check_cells(cage, hc, "handle_cells", allow_empty=has_soft)
-        self.energy = CouplingEnergy(cage, soft_points, soft_weight)
+        self.energy = CouplingEnergy(cage, soft_points, soft_weight, soft_cells)
         self.n_soft = len(self.energy.sc)
         n = cage.n_cells
         is_free = np.ones(n, bool)

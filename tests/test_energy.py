@@ -81,7 +81,7 @@ def test_gauss_newton_blocks_are_2_JtWJ(cage):
         Rl = R + K @ R
         d = en.residuals(Rl, t + X[:, 3:]).reshape(-1, 12) @ L
         s = en.soft_residuals(Rl, t + X[:, 3:], y)
-        return np.concatenate([d.ravel() * np.sqrt(en.scale), s.ravel() * np.sqrt(en.sscale)])
+        return np.concatenate([d.ravel() * np.sqrt(en.scale), (s * np.sqrt(en.sscale)[:, None]).ravel()])
 
     r0 = lin_res(np.zeros(6 * n))
     J = np.stack([lin_res(e) - r0 for e in np.eye(6 * n)], axis=1)
