@@ -265,8 +265,10 @@ def _check_ranges(s: Scene, name: str) -> None:
     if m["mesh"] is not None and m["skeleton"] is None and m["joints"] is None and (a["keys"] or a["fixed"] or a["file"]):
         bad("[model] skeleton", "bone keys, fixed bones and animation files need a skeleton (a TGF file, or joints "
                                 "and bones inline); a mesh moved by [[animation.handles]] needs none")
-    if m["skeleton"] is None and m["joints"] is None and m["weights"] is not None:
-        bad("[model] weights", "skinning weights need a skeleton")
+    if m["mesh"] is not None and m["skeleton"] is None and m["joints"] is None:
+        for key in ("weights", "bone_names"):
+            if m[key] is not None:
+                bad(f"[model] {key}", "needs a skeleton (a TGF file, or joints and bones inline)")
     if (m["joints"] is None) != (m["bones"] is None):
         bad("[model] joints", "joints and bones go together")
     if m["skeleton"] is not None and m["joints"] is not None:

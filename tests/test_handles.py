@@ -250,6 +250,10 @@ def test_mesh_with_bone_keys_but_no_skeleton_is_refused(bar):
     p = bar(ROOT, "[[animation.keys]]\nbone = 0\nframes = [0, 3]\nrotations = [[0, 0, 0], [0, 0, 30]]\n")
     with pytest.raises(InputError, match=r"\[model\] skeleton: bone keys"):
         load_scene(p)
+    p = bar(ROOT, name="n.toml")
+    p.write_text(p.read_text().replace('mesh = "bar.obj"', 'mesh = "bar.obj"\nbone_names = ["a"]'))
+    with pytest.raises(InputError, match=r"\[model\] bone_names: needs a skeleton"):
+        load_scene(p)
 
 
 BAD = [
