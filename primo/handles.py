@@ -447,9 +447,8 @@ def domain_weights(choice: str, V: np.ndarray, cage, regions: HandleSet | None) 
     ``"one"``: a single domain. ``"handles"``: :func:`region_domains`, one domain per handle
     region (a single domain with fewer than two handles). ``"auto"`` is ``"handles"``: on the
     skeleton-free knight and Armadillo (results/handles, README) it kept the hard handles'
-    vertices 1.6 times closer to their motion and the held vertices as still or stiller than
-    one domain, at mixed seams (a smaller crease on the knight, a larger 99th percentile on the
-    Armadillo).
+    vertices 1.2 and 1.4 times closer to their motion than one domain and the held vertices as
+    still, with much smoother seams on the knight and about the same on the Armadillo.
     Returns the weights and a phrase saying which rule was used.
     """
     if choice not in DOMAIN_CHOICES:
