@@ -77,8 +77,10 @@ class EditSession:
             rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"]).as_matrix()
             self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k["frames"], rot)})
         self.editable_bones = [] if self.file_animation else [int(b) for b in driving if b not in set(fixed)]
+        # absolute targets at the keys (a drag may give offsets): the pipeline's interpolation hits them exactly
+        last = self.pipe.soft_targets.shape[0] - 1 if a["drag"] else 0
         self.drag_keys: list[dict[int, np.ndarray]] = [
-            {int(f): np.asarray(t, dtype=np.float64) for f, t in zip(d["frames"], d["targets"])} for d in a["drag"]]
+            {int(f): self.pipe.soft_targets[min(int(f), last), i].copy() for f in d["frames"]} for i, d in enumerate(a["drag"])]
         self.frame = 0
         self.edited = False
         self.last: FrameResult | None = None
@@ -195,7 +197,8 @@ class EditSession:
             drags = [dict(d) for d in anim.get("drag", [])]
             for d, k in zip(drags, self.drag_keys):
                 d["frames"] = sorted(k)
-                d["targets"] = [[float(x) for x in k[f]] for f in sorted(k)]
+                d["targets"] = [[float(x) for x in k[f]] for f in sorted(k)]  # absolute, as the editor moved them
+                d.pop("offsets", None)
             anim["drag"] = drags
         return "# Written by primo edit from " + os.path.relpath(self.scene.path, here) + "\n\n" + to_toml(raw)
 

@@ -76,10 +76,9 @@ def test_drag_handles_edit_and_save(tmp_path):
     from primo.pipeline import pipeline_precompute
     from primo.scene import load_scene
 
-    s = _session(tmp_path, {"animation.drag": [{"vertex": 10, "frames": [0], "targets": [[0.0, 0.0, 0.0]]}]})
+    s = _session(tmp_path, {"animation.drag": [{"vertex": 10, "frames": [0], "offsets": [[0.0, 0.0, 0.0]]}]})
     V10 = s.pipe.model.V[10]
-    s.pipe.soft_targets[:] = V10  # the scene's target above is a placeholder
-    s.drag_keys[0] = {0: V10.copy()}
+    assert np.allclose(s.drag_keys[0][0], V10)  # offsets are from the rest point
     s.solve(4)
     s.set_drag_target(0, V10 + [0.0, 0.05, 0.0])
     assert np.allclose(s.drag_target(0), V10 + [0, 0.05, 0])
