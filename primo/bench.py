@@ -27,12 +27,13 @@ import numpy as np
 
 from .cage import Cage, voxelize
 from .constraints import rigid_handle_motion
+from .data import results_root
 from .energy import rodrigues
 from .errors import InputError
 from .linalg import available_backends
 from .solver import PrimoSolver, extrapolate
 
-RESULTS = Path(__file__).resolve().parents[1] / "results" / "primo_bench"
+RESULTS = results_root() / "primo_bench"
 
 
 @dataclass

@@ -220,11 +220,24 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--normalise-weights", action="store_true", help="rescale weight rows to sum to 1")
 
 
+def package_version() -> str:
+    """The installed distribution's version; ``primo.__version__`` when primo runs from a folder not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("primo")
+    except PackageNotFoundError:
+        import primo
+
+        return primo.__version__
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="primo",
         description="Volumetric PriMO deformation with multi-domain RBF surface embedding.",
     )
+    parser.add_argument("--version", action="version", version=f"primo {package_version()}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors (internal errors "
                                                               "otherwise write theirs to a log file)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -243,7 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run a scene: deformed meshes, timings.csv, summary.json, pictures",
                        description="Run every frame of a scene file: the PriMO solve, the embedding and the seam "
                                    "smoothing, each timed. Results go to a temporary folder renamed at the end.")
-    p.add_argument("scene", type=Path, help="the scene file (TOML), e.g. scenes/default.toml")
+    p.add_argument("scene", type=Path, help="the scene file (TOML), e.g. scenes/default.toml, or the name of a "
+                                            "bundled scene: default, fig4, ... (an existing path wins)")
     _add_scene_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--strict", action="store_true",

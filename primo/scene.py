@@ -29,9 +29,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from primo.data import checkout_root, scenes_dir
 from primo.errors import InputError
 from primo.models.catalogue import CHARACTERS
 from primo.solver import DEFAULT_MAX_ITER, DEFAULT_REL_TOL
+
+__all__ = ["Scene", "load_scene", "scene_from_dict", "parse_override", "bundled_scenes", "resolve_scene_path",
+           "SCHEMA", "METHODS", "SOLVERS"]
 
 METHODS = ("multi", "single", "geodesic", "trilinear")
 SOLVERS = ("gauss-newton", "lbfgs")
@@ -365,21 +369,50 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
     Parameters
     ----------
     path : path-like
-        The TOML file.
+        The TOML file, or the name of a bundled scene (``"default"``, see :func:`bundled_scenes`).
     overrides : dict, optional
         ``{"section.key": value}`` applied on top of the file (the command
         line's ``--set``, ``--frames``, ``--out``), validated like the file.
     """
-    path = Path(path)
+    path = resolve_scene_path(path)
     name = str(path)
     if not path.is_file():
-        raise InputError(f"{name}: no such scene file")
+        hint = f" (bundled scenes: {', '.join(bundled_scenes())})" if not path.suffix and len(path.parts) == 1 else ""
+        raise InputError(f"{name}: no such scene file{hint}")
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{name}: not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise InputError(f"{name}: not a text file") from None
+    return _validate(raw, overrides, name, path.resolve(), path.stem)
+
+
+def scene_from_dict(d: dict[str, Any], base_dir: str | os.PathLike | None = None,
+                    overrides: dict[str, Any] | None = None, *, name: str = "<dict>") -> Scene:
+    """Validate a scene given as a dictionary, as :func:`load_scene` validates a file.
+
+    Parameters
+    ----------
+    d : dict
+        The parsed TOML: ``{"model": {"character": "armadillo"}, "cage": {...}, ...}``.
+        Not modified.
+    base_dir : path-like, optional
+        Folder that relative paths resolve against (default: the current folder).
+    overrides : dict, optional
+        ``{"section.key": value}`` applied on top, as for :func:`load_scene`.
+    name : str
+        How error messages name the source; the scene's default ``[scene] name`` too.
+    """
+    if not isinstance(d, dict):
+        raise InputError(f"{name}: a scene must be a dict of sections, got {type(d).__name__}")
+    base = Path(os.path.abspath(base_dir if base_dir is not None else os.getcwd()))
+    default_name = "scene"
+    return _validate(copy.deepcopy(d), overrides, name, base / f"{default_name}.toml", default_name)
+
+
+def _validate(raw: dict, overrides: dict[str, Any] | None, name: str, path: Path, default_name: str) -> Scene:
+    """Apply ``overrides`` to ``raw`` (modified) and validate it; ``path`` is the scene file (may not exist)."""
     for dotted, value in (overrides or {}).items():
         if "." not in dotted:
             raise InputError(f"override {dotted!r}: expected section.key=value")
@@ -391,14 +424,47 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
     for sec in raw:
         if sec not in SCHEMA:
             raise InputError(f"{name}: [{sec}]: unknown section{_suggest(sec, SCHEMA)}")
-    base = path.resolve().parent
-    s = Scene(path=path.resolve())
+    base = path.parent
+    s = Scene(path=path)
     for sec in SCHEMA:
         setattr(s, sec, _section(raw.get(sec, {}), sec, name, base))
     if s.scene["name"] is None:
-        s.scene["name"] = path.stem
+        s.scene["name"] = default_name
     _check_ranges(s, name)
+    _keep_out_of_package(s)
     return s
+
+
+def _keep_out_of_package(s: Scene) -> None:
+    """An output folder inside the installed package (a bundled scene's relative ``dir``) moves to ``./primo-out/NAME``.
+
+    Never write into site-packages: there the scene's ``../results/NAME`` would land
+    beside the code. In a checkout the scenes' folder is outside the package, so this never fires.
+    """
+    pkg = Path(os.path.abspath(Path(__file__).parent))
+    guard = pkg if checkout_root() is not None else pkg.parent  # installed: all of site-packages
+    out = Path(os.path.abspath(s.output["dir"]))
+    if out == guard or guard in out.parents:
+        s.output["dir"] = Path.cwd() / "primo-out" / s.scene["name"]
+
+
+def bundled_scenes() -> list[str]:
+    """Names of the scenes shipped with primo (``default``, ``fig4``, ...)."""
+    return sorted(p.stem for p in scenes_dir().glob("*.toml"))
+
+
+def resolve_scene_path(arg: str | os.PathLike) -> Path:
+    """``arg`` as a scene file: an existing path, else the name of a bundled scene (``"default"``).
+
+    A path that exists always wins, so a file called ``default`` in the current
+    folder is read rather than the bundled scene. An unknown name is returned
+    unchanged and :func:`load_scene` reports it.
+    """
+    p = Path(arg)
+    if p.exists() or p.suffix or len(p.parts) != 1:
+        return p
+    bundled = scenes_dir() / f"{p.name}.toml"
+    return bundled if bundled.is_file() else p
 
 
 def parse_override(text: str) -> tuple[str, Any]:

@@ -8,6 +8,8 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
+from primo.data import results_root
+
 #: name -> (module, one-line description)
 REPRODUCTIONS: dict[str, tuple[str, str]] = {
     "weights": ("primo.reproduce.weights", "automatic bone-heat weights: time on the Armadillo, agreement with shipped weights"),
@@ -18,7 +20,7 @@ REPRODUCTIONS: dict[str, tuple[str, str]] = {
     "elephant": ("primo.reproduce.elephant", "elephant animation timing study, cells x centres sweep"),
 }
 
-RESULTS = Path(__file__).resolve().parents[2] / "results"
+RESULTS = results_root()  # <repo>/results in a checkout, ./primo-out when installed
 
 
 def run_reproduction(name: str, out_dir: str | Path | None = None):

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from primo.data import scenes_dir
 from primo.errors import InputError
 
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
+SCENES = scenes_dir()
 
 
 def say(msg: str) -> None:
