@@ -310,8 +310,12 @@ def _is_solver_bench(argv: list[str]) -> bool:
     """``primo bench`` with no scene file is the solver benchmark, whose options are its own."""
     if not argv or argv[0] != "bench":
         return False
+    from primo.data import scenes_dir
+
     rest = [a for a in argv[1:] if a not in ("--debug",)]
-    return not any(a.endswith(".toml") for a in rest) and not any(a in ("-h", "--help") for a in rest)
+    scene = any(a.endswith(".toml") or (not a.startswith("-") and (scenes_dir() / f"{a}.toml").is_file())
+                for a in rest)  # a scene file, or a bundled scene's name
+    return not scene and not any(a in ("-h", "--help") for a in rest)
 
 
 class Terminated(BaseException):

@@ -100,3 +100,10 @@ def test_output_inside_the_package_moves_to_the_current_folder(tmp_path, monkeyp
     s = scene_from_dict({"model": {"character": "armadillo"}, "animation": {"frames": 1, "fixed": [0]},
                          "output": {"dir": "out"}}, tmp_path)
     assert s.output["dir"] == tmp_path / "out"
+
+
+def test_bench_with_a_bundled_scene_name_is_a_scene_bench():
+    from primo.cli import _is_solver_bench
+
+    assert _is_solver_bench(["bench"]) and _is_solver_bench(["bench", "--out", "x"])
+    assert not _is_solver_bench(["bench", "default"]) and not _is_solver_bench(["bench", "scenes/fig4.toml"])
