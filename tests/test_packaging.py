@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import os
 import subprocess
+import shutil
 import sys
+import tempfile
 import tomllib
 import zipfile
 from pathlib import Path
@@ -81,18 +83,25 @@ def test_wheel_holds_both_packages_and_the_scenes(wheel):
 
 @pytest.mark.skipif(os.environ.get("PRIMO_WHEEL_CHECK") != "1",
                     reason="downloads every dependency into a fresh venv (minutes); set PRIMO_WHEEL_CHECK=1")
-def test_wheel_in_a_fresh_venv(wheel, tmp_path):
+def test_wheel_in_a_fresh_venv(wheel):
     """``pip install`` of the wheel into a new venv, then the CLI from a folder that is not the checkout."""
+    # its own folder, not tmp_path: other pytest sessions of the same user prune old base folders meanwhile
+    with tempfile.TemporaryDirectory(prefix="primo-wheel-check-") as tmp:
+        _fresh_venv_check(wheel, Path(tmp))
+
+
+def _fresh_venv_check(wheel: Path, tmp_path: Path) -> None:
+    wheel = Path(shutil.copy(wheel, tmp_path))
     venv = tmp_path / "venv"
     base = getattr(sys, "_base_executable", sys.executable)
     subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=600)
     py = venv / "bin" / "python"
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     r = subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], capture_output=True, text=True,
-                       timeout=3600)
+                       timeout=3600, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     work = tmp_path / "elsewhere"
     work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     primo_bin = str(venv / "bin" / "primo")
 
     def run(*args):
