@@ -28,6 +28,8 @@ _EXPORTS: dict[str, str] = {
     "Pipeline": "primo.pipeline", "FrameResult": "primo.pipeline", "pipeline_precompute": "primo.pipeline",
     "load_scene_model": "primo.pipeline",
     "run_scene": "primo.run",
+    # animation files
+    "write_pc2": "primo.export", "read_pc2": "primo.export", "write_glb": "primo.export",
     "InputError": "primo.errors",
 }
 
