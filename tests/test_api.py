@@ -83,7 +83,7 @@ def test_bundled_scene_by_name(tmp_path, monkeypatch):
     assert resolve_scene_path("default") == Path("default")  # an existing path wins
     with pytest.raises(InputError, match="not valid TOML"):
         load_scene("default")
-    with pytest.raises(InputError, match=r"^nosuch: no such scene file \(bundled scenes: default, "):
+    with pytest.raises(InputError, match=r"^nosuch: no such scene file \(bundled scenes: .*\bdefault\b"):
         load_scene("nosuch")
     with pytest.raises(InputError, match=r"^nosuch.toml: no such scene file$"):
         load_scene("nosuch.toml")
