@@ -108,6 +108,45 @@ def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, pred
     return res
 
 
+def arap_animation(V: np.ndarray, F: np.ndarray, scene: Scene, iterations: int = 10) -> dict:
+    """libigl's ARAP on the surface ``(V, F)`` with the scene's handles: the peer a user would pick.
+
+    The surface vertices in handle cells are constrained to their cell's prescribed rigid motion every
+    frame; each frame runs ``iterations`` local-global iterations (``igl.arap_solve``) warm-started from
+    the previous frame's result. Precomputation (``igl.arap_precomputation``) is done once, outside the
+    per-frame times, as PriMO's is.
+
+    Returns
+    -------
+    dict
+        ``time`` (frames,) seconds per frame, ``precompute_s``, ``n_handle_vertices``, ``U`` the last frame.
+    """
+    import igl
+
+    from .cage import point_cells
+
+    cells = point_cells(scene.cage, V)
+    slot = np.full(scene.cage.n_cells, -1, np.int64)
+    slot[scene.handles] = np.arange(len(scene.handles))
+    b = np.flatnonzero(slot[cells] >= 0)  # unique by construction (arap_precomputation needs that)
+    hb = slot[cells[b]]
+    cb = scene.cage.centers[cells[b]]
+    data = igl.ARAPData()
+    data.max_iter = int(iterations)
+    V = np.ascontiguousarray(V, np.float64)
+    t0 = time.perf_counter()
+    igl.arap_precomputation(V, np.ascontiguousarray(F, np.int64), 3, b.astype(np.int32), data)
+    pre = time.perf_counter() - t0
+    U = V.copy()
+    times = []
+    for Rh, th in scene.frames:
+        bc = np.einsum("pij,pj->pi", Rh[hb], V[b] - cb) + cb + th[hb]
+        t0 = time.perf_counter()
+        U = igl.arap_solve(bc, data, U)
+        times.append(time.perf_counter() - t0)
+    return {"time": np.array(times), "precompute_s": pre, "n_handle_vertices": len(b), "U": U}
+
+
 def reference_energies(scene: Scene, fast: list, rel_tol: float = 1e-12, progress=None) -> dict:
     """Every frame re-solved to a relative decrease of ``rel_tol`` from the fast solve's result.
 
@@ -150,6 +189,8 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
             "ms_iter": 1e3 * float(np.sum(t) / max(1, r0["iters"].sum())),
             "ms_assembly": 1e3 * float(np.median(r0["assembly"])), "ms_solve": 1e3 * float(np.median(r0["solve"])),
             "iters_p90": float(np.percentile(r0["iters"], 90)), "iters_mean": float(np.mean(r0["iters"])),
+            "cg_per_iter": float(r0["inner"].sum() / max(1, r0["iters"].sum())),
+            "ms_frame_mean": 1e3 * float(np.mean(t)), "refreshes": int(s.prec_stats["refreshes"]),
             "ms_frame_max": 1e3 * float(np.max(t)),
             "precompute_s": s.time_precompute, "energy": r0["energy"], "stops": set(r0["stop"].tolist()),
             "states": r0["states"],
@@ -177,6 +218,8 @@ def bench_main(argv: list[str] | None = None) -> int:
                    help="linear/back-end pairs to compare at the first --cells value, e.g. pcg/pardiso direct/splu "
                         "(default: every installed back-end, pcg and direct)")
     p.add_argument("--no-reference", action="store_true", help="skip the 1e-12 reference solves")
+    p.add_argument("--no-arap", action="store_true", help="skip libigl's ARAP beside every size")
+    p.add_argument("--scaling-repeats", type=int, default=1, help="runs per scaling size not in --cells")
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--linear", default="pcg", help="linear step of the chosen configuration")
     p.add_argument("--backend", default="auto", help="back-end of the chosen configuration")
@@ -186,8 +229,21 @@ def bench_main(argv: list[str] | None = None) -> int:
     command = "python -m primo.bench" + ("" if argv is None else "".join(f" {x}" for x in argv)) \
         if argv is not None or len(sys.argv) <= 1 else "python -m primo.bench " + " ".join(sys.argv[1:])
     T_start = time.perf_counter()
+    os.environ.setdefault("IGL_NUM_THREADS", "1")  # libigl's own thread pool, read on first use
+    from threadpoolctl import threadpool_limits
     from tqdm import tqdm
 
+    with threadpool_limits(1):
+        return _bench(a, command, T_start, tqdm)
+
+
+def _arap_median(V, F, scene, repeats):
+    ts = [arap_animation(V, F, scene)["time"] for _ in range(repeats)]
+    t = np.median(np.stack(ts), axis=0)
+    return {"ms_frame": 1e3 * float(np.median(t)), "ms_frame_mean": 1e3 * float(np.mean(t))}
+
+
+def _bench(a, command, T_start, tqdm) -> int:
     V, F, source = load_armadillo()
     a.out.mkdir(parents=True, exist_ok=True)
     rows, lines, ok = [], [], True
@@ -220,6 +276,8 @@ def bench_main(argv: list[str] | None = None) -> int:
             else:
                 res["max_rel_err"] = float("nan")
         res["n_cells"] = sc.cage.n_cells
+        if not a.no_arap:
+            res["arap"] = _arap_median(V, F, sc, a.repeats)
         detail[n] = res
     # 3. scaling
     scaling = {}
@@ -230,15 +288,17 @@ def bench_main(argv: list[str] | None = None) -> int:
             else:
                 sc = arm_scene(V, F, n, a.frames, a.angle)
                 scaling[n] = _median_runs(sc, lambda: PrimoSolver(sc.cage, sc.handles, linear=a.linear,
-                                                                  backend=a.backend), 1, a.rel_tol)
+                                                                  backend=a.backend), a.scaling_repeats, a.rel_tol)
                 scaling[n]["n_cells"] = sc.cage.n_cells
+                if not a.no_arap:
+                    scaling[n]["arap"] = _arap_median(V, F, sc, a.scaling_repeats)
             bar.update(1)
 
     # outputs
     hdr = ["table", "cells_per_axis", "n_cells", "linear", "backend", "ms_frame_median", "ms_frame_p90",
            "ms_frame_max", "iters_median", "iters_p90", "iters_max", "cg_median", "ms_iter", "ms_assembly_median",
            "ms_solve_median", "precompute_s", "max_rel_energy_err", "ref_iters_median", "ref_iters_max",
-           "ref_certified_minima", "ref_s_frame_median"]
+           "ref_certified_minima", "ref_s_frame_median", "arap_ms_frame_median", "cg_per_iter"]
 
     def row(tab, n, r):
         ref = r.get("ref")
@@ -247,7 +307,8 @@ def bench_main(argv: list[str] | None = None) -> int:
         return [tab, n, r.get("n_cells", base.cage.n_cells), r["linear"], r["backend"], f"{r['ms_frame']:.2f}",
                 f"{r['ms_frame_p90']:.2f}", f"{r['ms_frame_max']:.2f}", f"{r['iters']:g}", f"{r['iters_p90']:g}",
                 r["iters_max"], f"{r['inner']:g}", f"{r['ms_iter']:.2f}", f"{r['ms_assembly']:.2f}",
-                f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}", f"{r.get('max_rel_err', float('nan')):.2e}"] + rr
+                f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}", f"{r.get('max_rel_err', float('nan')):.2e}"] + rr + \
+            [f"{r['arap']['ms_frame']:.2f}" if "arap" in r else "", f"{r['cg_per_iter']:.2f}"]
 
     for pair, r in cmp.items():
         rows.append(row("backends", a.cells[0], r))
@@ -273,19 +334,33 @@ def bench_main(argv: list[str] | None = None) -> int:
     total_min = (time.perf_counter() - T_start) / 60
 
     b0 = detail[a.cells[0]]
+    load = " ".join(open("/proc/loadavg").read().split()[:3]) if os.path.exists("/proc/loadavg") else "n/a"
+
+    def arap(r, key="ms_frame"):
+        return f"{r['arap'][key]:.1f}" if "arap" in r else "-"
+
+    def ratio(r):
+        return f"{r['ms_frame'] / r['arap']['ms_frame']:.2f}" if "arap" in r else "-"
+
     lines += ["# PriMO solver benchmark", "",
-              f"Command: `{command}` ({total_min:.1f} min wall-clock, this run).", "",
+              f"Command: `{command}` ({total_min:.1f} min wall-clock, this run). Load average at the end "
+              f"(1, 5, 15 min): {load}.", "",
               f"Model: {source} ({len(V)} vertices). Feet fixed (bottom 8 % of height), right arm "
               f"(x > 0.55 max x) rotated {a.angle:g} degrees about z through the shoulder over {a.frames} frames; "
               f"each frame warm-started from the last two, stopping at a relative energy decrease of {a.rel_tol:g}. "
-              f"Median over {a.repeats} runs of the per-frame time. Machine: {os.cpu_count()} cores, shared with "
-              "other jobs (times are noisy; variants were compared within one process). The paper: 1.64 s per frame.",
-              "",
+              f"Median over {a.repeats} runs of the per-frame time ({a.scaling_repeats} for the scaling-only sizes); "
+              f"one BLAS thread. Machine: {os.cpu_count()} cores, shared with other jobs (absolute times are noisy; "
+              "the ratios against ARAP are measured in the same process). The paper: 1.64 s per frame.", "",
               "Solver: Newton on the exact Hessian (Gauss-Newton matrix plus the geometric stiffness of the "
-              "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|))) preconditioned by the "
-              "rest-state factorisation rotated into each cell's frame; where the Hessian is indefinite (the arm "
-              "about to snap to a lower branch) the step follows the negative curvature CG met and the line "
-              "search also tries longer steps. The energy never increases.", "",
+              "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|))) preconditioned by a "
+              "single-precision factorisation rotated into each cell's frame, refactorised at the current state "
+              "(Gauss-Newton plus the definite part of the geometric stiffness) once the CG steps lost to a stale "
+              "factor reach the cost of a factorisation; where the Hessian is indefinite (the arm about to snap to "
+              "a lower branch) the step follows the negative curvature CG met and the line search also tries "
+              "longer steps. The energy never increases.", "",
+              "ARAP: libigl's `arap_precomputation`/`arap_solve` on the surface mesh, the surface vertices in the "
+              "handle cells constrained to their cell's motion, 10 local-global iterations a frame, warm-started "
+              "from the previous frame; precomputation outside the per-frame times.", "",
               f"## Back-ends at {a.cells[0]} cells along the axis ({base.cage.n_cells} cells, "
               f"{6 * (base.cage.n_cells - len(base.handles))} unknowns)", "",
               "| linear / back-end | ms/frame (median) | p90 | Newton iters/frame | CG steps/frame | ms/iter | precompute s |",
@@ -293,29 +368,32 @@ def bench_main(argv: list[str] | None = None) -> int:
     for pair, r in cmp.items():
         lines.append(f"| {pair} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['iters']:g} | {r['inner']:g} | "
                      f"{r['ms_iter']:.1f} | {r['precompute_s']:.2f} |")
-    lines += ["", f"## Chosen: {a.linear}/{b0['backend']}", "",
-              "| cells/axis | cells | ms/frame median | p90 | max | iters/frame median, p90, max | ms/iter | "
+    lines += ["", f"## Chosen: {a.linear}/{b0['backend']}, beside ARAP", "",
+              "| cells/axis | cells | ms/frame median | mean | p90 | max | ARAP ms/frame median | PriMO / ARAP | "
+              "iters/frame median, p90, max | CG steps per Newton iter | refactorisations | ms/iter | "
               "max rel. energy error vs 1e-12 reference | reference iters/frame (median, max) | certified minima |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in detail.items():
         ref = r.get("ref")
         rs = (f"{np.median(ref['iters']):g}, {ref['iters'].max()} | {int(ref['minimum'].sum())}/{len(ref['minimum'])}"
               if ref is not None else "- | -")
-        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['ms_frame_max']:.0f} | "
-                     f"{r['iters']:g}, {r['iters_p90']:g}, {r['iters_max']} | {r['ms_iter']:.1f} | "
-                     f"{r['max_rel_err']:.1e} | {rs} |")
-    bar_ok = b0["ms_frame"] <= 50 and b0.get("max_rel_err", np.inf) <= 1e-4
-    lines += ["", f"Bar at {a.cells[0]} cells (median <= 50 ms/frame and every frame within 1e-4 of the reference): "
-              f"{'met' if bar_ok else 'NOT met'} ({b0['ms_frame']:.1f} ms, max error {b0['max_rel_err']:.1e}).", "",
+        lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_mean']:.1f} | {r['ms_frame_p90']:.1f} | "
+                     f"{r['ms_frame_max']:.0f} | {arap(r)} | {ratio(r)} | "
+                     f"{r['iters']:g}, {r['iters_p90']:g}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
+                     f"{r['ms_iter']:.1f} | {r['max_rel_err']:.1e} | {rs} |")
+    errs_ok = all(r.get("max_rel_err", np.inf) <= 1e-4 for r in detail.values())
+    lines += ["", f"Every frame within 1e-4 of the reference at every size: {'yes' if errs_ok else 'NO'}.", "",
               "Reference: every frame re-solved from the fast result by exact Newton with a fresh direct "
               "factorisation per iteration (Levenberg-Marquardt shift where indefinite) to a relative decrease of "
               "1e-12 or a scaled gradient of 1e-13; each end point certified a strict local minimum by a successful "
               "Cholesky factorisation of the exact Hessian. Error = (E_fast - E_ref) / E_ref.", "",
-              "## Scaling", "", "| cells/axis | cells | ms/frame (median) | p90 | iters/frame (mean, max) | ms/iter |",
-              "|---|---|---|---|---|---|"]
+              "## Scaling", "", "| cells/axis | cells | ms/frame (median) | p90 | iters/frame (mean, max) | "
+              "CG steps per Newton iter | refactorisations | ms/iter | ARAP ms/frame | PriMO / ARAP |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in scaling.items():
         lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | "
-                     f"{r['iters_mean']:.2f}, {r['iters_max']} | {r['ms_iter']:.1f} |")
+                     f"{r['iters_mean']:.2f}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
+                     f"{r['ms_iter']:.1f} | {arap(r)} | {ratio(r)} |")
     lines += ["", f"Power-law fits (least squares on log-log, all sizes {int(ns.min())}-{int(ns.max())} cells): "
               f"time/frame ~ cells^{k_frame:.2f}, time/iteration ~ cells^{k_iter:.2f}, iterations/frame ~ "
               f"cells^{k_its:.2f}; from 2,000 cells up: time/frame ~ cells^{k_frame_big:.2f}, "

@@ -7,15 +7,17 @@ per-iteration fill is two fancy assignments and one gather.
 
 Back-ends (:func:`make_factorization`), all for symmetric positive definite matrices:
 
-- ``"pardiso"``: MKL Pardiso through pypardiso's loaded library, SPD mode on
-  the upper triangle; symbolic analysis once per pattern, numeric
-  factorisation (phase 22) and solves (phase 33) after.
+- ``"pardiso"``: MKL Pardiso (the ``mkl_rt`` library pypardiso installs, loaded
+  once per process by :func:`mkl_library`), SPD mode on the upper triangle;
+  symbolic analysis once per pattern, numeric factorisation (phase 22) and
+  solves (phase 33) after.
 - ``"cholmod"``: scikit-sparse CHOLMOD, ``analyze`` once, ``cholesky_inplace`` after.
 - ``"cholespy"``: cholespy's CPU Cholesky (analysis repeated every factorisation).
 - ``"splu"``: SciPy SuperLU, always available (the pure-SciPy path).
 """
 from __future__ import annotations
 
+import functools
 import importlib.util
 
 import numpy as np
@@ -88,8 +90,11 @@ class BlockPattern:
 def available_backends() -> list[str]:
     """Back-ends importable here, fastest first."""
     out = []
-    if importlib.util.find_spec("pypardiso") is not None:
+    try:
+        mkl_library()
         out.append("pardiso")
+    except ImportError:
+        pass
     if importlib.util.find_spec("sksparse") is not None:
         out.append("cholmod")
     if importlib.util.find_spec("cholespy") is not None:
@@ -158,60 +163,167 @@ class _Cholmod(Factorization):
         return self.f(rhs)
 
 
+MKL_MIN_VERSION = (2021, 0)  # Pardiso's LP64 C interface as called below, checked at load
+
+
+@functools.lru_cache(maxsize=1)
+def mkl_library() -> "MklPardiso":
+    """The process's :class:`MklPardiso`, loaded on first use.
+
+    The library is looked up once per process: ``$PYPARDISO_MKL_RT`` (pypardiso's own override),
+    then ``libmkl_rt`` beside the interpreter (``sys.prefix/lib``, the user site), then the files
+    of the installed ``mkl`` distribution, then :func:`ctypes.util.find_library`. pypardiso's
+    constructor instead globs the whole ``sys.prefix`` tree when ``find_library`` fails, about
+    half a second per solver.
+
+    Raises
+    ------
+    ImportError
+        No loadable ``mkl_rt``, or one older than :data:`MKL_MIN_VERSION`.
+    """
+    return MklPardiso(_find_mkl_rt())
+
+
+def _find_mkl_rt() -> str:
+    import ctypes.util
+    import glob
+    import os
+    import site
+    import sys
+
+    env = os.environ.get("PYPARDISO_MKL_RT")
+    if env:
+        return env
+    pats = ("libmkl_rt.so*", "libmkl_rt*.dylib", "mkl_rt*.dll")
+    for base in (sys.prefix, site.USER_BASE or ""):
+        for sub in ("lib", "Library/bin"):
+            hits = sorted((p for pat in pats for p in glob.glob(os.path.join(base, sub, pat))), key=len)
+            if hits:
+                return hits[0]
+    try:
+        import importlib.metadata as md
+
+        files = md.distribution("mkl").files or []
+        hits = sorted((str(f.locate()) for f in files if "mkl_rt" in f.name), key=len)
+        if hits:
+            return hits[0]
+    except Exception:  # no mkl distribution: try the system's search path
+        pass
+    found = ctypes.util.find_library("mkl_rt")
+    if found:
+        return found
+    raise ImportError("Pardiso back-end: shared library mkl_rt not found (install the 'mkl' wheel, e.g. with "
+                      "pypardiso, or set PYPARDISO_MKL_RT to its path)")
+
+
+class MklPardiso:
+    """The one place that talks to MKL Pardiso's C interface (``pardiso``, LP64: 32-bit integers).
+
+    Parameters
+    ----------
+    path : str
+        Path or name of ``libmkl_rt``.
+
+    Attributes
+    ----------
+    version : tuple of int
+        (major, minor, update) from ``MKL_Get_Version``.
+    """
+
+    def __init__(self, path: str):
+        import ctypes as ct
+
+        try:
+            self.lib = ct.CDLL(path)
+        except OSError as e:
+            raise ImportError(f"Pardiso back-end: cannot load {path}: {e}") from None
+        self.path, self.ct = path, ct
+
+        class _Version(ct.Structure):
+            _fields_ = [("major", ct.c_int), ("minor", ct.c_int), ("update", ct.c_int),
+                        ("product_status", ct.c_char_p), ("build", ct.c_char_p), ("processor", ct.c_char_p),
+                        ("platform", ct.c_char_p)]
+
+        v = _Version()
+        self.lib.MKL_Get_Version(ct.byref(v))
+        self.version = (v.major, v.minor, v.update)
+        if self.version[:2] < MKL_MIN_VERSION:
+            raise ImportError(f"Pardiso back-end: {path} is MKL {self.version}, need at least {MKL_MIN_VERSION}")
+        ip, vp = ct.POINTER(ct.c_int32), ct.c_void_p
+        f = self.lib.pardiso
+        f.argtypes = [ct.POINTER(ct.c_int64), ip, ip, ip, ip, ip, vp, ip, ip, ip, ip, ip, ip, vp, vp, ip]
+        f.restype = None
+        self._f = f
+
+    def call(self, pt: np.ndarray, mtype: int, phase: int, a: np.ndarray, ia: np.ndarray, ja: np.ndarray,
+             iparm: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
+        """One ``pardiso`` call (maxfct = mnum = 1, no permutation, silent) on CSR arrays.
+
+        ``pt`` (64,) int64 is the solver handle (zeros before the first call), ``iparm`` (64,) int32;
+        ``b`` and ``x`` are Fortran-ordered (n,) or (n, nrhs) arrays of ``a``'s dtype.
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            Pardiso's error code is not 0 (e.g. -4: a zero or negative pivot in SPD mode).
+        """
+        ct = self.ct
+        assert pt.dtype == np.int64 and pt.size == 64 and iparm.dtype == np.int32 and iparm.size == 64
+        assert ia.dtype == np.int32 and ja.dtype == np.int32 and a.dtype == b.dtype == x.dtype
+        i32 = lambda v: ct.byref(ct.c_int32(v))  # noqa: E731
+        ip = ct.POINTER(ct.c_int32)
+        err = ct.c_int32(0)
+        nrhs = 1 if b.ndim == 1 else b.shape[1]
+        self._f(pt.ctypes.data_as(ct.POINTER(ct.c_int64)), i32(1), i32(1), i32(mtype), i32(phase),
+                i32(len(ia) - 1), a.ctypes.data, ia.ctypes.data_as(ip), ja.ctypes.data_as(ip), None, i32(nrhs),
+                iparm.ctypes.data_as(ip), i32(0), b.ctypes.data, x.ctypes.data, ct.byref(err))
+        if err.value != 0:
+            raise np.linalg.LinAlgError(f"Pardiso phase {phase} failed with error {err.value}")
+
+
 class _Pardiso(Factorization):
-    """MKL Pardiso, SPD (mtype 2), called through pypardiso's ctypes handle to keep the analysis."""
+    """MKL Pardiso, SPD (mtype 2) on the upper triangle, through :class:`MklPardiso`; symbolic analysis
+    once per pattern. ``single=True`` factorises and solves in single precision (iparm[27] = 1)."""
 
     name = "pardiso"
 
-    def __init__(self, pattern):
+    def __init__(self, pattern, single: bool = False):
         super().__init__(pattern)
-        import ctypes
-
-        import pypardiso
-
-        self._ct = ctypes
-        self.ps = pypardiso.PyPardisoSolver(mtype=2)
-        self.ps.set_iparm(1, 1)   # iparm[0]=1: use the values set below, not defaults
-        self.ps.set_iparm(2, 2)   # nested-dissection ordering (METIS)
-        self.ps.set_iparm(12, 0)  # CSR input, no transpose
-        self.ps.set_iparm(35, 1)  # zero-based indexing
+        self.lib = mkl_library()
+        self.pt = np.zeros(64, np.int64)
+        self.iparm = np.zeros(64, np.int32)
+        self.iparm[0] = 1    # use the values set here, not defaults
+        self.iparm[1] = 2    # nested-dissection ordering (METIS); the other entries 0: MKL defaults
+        self.iparm[11] = 0   # CSR input, no transpose
+        self.iparm[27] = 1 if single else 0
+        self.iparm[34] = 1   # zero-based indexing
+        self.dtype = np.float32 if single else np.float64
         self.ia = np.ascontiguousarray(pattern.up_indptr, dtype=np.int32)
         self.ja = np.ascontiguousarray(pattern.up_indices, dtype=np.int32)
         self.analysed = False
 
-    def _call(self, phase, a, b):
-        ct = self._ct
+    def _call(self, phase, b):
         x = np.zeros_like(b)
-        err = ct.c_int32(0)
-        ip, dp = ct.POINTER(ct.c_int32), ct.POINTER(ct.c_double)
-        ps = self.ps
-        ps._mkl_pardiso(ps.pt.ctypes.data_as(ct.POINTER(ps._pt_type[0])), ct.byref(ct.c_int32(1)),
-                        ct.byref(ct.c_int32(1)), ct.byref(ct.c_int32(2)), ct.byref(ct.c_int32(phase)),
-                        ct.byref(ct.c_int32(self.pattern.shape[0])), a.ctypes.data_as(dp),
-                        self.ia.ctypes.data_as(ip), self.ja.ctypes.data_as(ip), ps.perm.ctypes.data_as(ip),
-                        ct.byref(ct.c_int32(1 if b.ndim == 1 else b.shape[1])), ps.iparm.ctypes.data_as(ip),
-                        ct.byref(ct.c_int32(0)), b.ctypes.data_as(dp), x.ctypes.data_as(dp), ct.byref(err))
-        if err.value != 0:
-            raise np.linalg.LinAlgError(f"Pardiso phase {phase} failed with error {err.value}")
+        self.lib.call(self.pt, 2, phase, self.a, self.ia, self.ja, self.iparm, b, x)
         return x
 
     def factor(self, bsr_data):
         p = self.pattern
-        self.a = np.ascontiguousarray(bsr_data.reshape(-1)[p.csr_from_bsr[p.upper]])
-        dummy = np.zeros(p.shape[0])
+        self.a = np.ascontiguousarray(bsr_data.reshape(-1)[p.csr_from_bsr[p.upper]], dtype=self.dtype)
+        dummy = np.zeros(p.shape[0], self.dtype)
         if not self.analysed:
-            self._call(11, self.a, dummy)
+            self._call(11, dummy)
             self.analysed = True
-        self._call(22, self.a, dummy)
+        self._call(22, dummy)
 
     def solve(self, rhs):
-        b = np.asfortranarray(rhs, dtype=np.float64)
-        return np.ascontiguousarray(self._call(33, self.a, b))
+        b = np.asfortranarray(rhs, dtype=self.dtype)
+        return np.ascontiguousarray(self._call(33, b), dtype=np.float64)
 
     def __del__(self):
         try:
             if self.analysed:
-                self._call(-1, self.a, np.zeros(self.pattern.shape[0]))
+                self._call(-1, np.zeros(self.pattern.shape[0], self.dtype))
         except Exception:
             pass
 
@@ -219,7 +331,7 @@ class _Pardiso(Factorization):
 _CLASSES = {"pardiso": _Pardiso, "cholmod": _Cholmod, "cholespy": _Cholespy, "splu": _Splu}
 
 
-def make_factorization(pattern: BlockPattern, backend: str = "auto") -> Factorization:
+def make_factorization(pattern: BlockPattern, backend: str = "auto", single: bool = False) -> Factorization:
     """A :class:`Factorization` for ``pattern``.
 
     Parameters
@@ -227,6 +339,9 @@ def make_factorization(pattern: BlockPattern, backend: str = "auto") -> Factoriz
     pattern : BlockPattern
     backend : {"auto", "pardiso", "cholmod", "cholespy", "splu"}
         ``"auto"`` takes the first of :func:`available_backends`.
+    single : bool
+        Factorise and solve in single precision where the back-end can (Pardiso; the others ignore
+        it): about 1.5 times faster, relative residuals near 1e-4, for preconditioners.
     """
     avail = available_backends()
     if backend == "auto":
@@ -235,4 +350,4 @@ def make_factorization(pattern: BlockPattern, backend: str = "auto") -> Factoriz
         raise ValueError(f"backend: expected 'auto' or one of {BACKENDS}, got {backend!r}")
     if backend not in avail:
         raise ValueError(f"backend: {backend!r} is not installed here (available: {avail})")
-    return _CLASSES[backend](pattern)
+    return _Pardiso(pattern, single=single) if backend == "pardiso" else _CLASSES[backend](pattern)

@@ -193,7 +193,8 @@ class PrimoSolver:
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0, *,
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
-                 probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None):
+                 probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None,
+                 precond: str = "refresh", cg_budget: int = 2, refresh_cost: int = 20, precond_single: bool = True):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -226,7 +227,17 @@ class PrimoSolver:
         self.probe, self.probe_iter = bool(probe), int(probe_iter)
         self.projected = bool(projected)
         self._soft = None  # softest mode of the exact Hessian, tracked from frame to frame
-        self.fac = make_factorization(self.pattern, backend)
+        if precond not in ("rest", "refresh"):
+            raise ValueError(f"precond: expected 'rest' or 'refresh', got {precond!r}")
+        if int(cg_budget) < 1:
+            raise ValueError(f"cg_budget: expected a positive integer, got {cg_budget!r}")
+        if not refresh_cost > 0:
+            raise ValueError(f"refresh_cost: expected a positive number, got {refresh_cost!r}")
+        self.precond, self.cg_budget, self.refresh_cost = precond, int(cg_budget), float(refresh_cost)
+        self._Rref = None  # rotations at which the preconditioner was last factorised (None: the rest state)
+        self.prec_stats = {"refreshes": 0, "refresh_s": 0.0}
+        self._cg_waste = 0  # CG steps beyond each Newton step's first since the last factorisation
+        self.fac = make_factorization(self.pattern, backend, single=precond_single and linear != "direct")
         self.backend = self.fac.name
         self.time_factor_rest = 0.0
         if linear in ("pcg", "frozen") and len(self.free):
@@ -614,22 +625,53 @@ class PrimoSolver:
         return self.fac.solve(b), 0, False
 
     def _prec(self, Rf):
-        RfT = Rf.transpose(0, 2, 1)
+        # P^-1 = D Hr^-1 D^T, D = blockdiag(Q_i, Q_i), Q_i = R_i Rr_i^T: Hr is the matrix factorised at
+        # rotations Rr (the rest state until the first refresh), carried along by each cell's rotation since
+        Q = Rf if self._Rref is None else Rf @ self._Rref.transpose(0, 2, 1)
+        QT = Q.transpose(0, 2, 1)
         fac = self.fac
         nf = len(Rf)
 
         def prec(r):
-            # P^-1 = D H0^-1 D^T: rotate into the rest frame, solve with the rest factor, rotate back
-            z = np.matmul(r.reshape(nf, 2, 3), Rf)  # rows r_k^T R = (R^T r_k)^T
+            z = np.matmul(r.reshape(nf, 2, 3), Q)  # rows r_k^T Q = (Q^T r_k)^T: into the factor's frame
             z = fac.solve(z.reshape(-1)).reshape(nf, 2, 3)
-            return np.matmul(z, RfT).reshape(-1)
+            return np.matmul(z, QT).reshape(-1)
 
         return prec
 
+    def _refresh(self, data, Rf):
+        """Factorise the current matrix for the preconditioner: Gauss-Newton plus the positive semidefinite
+        part of the geometric stiffness (``data`` minus the Gauss-Newton diagonal is the stiffness), so
+        the factor is definite even at a saddle; it then follows the cells' rotations from ``Rf``."""
+        tic = time.perf_counter()
+        R = np.tile(np.eye(3), (self.cage.n_cells, 1, 1))
+        R[self.free] = Rf
+        gn = self._bsr(R)  # free cells' blocks depend on free cells' rotations only
+        dg = self.pattern.diag_slot
+        K = data[dg, :3, :3] - gn[dg, :3, :3]
+        gn[dg, :3, :3] += _psd(0.5 * (K + K.transpose(0, 2, 1)))
+        gn[dg] += 1e-10 * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
+        self.fac.factor(gn)
+        self._Rref = Rf.copy()
+        self.prec_stats["refreshes"] += 1
+        self.prec_stats["refresh_s"] += time.perf_counter() - tic
+        self._cg_waste = 0
+
     def _pcg(self, data, b, Rf):
+        """Preconditioned CG on ``data`` for ``b``: (x, CG steps, True if x follows negative curvature).
+
+        The rotated factor degrades as neighbouring cells' rotations drift apart from the state it was
+        factorised at (a large, bent deformation) and as the geometric stiffness grows. With
+        ``precond="refresh"`` the CG steps beyond the first of each Newton step are counted; once past
+        ``cg_budget`` steps in one solve and once that count since the last factorisation reaches
+        ``refresh_cost`` (what a factorisation costs in CG steps), the preconditioner is refactorised
+        at the current state (:meth:`_refresh`) and CG restarts from its iterate. Rent or buy: the
+        steps lost to a stale factor never exceed the factorisations' cost, which bounds the total by
+        about twice the best refresh schedule in hindsight. Counting steps rather than seconds keeps
+        the iterates independent of the machine's load."""
         A = self.pattern.bsr(data)
         prec = self._prec(Rf)
-
+        refresh = self.precond == "refresh"
         x = np.zeros_like(b)
         r = b.copy()
         z = prec(r)
@@ -638,6 +680,7 @@ class PrimoSolver:
         bn = float(np.linalg.norm(b))
         k, neg = 0, False
         for k in range(1, self.cg_maxiter + 1):
+            self._cg_waste += k > 1
             Ap = A @ p
             pAp = float(p @ Ap)
             if pAp <= 1e-12 * rz:
@@ -651,6 +694,14 @@ class PrimoSolver:
             r -= a * Ap
             if np.linalg.norm(r) <= self._eta * bn:
                 break
+            if refresh and k >= self.cg_budget and self._cg_waste >= self.refresh_cost:
+                self._refresh(data, Rf)
+                prec = self._prec(Rf)
+                refresh = False  # one refresh per step
+                z = prec(r)
+                p = z.copy()  # restart: the new preconditioner breaks the old conjugacy
+                rz = float(r @ z)
+                continue
             z = prec(r)
             rz_new = float(r @ z)
             p = z + (rz_new / rz) * p
