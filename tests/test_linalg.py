@@ -1,0 +1,157 @@
+"""Sparse back-ends and the preconditioner: the MKL Pardiso adaptor (load once, version check, exact
+solves, definiteness), the rotated and refreshed preconditioner (exact properties), determinism."""
+import numpy as np
+import pytest
+
+from primo import linalg
+from primo.cage import box_cage
+from primo.constraints import rigid_handle_motion
+from primo.energy import rodrigues
+from primo.linalg import BlockPattern, available_backends, make_factorization
+from primo.solver import PrimoSolver
+
+needs_pardiso = pytest.mark.skipif("pardiso" not in available_backends(),
+                                   reason="MKL Pardiso (mkl_rt, installed with pypardiso) not available")
+
+
+def spd_pattern(n=7, seed=0, shift=1.0):
+    """A random block-sparse symmetric matrix on a chain-plus-chords pattern: (pattern, bsr data, dense)."""
+    rng = np.random.default_rng(seed)
+    pairs = np.array([(i, i + 1) for i in range(n - 1)] + [(0, n - 1), (1, 4)])
+    p = BlockPattern(n, pairs)
+    O = 0.3 * rng.standard_normal((len(pairs), 6, 6))
+    D = rng.standard_normal((n, 6, 6))
+    D = D @ D.transpose(0, 2, 1) + shift * 8 * np.eye(6)
+    data = p.fill_bsr(D, O)
+    return p, data, p.csr(data).toarray()
+
+
+@needs_pardiso
+def test_mkl_library_is_loaded_once_and_checked():
+    lib = linalg.mkl_library()
+    assert linalg.mkl_library() is lib  # one search per process
+    assert lib.version[:2] >= linalg.MKL_MIN_VERSION
+
+
+@needs_pardiso
+def test_mkl_version_check_fails_loudly(monkeypatch):
+    monkeypatch.setattr(linalg, "MKL_MIN_VERSION", (9999, 0))
+    with pytest.raises(ImportError, match="need at least"):
+        linalg.MklPardiso(linalg.mkl_library().path)
+
+
+def test_mkl_override_path_that_does_not_load_names_it(monkeypatch, tmp_path):
+    bad = tmp_path / "libmkl_rt.so.0"
+    bad.write_text("not a library")
+    monkeypatch.setenv("PYPARDISO_MKL_RT", str(bad))
+    assert linalg._find_mkl_rt() == str(bad)
+    with pytest.raises(ImportError, match="libmkl_rt.so.0"):
+        linalg.MklPardiso(linalg._find_mkl_rt())
+
+
+@needs_pardiso
+@pytest.mark.parametrize("single, tol", [(False, 1e-12), (True, 1e-4)])
+def test_pardiso_solves_spd_systems_and_refactors_on_the_same_pattern(single, tol):
+    p, data, A = spd_pattern()
+    f = make_factorization(p, "pardiso", single=single)
+    rng = np.random.default_rng(1)
+    for k in range(2):  # second factorisation reuses the analysis with new values
+        d = data * (1 + k)
+        f.factor(d)
+        B = rng.standard_normal((A.shape[0], 3))
+        X = f.solve(B)
+        assert X.dtype == np.float64 and X.shape == B.shape
+        assert np.abs(X - np.linalg.solve(A * (1 + k), B)).max() <= tol * np.abs(X).max()
+        x = f.solve(B[:, 0])
+        assert x.shape == (A.shape[0],)
+
+
+@needs_pardiso
+def test_pardiso_refuses_an_indefinite_matrix():
+    # the certification of local minima (PrimoSolver.is_local_minimum) relies on this
+    p, data, A = spd_pattern()
+    data = data.copy()
+    data[p.diag_slot[3], 2, 2] -= 2 * np.linalg.eigvalsh(A).max()
+    assert np.linalg.eigvalsh(p.csr(data).toarray()).min() < 0
+    f = make_factorization(p, "pardiso")
+    with pytest.raises(np.linalg.LinAlgError):
+        f.factor(data)
+        assert np.isfinite(f.solve(np.ones(A.shape[0]))).all()
+
+
+def test_other_backends_ignore_single_and_solve_in_double():
+    p, data, A = spd_pattern()
+    b = np.arange(A.shape[0], dtype=float)
+    for be in available_backends():
+        f = make_factorization(p, be, single=True)
+        f.factor(data)
+        tol = 1e-4 if be == "pardiso" else 1e-11
+        assert np.abs(f.solve(b) - np.linalg.solve(A, b)).max() <= tol * np.abs(np.linalg.solve(A, b)).max()
+
+
+# ---------------------------------------------------------------------------- preconditioner
+
+def bent_bar(nx=12, angle=120.0):
+    c = box_cage((nx, 2, 2), h=1.0, origin=(-nx / 2, -1.0, -1.0))
+    x = c.centers[:, 0]
+    a, b = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
+    R = rodrigues(np.array([0.0, 0.0, np.deg2rad(angle)]))
+    ra, ta = rigid_handle_motion(c, a, np.eye(3))
+    rb, tb = rigid_handle_motion(c, b, R, pivot=c.centers[b].mean(0))
+    return c, np.r_[a, b], np.concatenate([ra, rb]), np.concatenate([ta, tb])
+
+
+def test_refreshed_preconditioner_inverts_its_matrix_and_follows_a_common_rotation():
+    """P^-1 H = I at the refresh state, and also after every cell turned by the same rotation Q:
+    the Gauss-Newton matrix depends on the state only through the rotated lever arms."""
+    c, hc, Rh, th = bent_bar()
+    s = PrimoSolver(c, hc, backend="splu", precond_single=False)
+    r = s.solve(Rh, th, rel_tol=1e-9)
+    R = r.R
+    data = s._bsr(R)  # Gauss-Newton, definite: the refreshed factor is exactly this matrix (plus a 1e-10 ridge)
+    s._refresh(data, R[s.free])
+    x = np.random.default_rng(0).standard_normal(6 * len(s.free))
+    assert np.abs(s._prec(R[s.free])(s.pattern.bsr(data) @ x) - x).max() <= 1e-7 * np.abs(x).max()
+    Q = rodrigues(np.array([0.3, -1.1, 0.7]))
+    R2 = Q @ R
+    A2 = s.pattern.bsr(s._bsr(R2))
+    assert np.abs(s._prec(R2[s.free])(A2 @ x) - x).max() <= 1e-7 * np.abs(x).max()
+
+
+@pytest.mark.parametrize("backend", available_backends())
+def test_refresh_cuts_cg_steps_and_reaches_the_same_minimum(backend):
+    c, hc, Rh, th = bent_bar()
+    out = {}
+    for pc in ("rest", "refresh"):
+        s = PrimoSolver(c, hc, backend=backend, precond=pc, refresh_cost=5)
+        r = s.solve(Rh, th, rel_tol=1e-12, grad_tol=1e-12)
+        assert r.converged and (np.diff(r.energies) <= 0).all()
+        out[pc] = (r, s.prec_stats["refreshes"])
+    (rr, n0), (rf, n1) = out["rest"], out["refresh"]
+    assert n0 == 0 and n1 >= 1
+    assert abs(rf.energy - rr.energy) <= 1e-8 * rr.energy
+    assert rf.inner_iterations / rf.iterations < rr.inner_iterations / rr.iterations
+
+
+def test_refresh_schedule_is_deterministic():
+    c, hc, Rh, th = bent_bar()
+    runs = []
+    for _ in range(2):
+        s = PrimoSolver(c, hc, refresh_cost=5)
+        prev, seq = None, []
+        for f in (0.25, 0.5, 0.75, 1.0):
+            ang = rodrigues(np.array([0.0, 0.0, np.deg2rad(120 * f)]))
+            rb, tb = rigid_handle_motion(c, hc[len(hc) // 2:], ang, pivot=c.centers[hc[len(hc) // 2:]].mean(0))
+            prev = s.solve(np.concatenate([Rh[:len(hc) // 2], rb]), np.concatenate([th[:len(hc) // 2], tb]),
+                           init=prev)
+            seq.append((prev.iterations, prev.inner_iterations, s.prec_stats["refreshes"], prev.energy))
+        runs.append(seq)
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("kw, msg", [(dict(precond="amg"), "precond"), (dict(cg_budget=0), "cg_budget"),
+                                     (dict(refresh_cost=0), "refresh_cost")])
+def test_preconditioner_options_are_checked(kw, msg):
+    c, hc, _, _ = bent_bar(6)
+    with pytest.raises(ValueError, match=msg):
+        PrimoSolver(c, hc, **kw)
