@@ -12,8 +12,10 @@ Linear steps (``linear``):
   into every cell's current frame, ``P^-1 = D H0^-1 D^T`` with
   ``D = blockdiag(R_i, R_i)``. The GN matrix depends on the state only through
   the rotated lever arms, so ``D H0 D^T`` is exact where neighbouring cells
-  share a rotation and close elsewhere: a few CG steps per Gauss-Newton step
-  and no refactorisation, ever.
+  share a rotation and close elsewhere. With ``precond="refresh"`` (default) the
+  factor is renewed at the current state once the CG steps it costs exceed a
+  factorisation's worth (:meth:`PrimoSolver._pcg`), and it is factorised in single
+  precision where the back-end can.
 - ``"direct"``: assemble and factorise the Gauss-Newton matrix every iteration
   (the symbolic analysis is kept where the back-end allows it).
 - ``"frozen"``: the preconditioner alone as the step (no CG, no assembly);
@@ -188,6 +190,14 @@ class PrimoSolver:
         that solve takes tens of CG steps.
     soft_cells : (s,) int, optional
         Cell of each soft point (e.g. a vertex's own piece of a split voxel); looked up when omitted.
+    precond : {"refresh", "rest"}
+        PCG's preconditioner: the rotated rest factor refactorised at the current state when stale
+        (``"refresh"``), or the rotated rest factor for good (``"rest"``).
+    cg_budget, refresh_cost : int, float
+        Refresh rule (:meth:`_pcg`): CG steps in one solve before a refresh may happen, and the cost of
+        a factorisation in CG steps.
+    precond_single : bool
+        Factorise the preconditioner in single precision where the back-end can (Pardiso).
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0, *,
