@@ -231,6 +231,13 @@ def bench_main(argv: list[str] | None = None) -> int:
     T_start = time.perf_counter()
     os.environ.setdefault("IGL_NUM_THREADS", "1")  # libigl's own thread pool, read on first use
     from threadpoolctl import threadpool_limits
+
+    from .linalg import mkl_library
+
+    try:  # threadpoolctl limits only the libraries loaded when it is called: load MKL first
+        mkl_library()
+    except ImportError:
+        pass
     from tqdm import tqdm
 
     with threadpool_limits(1):
