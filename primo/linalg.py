@@ -245,12 +245,15 @@ class MklPardiso:
                         ("platform", ct.c_char_p)]
 
         v = _Version()
-        self.lib.MKL_Get_Version(ct.byref(v))
+        try:
+            get_version, f = self.lib.MKL_Get_Version, self.lib.pardiso
+        except AttributeError as e:
+            raise ImportError(f"Pardiso back-end: {path} is not MKL's runtime library ({e})") from None
+        get_version(ct.byref(v))
         self.version = (v.major, v.minor, v.update)
         if self.version[:2] < MKL_MIN_VERSION:
             raise ImportError(f"Pardiso back-end: {path} is MKL {self.version}, need at least {MKL_MIN_VERSION}")
         ip, vp = ct.POINTER(ct.c_int32), ct.c_void_p
-        f = self.lib.pardiso
         f.argtypes = [ct.POINTER(ct.c_int64), ip, ip, ip, ip, ip, vp, ip, ip, ip, ip, ip, ip, vp, vp, ip]
         f.restype = None
         self._f = f

@@ -155,3 +155,13 @@ def test_preconditioner_options_are_checked(kw, msg):
     c, hc, _, _ = bent_bar(6)
     with pytest.raises(ValueError, match=msg):
         PrimoSolver(c, hc, **kw)
+
+
+def test_a_library_without_pardiso_is_refused():
+    import ctypes.util
+
+    libm = ctypes.util.find_library("m")
+    if libm is None:
+        pytest.skip("no libm to stand in for a wrong library")
+    with pytest.raises(ImportError, match="not MKL"):
+        linalg.MklPardiso(libm)
