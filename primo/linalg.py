@@ -311,6 +311,17 @@ class _Pardiso(Factorization):
         return x
 
     def factor(self, bsr_data):
+        try:
+            self._factor(bsr_data)
+        except np.linalg.LinAlgError:
+            if self.dtype != np.float32:
+                raise
+            # too ill-conditioned for single precision (e.g. stiff soft points): double from now on
+            self._release()
+            self.iparm[27], self.dtype = 0, np.float64
+            self._factor(bsr_data)
+
+    def _factor(self, bsr_data):
         p = self.pattern
         self.a = np.ascontiguousarray(bsr_data.reshape(-1)[p.csr_from_bsr[p.upper]], dtype=self.dtype)
         dummy = np.zeros(p.shape[0], self.dtype)
@@ -319,14 +330,19 @@ class _Pardiso(Factorization):
             self.analysed = True
         self._call(22, dummy)
 
+    def _release(self):
+        if self.analysed:
+            self._call(-1, np.zeros(self.pattern.shape[0], self.dtype))
+        self.pt[:] = 0
+        self.analysed = False
+
     def solve(self, rhs):
         b = np.asfortranarray(rhs, dtype=self.dtype)
         return np.ascontiguousarray(self._call(33, b), dtype=np.float64)
 
     def __del__(self):
         try:
-            if self.analysed:
-                self._call(-1, np.zeros(self.pattern.shape[0], self.dtype))
+            self._release()
         except Exception:
             pass
 

@@ -2,6 +2,7 @@
 solves, definiteness), the rotated and refreshed preconditioner (exact properties), determinism."""
 import numpy as np
 import pytest
+import scipy.sparse.linalg as spla
 
 from primo import linalg
 from primo.cage import box_cage
@@ -165,3 +166,19 @@ def test_a_library_without_pardiso_is_refused():
         pytest.skip("no libm to stand in for a wrong library")
     with pytest.raises(ImportError, match="not MKL"):
         linalg.MklPardiso(libm)
+
+
+@needs_pardiso
+def test_single_precision_falls_back_to_double_when_too_ill_conditioned():
+    # a stiff soft point (weight 1e6) on a 12-cell bar: single precision's Cholesky of the rest matrix
+    # meets a non-positive pivot; the factor must switch to double, not fail
+    c = box_cage((12, 3, 3), h=1.0, origin=(-6, -1.5, -1.5))
+    x = c.centers[:, 0]
+    s = PrimoSolver(c, np.flatnonzero(x == x.min()), soft_points=c.centers[[np.argmax(x)]] + 0.3,
+                    soft_weight=1e6, backend="pardiso")
+    assert s.fac.dtype == np.float64
+    I = np.broadcast_to(np.eye(3), (c.n_cells, 3, 3))
+    data = s._bsr(I, ridge=True)
+    b = np.ones(6 * len(s.free))
+    ref = spla.spsolve(s.pattern.csr(data).tocsc(), b)
+    assert np.abs(s.fac.solve(b) - ref).max() <= 1e-7 * np.abs(ref).max()

@@ -255,7 +255,8 @@ def crawl_case():
 
 def test_a_crawling_solve_is_reported_not_converged():
     c, a, q, y = crawl_case()
-    s = PrimoSolver(c, a, soft_points=q, soft_weight=1e6)
+    # the rest-state preconditioner for good: the refreshed one (the default) walks out of this crawl
+    s = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, precond="rest")
     r = s.solve(np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-6, max_iter=30)
     # an upper bound of the minimum: plain Gauss-Newton with direct solves, many iterations
     ref = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, linear="direct", hessian="gn").solve(
