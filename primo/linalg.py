@@ -257,6 +257,11 @@ class MklPardiso:
         f.argtypes = [ct.POINTER(ct.c_int64), ip, ip, ip, ip, ip, vp, ip, ip, ip, ip, ip, ip, vp, vp, ip]
         f.restype = None
         self._f = f
+        self.lib.MKL_Get_Max_Threads.restype = ct.c_int
+
+    def max_threads(self) -> int:
+        """MKL's current thread count (``threadpoolctl`` limits change it)."""
+        return int(self.lib.MKL_Get_Max_Threads())
 
     def call(self, pt: np.ndarray, mtype: int, phase: int, a: np.ndarray, ia: np.ndarray, ja: np.ndarray,
              iparm: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
@@ -325,7 +330,12 @@ class _Pardiso(Factorization):
         p = self.pattern
         self.a = np.ascontiguousarray(bsr_data.reshape(-1)[p.csr_from_bsr[p.upper]], dtype=self.dtype)
         dummy = np.zeros(p.shape[0], self.dtype)
+        if self.analysed and self.lib.max_threads() != self.threads:
+            # a numeric factorisation with another thread count than the analysis crashed MKL 2026
+            # (the rest factor built outside a frame's thread limit, refreshed inside it): analyse again
+            self._release()
         if not self.analysed:
+            self.threads = self.lib.max_threads()
             self._call(11, dummy)
             self.analysed = True
         self._call(22, dummy)

@@ -182,3 +182,21 @@ def test_single_precision_falls_back_to_double_when_too_ill_conditioned():
     b = np.ones(6 * len(s.free))
     ref = spla.spsolve(s.pattern.csr(data).tocsc(), b)
     assert np.abs(s.fac.solve(b) - ref).max() <= 1e-7 * np.abs(ref).max()
+
+
+@needs_pardiso
+def test_refactorisation_under_another_thread_limit_is_analysed_again():
+    # MKL crashed when a numeric factorisation ran with another thread count than its analysis
+    # (the rest factor built before a frame's thread limit, refreshed inside it)
+    from threadpoolctl import threadpool_limits
+
+    p, data, A = spd_pattern(40)
+    f = make_factorization(p, "pardiso")
+    f.factor(data)
+    n0 = f.threads
+    with threadpool_limits(1):
+        f.factor(2 * data)
+        assert f.threads == 1
+        b = np.ones(A.shape[0])
+        assert np.abs(f.solve(b) - np.linalg.solve(2 * A, b)).max() <= 1e-10 * np.abs(f.solve(b)).max()
+    assert n0 >= 1
