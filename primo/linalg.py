@@ -330,12 +330,15 @@ class _Pardiso(Factorization):
         p = self.pattern
         self.a = np.ascontiguousarray(bsr_data.reshape(-1)[p.csr_from_bsr[p.upper]], dtype=self.dtype)
         dummy = np.zeros(p.shape[0], self.dtype)
-        if self.analysed and self.lib.max_threads() != self.threads:
-            # a numeric factorisation with another thread count than the analysis crashed MKL 2026
-            # (the rest factor built outside a frame's thread limit, refreshed inside it): analyse again
+        import threading
+
+        if self.analysed and (self.lib.max_threads(), threading.get_ident()) != self.threads:
+            # a numeric factorisation with another thread count, or from another thread, than the
+            # analysis crashed MKL 2026 (rest factor built outside a frame's thread limit or in the
+            # main thread, refreshed inside the limit or in a worker thread): analyse again
             self._release()
         if not self.analysed:
-            self.threads = self.lib.max_threads()
+            self.threads = (self.lib.max_threads(), threading.get_ident())
             self._call(11, dummy)
             self.analysed = True
         self._call(22, dummy)

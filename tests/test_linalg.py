@@ -196,7 +196,7 @@ def test_refactorisation_under_another_thread_limit_is_analysed_again():
     n0 = f.threads
     with threadpool_limits(1):
         f.factor(2 * data)
-        assert f.threads == 1
+        assert f.threads[0] == 1
         b = np.ones(A.shape[0])
         assert np.abs(f.solve(b) - np.linalg.solve(2 * A, b)).max() <= 1e-10 * np.abs(f.solve(b)).max()
-    assert n0 >= 1
+    assert n0[0] >= 1
