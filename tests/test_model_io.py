@@ -75,7 +75,7 @@ def test_quads_are_not_a_triangle_mesh(tmp_path):
     V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     path = tmp_path / "quad.obj"
     path.write_text("".join("v %g %g %g\n" % tuple(v) for v in V) + "f 1 2 3 4\n")
-    with pytest.raises(InputError, match=r"quad\.obj: not a triangle mesh"):
+    with pytest.raises(InputError, match=r"quad\.obj(:\d+)?: not a triangle mesh"):
         io.read_mesh(path)
     off = tmp_path / "quad.off"
     off.write_text("OFF\n4 1 0\n" + "".join("%g %g %g\n" % tuple(v) for v in V) + "4 0 1 2 3\n")
@@ -111,7 +111,7 @@ def test_unreferenced_vertices_refused_or_cleaned():
     V, F = tetrahedron()
     V2 = np.vstack([V[:2], [[5.0, 5, 5]], V[2:]])
     F2 = np.where(F >= 2, F + 1, F)
-    with pytest.raises(InputError, match="1 unreferenced vertices.*vertex 2.*defects='clean'"):
+    with pytest.raises(InputError, match="1 unreferenced vertices.*vertex 2.*repair the mesh"):
         io.check_mesh(V2, F2, name="u.obj")
     Vc, Fc, report = io.check_mesh(V2, F2, defects="clean")
     assert report.unreferenced == 1 and report.cleaned
