@@ -195,14 +195,20 @@ def grow_rings(
         rows = np.repeat(np.arange(mask.shape[0]), np.diff(A.indptr))
         for _ in range(int(rings)):
             hit = mask[A.indices]
+            before = int(mask.sum())
             mask[rows[hit]] = True
+            if int(mask.sum()) == before:  # the set stopped growing: more rings change nothing
+                break
         return mask
     E = unique_edges(F) if E is None else E
     a, b = E[:, 0], E[:, 1]
     for _ in range(int(rings)):  # one ring: both ends of every edge that touches the set
         ma, mb = mask[a], mask[b]
+        before = int(mask.sum())
         mask[b[ma]] = True
         mask[a[mb]] = True
+        if int(mask.sum()) == before:  # the set stopped growing: more rings change nothing
+            break
     return mask
 
 

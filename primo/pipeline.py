@@ -74,7 +74,7 @@ def load_scene_model(scene: Scene) -> Model:
         from primo.models.io import check_skeleton, check_weights, read_dmat, read_mesh, read_tgf
 
         V, F = read_mesh(m["mesh"])
-        model = Model(V=V, F=F, name=m["mesh"].stem)
+        model = Model(V=V, F=F, name=m["mesh"].stem, source=str(m["mesh"]))
         if m["skeleton"] is not None:
             model.C, model.BE = read_tgf(m["skeleton"])
         else:
@@ -199,6 +199,12 @@ def _driving_bones(scene: Scene, model: Model, parents: np.ndarray) -> tuple[np.
     else:
         driving = descendants(parents, keyed) if a["follow_children"] else sorted(set(keyed))
         driving = sorted(set(driving) | set(fixed))
+    seen: dict[int, int] = {}
+    for i, bone in enumerate(keyed):
+        if bone in seen:
+            raise InputError(f"{scene.path}: [[animation.keys]] #{i + 1} bone: {model.bone_names[bone]!r} is already "
+                             f"keyed by #{seen[bone] + 1}; give all its key frames in one table")
+        seen[bone] = i
     both = set(keyed) & set(fixed)
     if both:
         raise InputError(f"{scene.path}: [animation] fixed: bone {model.bone_names[min(both)]!r} is also keyed")
@@ -240,7 +246,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         Build the solver (its factorisation). ``False`` (``primo info``)
         leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
-    from primo.cage import point_cells, surface_point_cells, voxelize
+    from primo.cage import point_cells, surface_point_cells
     from primo.models.characters import bone_parents
     from primo.models.weights import point_segment_distances
     from primo.solver import PrimoSolver
@@ -256,7 +262,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
 
     c = scene.cage
     t = time.perf_counter()
-    cage = voxelize(model.V, model.F, h=c["cell_size"]) if c["cell_size"] else voxelize(model.V, model.F, n_cells=c["cells"])
+    cage = _build_cage(scene, model)
     ms["cage"] = (time.perf_counter() - t) * 1e3
     rep = cage.report
     say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces, {rep.get('split_voxels', 0)} "
@@ -311,7 +317,15 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
             pts.append(p)
             tgts.append(tg)
         soft_points = np.asarray(pts)
-        point_cells(cage, soft_points)  # a drag point outside the cage is an error now, not mid-run
+        # A drag point outside the cage is an error now, not mid-run.
+        cells = point_cells(cage, soft_points, outside="minus_one")
+        if (cells < 0).any():
+            i = int(np.flatnonzero(cells < 0)[0])
+            lo, hi = model.V.min(axis=0), model.V.max(axis=0)
+            raise InputError(f"{scene.path}: [[animation.drag]] #{i + 1} point: "
+                             f"({', '.join(f'{x:.4g}' for x in soft_points[i])}) lies in no cell of the cage, which "
+                             f"fills the model (spanning ({', '.join(f'{x:.4g}' for x in lo)})-"
+                             f"({', '.join(f'{x:.4g}' for x in hi)})); drag a point inside it, or a vertex")
         soft_targets = np.stack(tgts, axis=1)  # (frames, s, 3)
 
     if solver:
@@ -349,6 +363,37 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
                     handle_bone=handle_bone, solver=solver, pose_R=pose_R, pose_t=pose_t,
                     soft_targets=soft_targets, centres=centres, centre_cells=centre_cells, embedding=emb,
                     setup_ms=ms)
+
+
+def _build_cage(scene: Scene, model: Model):
+    """The voxel cage the scene's ``[cage]`` table asks for; errors speak of cells and cell_size."""
+    import re
+
+    from primo.cage import voxelize
+    from primo.limits import MAX_CELLS
+
+    c = scene.cage
+    extent = float(np.ptp(model.V, axis=0).max())
+    if c["cell_size"]:
+        key, value = "cell_size", f"{c['cell_size']:g}"
+        n = extent / c["cell_size"]
+        if not 2 <= n <= MAX_CELLS:
+            raise InputError(f"{scene.path}: [cage] cell_size: {value} gives {n:.3g} cells along the model's "
+                             f"longest axis ({extent:.4g} long); choose it for 2..{MAX_CELLS} cells "
+                             f"({extent / MAX_CELLS:.4g}..{extent / 2:.4g})")
+    else:
+        key, value = "cells", str(c["cells"])
+    try:
+        if c["cell_size"]:
+            return voxelize(model.V, model.F, h=c["cell_size"])
+        return voxelize(model.V, model.F, n_cells=c["cells"])
+    except ValueError as exc:
+        # The cage's own messages name its arguments (h, n_cells, V, F) and
+        # options a scene does not have; keep the reason only.
+        reason = re.sub(r"\s*\((pass|use) [^)]*\)", "", str(exc).split("\n")[0])
+        reason = re.sub(r"^(h|n_cells|V, F|V|F): ", "", reason)
+        raise InputError(f"{scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); "
+                         f"try other cells or cell_size") from None
 
 
 def build_embedding(model: Model, centres, e: dict):

@@ -23,18 +23,25 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from primo.errors import InputError
+from primo.limits import (MAX_BAND, MAX_CELLS, MAX_CENTRES, MAX_COORDINATE, MAX_DEGREES, MAX_FRAMES,
+                          MAX_ITERATIONS, MAX_LIST, MAX_NAME, MAX_SCENE_BYTES, MAX_SEED,
+                          MAX_SMOOTHING_ITERATIONS)
 from primo.models.catalogue import CHARACTERS
 from primo.solver import DEFAULT_MAX_ITER, DEFAULT_REL_TOL
 
 METHODS = ("multi", "single", "geodesic", "trilinear")
 SOLVERS = ("gauss-newton", "lbfgs")
+
+ROTATION_MODES = "axis-angle, or euler- and three axes: xyz, zyx, ... (extrinsic) or XYZ, ZYX, ... (intrinsic)"
 
 
 # A key's spec: (kind, default). Kinds: "int", "float", "bool", "str", "path",
@@ -160,11 +167,16 @@ def _convert(kind: str, value: Any, where: str, base: Path):
             fail("a string")
         return value
     if kind in ("path", "outpath"):
-        if not isinstance(value, str):
-            fail("a path (string)")
+        if not isinstance(value, str) or not value.strip():
+            fail("a path (a non-empty string)")
+        if "\0" in value or len(value) > 4096:
+            fail("a path (no NUL characters, at most 4096 characters)")
         p = Path(os.path.expanduser(value))
         p = p if p.is_absolute() else base / p
-        return p.resolve() if kind == "path" else Path(os.path.abspath(p))
+        try:
+            return p.resolve() if kind == "path" else Path(os.path.abspath(p))
+        except (OSError, RuntimeError) as exc:  # a symlink loop, a name too long
+            raise InputError(f"{where}: cannot resolve {value[:80]!r} ({exc})") from None
     if kind.startswith("choice:"):
         options = kind[7:].split("|")
         if value not in options:
@@ -176,10 +188,16 @@ def _convert(kind: str, value: Any, where: str, base: Path):
         if (not isinstance(value, list) or len(value) != 3
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
             fail("a point [x, y, z]")
+        if not all(math.isfinite(x) for x in value):
+            fail("a point [x, y, z] of finite numbers")
+        if any(abs(x) > MAX_COORDINATE for x in value):
+            fail(f"a point [x, y, z] within +-{MAX_COORDINATE:g}")
         return [float(x) for x in value]
     if kind == "points":
         if not isinstance(value, list) or not value:
             fail("a non-empty list of [x, y, z]")
+        if len(value) > MAX_LIST:
+            fail(f"a list of at most {MAX_LIST} points")
         return [_convert("point", v, where, base) for v in value]
     if kind == "pairs":
         if (not isinstance(value, list) or not value
@@ -193,6 +211,8 @@ def _convert(kind: str, value: Any, where: str, base: Path):
     if kind == "list:int":
         if not isinstance(value, list) or not value or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
             fail("a non-empty list of integers")
+        if len(value) > MAX_LIST:
+            fail(f"a list of at most {MAX_LIST} integers")
         return value
     if kind == "bone":
         if isinstance(value, bool) or not isinstance(value, (int, str)):
@@ -242,88 +262,148 @@ def _section(raw: dict, section: str, name: str, base: Path) -> dict:
     return out
 
 
-def _check_ranges(s: Scene, name: str) -> None:
+def _rotation_mode_ok(mode: str) -> bool:
+    """``axis-angle`` or scipy's Euler sequences: three of x, y, z, all lower case or all upper case."""
+    return mode == "axis-angle" or bool(re.fullmatch(r"euler-([xyz]{3}|[XYZ]{3})", mode)) and (
+        mode[6] != mode[7] and mode[7] != mode[8])
+
+
+def _check_ranges(s: Scene, name: str, given: set[str]) -> None:
     def bad(where: str, msg: str):
         raise InputError(f"{name}: {where}: {msg}")
+
+    def within(section: str, key: str, lo, hi, value=None, why: str = ""):
+        v = getattr(s, section)[key] if value is None else value
+        if v is not None and not lo <= v <= hi:
+            bad(f"[{section}] {key}", f"must lie in {lo:g}..{hi:g}, got {v:g}{why}")
+
+    sc = s.scene
+    nm = sc["name"]
+    if not nm or len(nm) > MAX_NAME or not nm.isprintable() or "/" in nm or "\\" in nm or nm in (".", ".."):
+        bad("[scene] name", f"must be 1 to {MAX_NAME} printable characters without '/' (it titles the pictures "
+                            f"and names the default output folder), got {nm[:40]!r}{'...' if len(nm) > 40 else ''}")
+    within("scene", "seed", 0, MAX_SEED)
+    within("scene", "threads", 0, 256, why=" (0: the libraries' default)")
 
     m = s.model
     if (m["character"] is None) == (m["mesh"] is None) and m["joints"] is None:
         bad("[model]", "give exactly one of character or mesh")
     if m["character"] is not None and m["mesh"] is not None:
         bad("[model]", "give exactly one of character or mesh, not both")
+    if m["character"] is not None:
+        for key in ("weights", "skeleton", "joints", "bones", "weight_rows", "heat", "normalise_weights"):
+            if f"model.{key}" in given:
+                bad(f"[model] {key}", f"a built-in character ({m['character']!r}) has its own skeleton and weights; "
+                                      f"{key} applies to a mesh file (give mesh = ... instead of character)")
+    if m["mesh"] is not None and m["vertices"] is not None:
+        bad("[model] vertices", "only built-in characters are resampled; a mesh file keeps its own vertices")
+    if m["character"] is None and m["mesh"] is None:
+        bad("[model] mesh", "inline joints and bones need a mesh = ... file")
     if m["mesh"] is not None and m["skeleton"] is None and m["joints"] is None:
         bad("[model] skeleton", "a mesh needs a skeleton (a TGF file, or joints and bones inline)")
     if (m["joints"] is None) != (m["bones"] is None):
         bad("[model] joints", "joints and bones go together")
     if m["skeleton"] is not None and m["joints"] is not None:
         bad("[model] joints", "give a skeleton file or inline joints, not both")
+    if m["weights"] is None:
+        for key in ("weight_rows", "normalise_weights"):
+            if f"model.{key}" in given:
+                bad(f"[model] {key}", "applies to a weights file, and none is given")
+    elif "model.heat" in given:
+        bad("[model] heat", "sets the bone-heat weights, but the weights are read from a file")
     for key in ("mesh", "skeleton", "weights"):
         if m[key] is not None and not Path(m[key]).is_file():
-            bad(f"[model] {key}", f"no such file {m[key]}")
+            what = "not a regular file" if Path(m[key]).exists() else "no such file"
+            bad(f"[model] {key}", f"{what} {m[key]}")
     if m["vertices"] is not None and not 500 <= m["vertices"] <= 100_000:
         bad("[model] vertices", f"must lie in 500..100000, got {m['vertices']}")
-    if m["heat"] <= 0:
-        bad("[model] heat", f"must be positive, got {m['heat']}")
-    if s.scene["threads"] < 0:
-        bad("[scene] threads", f"must be 0 (library default) or more, got {s.scene['threads']}")
+    within("model", "weight_rows", 1, 10_000_000)
+    if not 0 < m["heat"] <= 1000:
+        bad("[model] heat", f"must lie in (0, 1000], got {m['heat']:g}")
+
     c = s.cage
-    if c["cells"] < 2:
-        bad("[cage] cells", f"must be at least 2, got {c['cells']}")
-    if c["cell_size"] is not None and c["cell_size"] <= 0:
-        bad("[cage] cell_size", f"must be positive, got {c['cell_size']}")
-    if c["tolerance"] <= 0:
-        bad("[cage] tolerance", f"must be positive, got {c['tolerance']}")
-    if c["max_iterations"] < 1:
-        bad("[cage] max_iterations", f"must be at least 1, got {c['max_iterations']}")
-    if c["handle_radius"] <= 0:
-        bad("[cage] handle_radius", f"must be positive, got {c['handle_radius']}")
+    within("cage", "cells", 2, MAX_CELLS, why=" (cells along the model's longest axis)")
+    if c["cell_size"] is not None and not 0 < c["cell_size"] <= MAX_COORDINATE:
+        bad("[cage] cell_size", f"must be positive (and at most {MAX_COORDINATE:g}), got {c['cell_size']:g}")
+    if "cage.cells" in given and "cage.cell_size" in given:
+        bad("[cage] cell_size", "give cells or cell_size, not both")
+    if not 1e-16 <= c["tolerance"] <= 1:
+        bad("[cage] tolerance", f"must lie in 1e-16..1, got {c['tolerance']:g}")
+    within("cage", "max_iterations", 1, MAX_ITERATIONS)
+    if not 0 < c["handle_radius"] <= 10:
+        bad("[cage] handle_radius", f"must lie in (0, 10] cell sizes, got {c['handle_radius']:g}")
+
     e = s.embedding
-    if e["centres"] < 4:
-        bad("[embedding] centres", f"must be at least 4, got {e['centres']}")
-    if e["sigma_factor"] is not None and e["sigma_factor"] <= 0:
-        bad("[embedding] sigma_factor", f"must be positive, got {e['sigma_factor']}")
+    within("embedding", "centres", 4, MAX_CENTRES)
+    if e["sigma_factor"] is not None and not 0.05 <= e["sigma_factor"] <= 10:
+        bad("[embedding] sigma_factor", f"must lie in 0.05..10 (times the centres' spacing), got {e['sigma_factor']:g}")
     if e["loo_sigma"]:  # the older spelling of sigma = "loo"
         if e["sigma"] not in ("spacing", "loo"):
             bad("[embedding] loo_sigma", f"contradicts sigma = {e['sigma']!r}")
         e["sigma"] = "loo"
-    if e["min_centres"] is not None and e["min_centres"] < 4:
-        bad("[embedding] min_centres", f"must be at least 4 (a linear polynomial needs 4 centres), got {e['min_centres']}")
-    if e["smoothing_iterations"] < 0:
-        bad("[embedding] smoothing_iterations", f"must be 0 or more, got {e['smoothing_iterations']}")
-    if e["band"] < 0:
-        bad("[embedding] band", f"must be 0 or more, got {e['band']}")
+    if e["min_centres"] is not None and not 4 <= e["min_centres"] <= MAX_CENTRES:
+        bad("[embedding] min_centres", f"must lie in 4..{MAX_CENTRES} (a linear polynomial needs 4 centres), "
+                                       f"got {e['min_centres']}")
+    within("embedding", "smoothing_iterations", 0, MAX_SMOOTHING_ITERATIONS)
+    within("embedding", "band", 0, MAX_BAND, why=" (one-rings around the seams)")
+    within("embedding", "seed", 0, MAX_SEED)
     if e["seed"] is None:
         e["seed"] = s.scene["seed"]
+
     a = s.animation
     if a["file"] is not None and not Path(a["file"]).is_file():
-        bad("[animation] file", f"no such file {a['file']}")
+        bad("[animation] file", f"{'not a regular file' if Path(a['file']).exists() else 'no such file'} {a['file']}")
     if a["file"] is not None and a["keys"]:
         bad("[animation] file", "give an animation file or keys, not both")
+    if a["file"] is None:
+        for key in ("file_start", "file_step"):
+            if f"animation.{key}" in given:
+                bad(f"[animation] {key}", "applies to an animation file, and none is given")
+    if not _rotation_mode_ok(a["rotation_mode"]):
+        bad("[animation] rotation_mode", f"must be {ROTATION_MODES}, got {a['rotation_mode'][:40]!r}")
     if a["frames"] is None:
         if a["file"] is None:
             last = [max(k["frames"]) for k in a["keys"]] + [max(d["frames"]) for d in a["drag"]]
             a["frames"] = (max(last) + 1) if last else 1
-    elif a["frames"] < 1:
-        bad("[animation] frames", f"must be at least 1, got {a['frames']}")
-    if a["file_step"] < 1 or a["file_start"] < 0:
-        bad("[animation] file_step", "file_start must be >= 0 and file_step >= 1")
+    within("animation", "frames", 1, MAX_FRAMES)
+    within("animation", "file_start", 0, 10_000_000)
+    within("animation", "file_step", 1, 10_000_000)
     if not (a["keys"] or a["fixed"] or a["drag"] or a["file"]):
         bad("[animation]", "no constraints: give keys, fixed bones, drags or an animation file")
+    if len(a["fixed"]) > MAX_LIST:
+        bad("[animation] fixed", f"at most {MAX_LIST} bones")
+
+    def key_frames(where: str, frames: list[int]):
+        if min(frames) < 0 or max(frames) >= MAX_FRAMES:
+            bad(where, f"key frames must lie in 0..{MAX_FRAMES - 1}, got {frames[:8]}")
+        if any(b <= a_ for a_, b in zip(frames, frames[1:])):
+            bad(where, f"key frames must be strictly increasing, got {frames[:8]}")
+
     for i, k in enumerate(a["keys"]):
         where = _where("animation", "keys", i, "frames")
         if len(k["frames"]) != len(k["rotations"]):
             bad(where, f"{len(k['frames'])} frames but {len(k['rotations'])} rotations")
-        if any(b <= a_ for a_, b in zip(k["frames"], k["frames"][1:])) or min(k["frames"]) < 0:
-            bad(where, "must be non-negative and strictly increasing")
+        key_frames(where, k["frames"])
+        worst = max(abs(x) for r in k["rotations"] for x in r)
+        if worst > MAX_DEGREES:
+            bad(_where("animation", "keys", i, "rotations"), f"angles must lie within +-{MAX_DEGREES:g} degrees, got {worst:g}")
+        if k["mode"] is not None and not _rotation_mode_ok(k["mode"]):
+            bad(_where("animation", "keys", i, "mode"), f"must be {ROTATION_MODES}, got {k['mode'][:40]!r}")
     for i, d in enumerate(a["drag"]):
         where = _where("animation", "drag", i, "point")
         if (d["point"] is None) == (d["vertex"] is None):
             bad(where, "give exactly one of point or vertex")
+        if d["vertex"] is not None and d["vertex"] < 0:
+            bad(_where("animation", "drag", i, "vertex"), f"must be a vertex index (0 or more), got {d['vertex']}")
         if len(d["frames"]) != len(d["targets"]):
             bad(_where("animation", "drag", i, "targets"), f"{len(d['frames'])} frames but {len(d['targets'])} targets")
-        if d["weight"] <= 0:
-            bad(_where("animation", "drag", i, "weight"), f"must be positive, got {d['weight']}")
+        key_frames(_where("animation", "drag", i, "frames"), d["frames"])
+        if not 0 < d["weight"] <= 1e12:
+            bad(_where("animation", "drag", i, "weight"), f"must lie in (0, 1e12], got {d['weight']:g}")
+
     o = s.output
+    if o["pictures"] is not None and (min(o["pictures"]) < 0 or max(o["pictures"]) >= MAX_FRAMES):
+        bad("[output] pictures", f"frames must lie in 0..{MAX_FRAMES - 1}, got {o['pictures'][:8]}")
     _check_output_pictures(o, bad)
     if o["dir"] is None:
         o["dir"] = Path.cwd() / "out" / s.scene["name"]
@@ -372,14 +452,27 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
     """
     path = Path(path)
     name = str(path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{name}: no such scene file")
+    if not path.is_file():
+        raise InputError(f"{name}: not a regular file (a scene is a TOML file)")
     try:
-        raw = tomllib.loads(path.read_text())
+        size = path.stat().st_size
+        if size > MAX_SCENE_BYTES:
+            raise InputError(f"{name}: {size} bytes is too large for a scene file (at most {MAX_SCENE_BYTES})")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{name}: cannot read the scene file ({exc.strerror or exc})") from None
+    try:
+        text = data.decode("utf-8-sig")  # tolerate a byte-order mark
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{name}: not a UTF-8 text file (byte {exc.start})") from None
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{name}: not valid TOML ({exc})") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{name}: not a text file") from None
+        raise InputError(f"{name}: not valid TOML ({' '.join(str(exc).split())})") from None
+    except RecursionError:
+        raise InputError(f"{name}: not valid TOML (nested too deeply)") from None
     for dotted, value in (overrides or {}).items():
         if "." not in dotted:
             raise InputError(f"override {dotted!r}: expected section.key=value")
@@ -391,13 +484,14 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
     for sec in raw:
         if sec not in SCHEMA:
             raise InputError(f"{name}: [{sec}]: unknown section{_suggest(sec, SCHEMA)}")
+    given = {f"{sec}.{key}" for sec, table in raw.items() if isinstance(table, dict) for key in table}
     base = path.resolve().parent
     s = Scene(path=path.resolve())
     for sec in SCHEMA:
         setattr(s, sec, _section(raw.get(sec, {}), sec, name, base))
     if s.scene["name"] is None:
         s.scene["name"] = path.stem
-    _check_ranges(s, name)
+    _check_ranges(s, name, given)
     return s
 
 

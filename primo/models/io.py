@@ -19,6 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from primo.errors import InputError
+from primo.limits import (MAX_BONES, MAX_COORDINATE, MAX_DMAT_ENTRIES, MAX_FILE_BYTES, MIN_EXTENT,
+                          MIN_RELATIVE_EXTENT)
 from primo.models.model import Model
 
 MESH_SUFFIXES = (".obj", ".ply", ".off")
@@ -41,21 +43,7 @@ class MeshReport:
         return bool(self.unreferenced or self.duplicate_vertices or self.degenerate_faces)
 
 
-# --------------------------------------------------------------------------- limits
-
-#: Largest model file read (bytes); anything bigger is refused before parsing.
-MAX_FILE_BYTES = 2 * 1024**3
-#: Largest accepted coordinate magnitude. Compiled geometry code (winding
-#: numbers, ray casting in float32) overflows or crashes long before 1e150;
-#: 1e9 leaves room for any model in millimetres of a building.
-MAX_COORDINATE = 1e9
-#: Smallest accepted bounding-box diagonal relative to the coordinates' size
-#: (below it, float64 cannot tell the vertices apart reliably).
-MIN_RELATIVE_EXTENT = 1e-9
-#: Most bones a skeleton may have (per-vertex, per-bone arrays grow with it).
-MAX_BONES = 256
-#: Smallest accepted bounding-box diagonal (absolute).
-MIN_EXTENT = 1e-6
+# --------------------------------------------------------------------------- files
 
 
 @contextlib.contextmanager
@@ -712,10 +700,6 @@ def check_skeleton(C: np.ndarray, BE: np.ndarray, *, name: str = "skeleton") -> 
 # --------------------------------------------------------------------------- weights
 
 
-#: Most entries of a DMAT matrix (a 100k-vertex, 256-bone weight matrix is 25.6M).
-MAX_DMAT_ENTRIES = 200_000_000
-
-
 def read_dmat(path: str | os.PathLike) -> np.ndarray:
     """Read a libigl DMAT matrix (ASCII or binary) as a float64 array (rows, cols).
 
@@ -846,7 +830,7 @@ def read_model(
     interior (tetrahedral) vertices after the surface ones.
     """
     V, F = read_mesh(mesh, defects=defects)
-    model = Model(V=V, F=F, name=Path(mesh).stem)
+    model = Model(V=V, F=F, name=Path(mesh).stem, source=str(mesh))
     if skeleton is not None:
         model.C, model.BE = read_tgf(skeleton)
         model.bone_names = [f"bone{k}" for k in range(len(model.BE))]

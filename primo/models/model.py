@@ -26,6 +26,8 @@ class Model:
         One name per bone (``bone0`` ... when the source gives none).
     name : str
         What the model is called in reports.
+    source : str or None
+        The mesh file it was read from, for messages (None when built in code).
     """
 
     V: np.ndarray
@@ -35,6 +37,7 @@ class Model:
     W: np.ndarray | None = None
     bone_names: list[str] = field(default_factory=list)
     name: str = "model"
+    source: str | None = None
 
     @property
     def n_vertices(self) -> int:

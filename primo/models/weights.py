@@ -156,6 +156,22 @@ def bone_heat_weights(
     nearest = (Dv <= tie * dmin[:, None]) & ~hidden[:, None]
     P = nearest / np.maximum(nearest.sum(axis=1, keepdims=True), 1)
     H = np.where(hidden, 0.0, heat / np.maximum(dmin, 1e-12) ** 2)
+    # A surface component on which no vertex sees a bone gets no heat at all:
+    # its block of the system is the bare Laplacian, singular, and its
+    # weights would come out NaN. Say which component instead.
+    from primo.models.io import connected_components
+
+    n_comp, label = connected_components(F, len(V))
+    reached = np.bincount(label, weights=~hidden, minlength=n_comp) > 0
+    if not reached.all():
+        k = int(np.flatnonzero(~reached)[0])
+        members = np.flatnonzero(label == k)
+        lo, hi = V[members].min(axis=0), V[members].max(axis=0)
+        raise InputError(
+            f"surface component {k + 1} of {n_comp} ({len(members)} vertices, first vertex {int(members[0])}, "
+            f"spanning ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g})-({hi[0]:.4g}, {hi[1]:.4g}, {hi[2]:.4g})) is reached "
+            f"by no bone: put a bone inside it or remove it"
+        )
 
     L, _, _ = igl.intrinsic_delaunay_cotmatrix(V, F)
     M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
@@ -168,6 +184,10 @@ def bone_heat_weights(
     # round-off so downstream checks see exact non-negativity and unit rows.
     W = np.clip(W, 0.0, None)
     W /= W.sum(axis=1, keepdims=True)
+    if not np.isfinite(W).all():
+        bad = int(np.flatnonzero(~np.isfinite(W).all(axis=1))[0])
+        raise InputError(f"bone heat gave no weights at vertex {bad} (a singular heat system: degenerate or "
+                         f"badly scaled triangles?)")
     if not return_report:
         return W
     report = WeightsReport(
