@@ -144,9 +144,20 @@ def _where(section: str, key: str, index: int | None = None, sub: str | None = N
     return f"[[{section}.{key}]] #{index + 1} {sub}"
 
 
+def _show(value: Any, limit: int = 60) -> str:
+    """A value as the message shows it: its repr, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _name(key: str) -> str:
+    """A key or section name as a message shows it: bare when plain, else quoted and cut."""
+    return key if re.fullmatch(r"[A-Za-z0-9_-]{1,60}", key) else _show(key)
+
+
 def _convert(kind: str, value: Any, where: str, base: Path):
     def fail(expect: str):
-        raise InputError(f"{where}: must be {expect}, got {value!r}")
+        raise InputError(f"{where}: must be {expect}, got {_show(value)}")
 
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
@@ -182,7 +193,7 @@ def _convert(kind: str, value: Any, where: str, base: Path):
         if value not in options:
             close = difflib.get_close_matches(str(value), options, n=1, cutoff=0.5)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise InputError(f"{where}: must be one of {', '.join(options)}, got {value!r}{hint}")
+            raise InputError(f"{where}: must be one of {', '.join(options)}, got {_show(value)}{hint}")
         return value
     if kind == "point":
         if (not isinstance(value, list) or len(value) != 3
@@ -232,7 +243,7 @@ def _section(raw: dict, section: str, name: str, base: Path) -> dict:
     out = {}
     for key, value in raw.items():
         if key not in spec:
-            raise InputError(f"{name}: [{section}] {key}: unknown key{_suggest(key, spec)}")
+            raise InputError(f"{name}: [{section}] {_name(key)}: unknown key{_suggest(key, spec)}")
     for key, (kind, default) in spec.items():
         if key not in raw:
             out[key] = copy.deepcopy(default)
@@ -246,7 +257,7 @@ def _section(raw: dict, section: str, name: str, base: Path) -> dict:
             for i, item in enumerate(value):
                 for k in item:
                     if k not in sub:
-                        raise InputError(f"{name}: {_where(section, key, i, k)}: unknown key{_suggest(k, sub)}")
+                        raise InputError(f"{name}: {_where(section, key, i, _name(k))}: unknown key{_suggest(k, sub)}")
                 conv = {}
                 for k, (kk, d) in sub.items():
                     if k not in item:
@@ -275,7 +286,7 @@ def _check_ranges(s: Scene, name: str, given: set[str]) -> None:
     def within(section: str, key: str, lo, hi, value=None, why: str = ""):
         v = getattr(s, section)[key] if value is None else value
         if v is not None and not lo <= v <= hi:
-            bad(f"[{section}] {key}", f"must lie in {lo:g}..{hi:g}, got {v:g}{why}")
+            bad(f"[{section}] {key}", f"must lie in {lo}..{hi}, got {v if abs(v) < 1e15 else f'{v:.3g}'}{why}")
 
     sc = s.scene
     nm = sc["name"]
@@ -327,6 +338,13 @@ def _check_ranges(s: Scene, name: str, given: set[str]) -> None:
         bad("[cage] cell_size", f"must be positive (and at most {MAX_COORDINATE:g}), got {c['cell_size']:g}")
     if "cage.cells" in given and "cage.cell_size" in given:
         bad("[cage] cell_size", "give cells or cell_size, not both")
+    if c["backend"] != "auto":
+        from primo.linalg import BACKENDS, available_backends
+
+        if c["backend"] not in BACKENDS:
+            bad("[cage] backend", f"must be auto or one of {', '.join(BACKENDS)}, got {c['backend'][:40]!r}")
+        if c["backend"] not in available_backends():
+            bad("[cage] backend", f"{c['backend']!r} is not installed here (available: {', '.join(available_backends())})")
     if not 1e-16 <= c["tolerance"] <= 1:
         bad("[cage] tolerance", f"must lie in 1e-16..1, got {c['tolerance']:g}")
     within("cage", "max_iterations", 1, MAX_ITERATIONS)
@@ -475,22 +493,22 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
         raise InputError(f"{name}: not valid TOML (nested too deeply)") from None
     for dotted, value in (overrides or {}).items():
         if "." not in dotted:
-            raise InputError(f"override {dotted!r}: expected section.key=value")
+            raise InputError(f"override {_show(dotted)}: expected section.key=value")
         sec, key = dotted.split(".", 1)
         raw.setdefault(sec, {})
         if not isinstance(raw[sec], dict):
-            raise InputError(f"override {dotted!r}: [{sec}] is not a table")
+            raise InputError(f"override {_show(dotted)}: [{_name(sec)}] is not a table")
         raw[sec][key] = value
     for sec in raw:
         if sec not in SCHEMA:
-            raise InputError(f"{name}: [{sec}]: unknown section{_suggest(sec, SCHEMA)}")
+            raise InputError(f"{name}: [{_name(sec)}]: unknown section{_suggest(sec, SCHEMA)}")
     given = {f"{sec}.{key}" for sec, table in raw.items() if isinstance(table, dict) for key in table}
     base = path.resolve().parent
     s = Scene(path=path.resolve())
     for sec in SCHEMA:
         setattr(s, sec, _section(raw.get(sec, {}), sec, name, base))
     if s.scene["name"] is None:
-        s.scene["name"] = path.stem
+        s.scene["name"] = path.stem[:MAX_NAME] or "scene"
     _check_ranges(s, name, given)
     return s
 
@@ -498,7 +516,7 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
 def parse_override(text: str) -> tuple[str, Any]:
     """``"embedding.centres=200"`` -> ``("embedding.centres", 200)``; values are TOML."""
     if "=" not in text:
-        raise InputError(f"--set {text!r}: expected section.key=value")
+        raise InputError(f"--set {_show(text)}: expected section.key=value")
     key, value = text.split("=", 1)
     key = key.strip()
     try:

@@ -99,32 +99,37 @@ def _read_bytes(path: Path, what: str) -> bytes:
 
 
 def _read_text(path: Path, what: str) -> str:
-    """The file as text; binary data (NUL bytes or invalid UTF-8 and Latin-1 control bytes) is refused."""
+    """The file as text (UTF-8, else Latin-1: only ASCII tokens matter); NUL bytes mean binary data."""
     data = _read_bytes(path, what)
     nul = data.find(b"\0")
     if nul >= 0:
         raise InputError(f"{path}: not a text {what} (binary data at byte {nul})")
     try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not a text {what} (invalid UTF-8 at byte {exc.start})") from None
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")  # e.g. an accented comment from an old exporter
 
 
 # --------------------------------------------------------------------------- meshes
+
+
+def _at(path: Path, where: str) -> str:
+    """``file:line:`` for ``where = "line N"``, else ``file: where:``."""
+    return f"{path}:{where[5:]}:" if where.startswith("line ") else f"{path}: {where}:"
 
 
 def _float(tok: str, path: Path, where: str) -> float:
     try:
         return float(tok)
     except ValueError:
-        raise InputError(f"{path}: {where}: {tok[:30]!r} is not a number") from None
+        raise InputError(f"{_at(path, where)} {tok[:30]!r} is not a number") from None
 
 
 def _int(tok: str, path: Path, where: str) -> int:
     try:
         return int(tok)
     except ValueError:
-        raise InputError(f"{path}: {where}: {tok[:30]!r} is not an integer") from None
+        raise InputError(f"{_at(path, where)} {tok[:30]!r} is not an integer") from None
 
 
 def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -811,7 +816,8 @@ def check_weights(
         W = W / s[:, None]
     elif (off > sum_tol).any():
         r = int(np.argmax(off))
-        raise InputError(f"{name}: row {r} sums to {s[r]:.6g}, not 1 (tolerance {sum_tol:g}; pass normalise=True)")
+        raise InputError(f"{name}: row {r} sums to {s[r]:.6g}, not 1 (tolerance {sum_tol:g}); fix the file, or rescale "
+                         f"the rows with --normalise-weights (a scene: [model] normalise_weights = true)")
     return W
 
 

@@ -18,7 +18,11 @@ def rigged(model: Model, *, heat: float = 4.0) -> Model:
         raise InputError(f"{where}: no skeleton, so no weights can be computed")
     from primo.models.weights import bone_heat_weights
 
-    check_skeleton_fits(model)
+    if model.source is not None:
+        # A user's mesh and skeleton may not belong together; built-in
+        # characters are made with their skeletons (coarse resamplings of
+        # them may leave a bone tip just outside the skin, harmlessly).
+        check_skeleton_fits(model)
     try:
         model.W = bone_heat_weights(model.V, model.F, model.C, model.BE, heat=heat)
     except InputError as exc:
