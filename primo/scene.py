@@ -306,6 +306,8 @@ def _check_ranges(s: Scene, name: str, given: set[str]) -> None:
             if f"model.{key}" in given:
                 bad(f"[model] {key}", f"a built-in character ({m['character']!r}) has its own skeleton and weights; "
                                       f"{key} applies to a mesh file (give mesh = ... instead of character)")
+    if m["character"] == "table1" and m["vertices"] is not None:
+        bad("[model] vertices", "the table1 model has 5,103 vertices by definition; remove vertices")
     if m["mesh"] is not None and m["vertices"] is not None:
         bad("[model] vertices", "only built-in characters are resampled; a mesh file keeps its own vertices")
     if m["character"] is None and m["mesh"] is None:

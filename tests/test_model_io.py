@@ -302,3 +302,156 @@ def test_inside_out_mesh_is_flipped_and_reported():
     Vc, Fc, report = io.check_mesh(V, F[:, ::-1])
     assert io.signed_volume(Vc, Fc) > 0
     assert any("inside out" in n for n in report.notes)
+
+
+# ------------------------------------------------------------------ hostile files (issue 9)
+
+
+def write_ply_ascii(path, V, F, nv=None, nf=None):
+    with open(path, "w") as fh:
+        fh.write(f"ply\nformat ascii 1.0\nelement vertex {len(V) if nv is None else nv}\nproperty float x\n"
+                 f"property float y\nproperty float z\nelement face {len(F) if nf is None else nf}\n"
+                 "property list uchar int vertex_indices\nend_header\n")
+        fh.writelines("%r %r %r\n" % tuple(map(float, v)) for v in V)
+        fh.writelines("3 %d %d %d\n" % tuple(map(int, f)) for f in F)
+    return path
+
+
+@pytest.mark.parametrize("nv,why", [(4 + 50, "truncated"), (3, "wrong counts"), (10**10, "truncated")])
+def test_ply_header_counts_are_checked_against_the_file(tmp_path, nv, why):
+    """Once a double free inside libigl's reader (header 272, file 222) and a hang (10^10)."""
+    V, F = tetrahedron()
+    path = write_ply_ascii(tmp_path / "c.ply", V, F, nv=nv)
+    with pytest.raises(InputError, match=rf"c\.ply: the header announces {nv} vertex.*{why}"):
+        io.read_mesh(path)
+
+
+def test_binary_ply_truncated_or_trailing(tmp_path):
+    V, F = tetrahedron()
+    data = write_ply(tmp_path / "b.ply", V, F).read_bytes()
+    (tmp_path / "b.ply").write_bytes(data[:-1])
+    with pytest.raises(InputError, match=r"b\.ply: the header announces 4 face elements \(52 bytes\) but only 51"):
+        io.read_mesh(tmp_path / "b.ply")
+    (tmp_path / "b.ply").write_bytes(data + b"\0\0")
+    with pytest.raises(InputError, match=r"b\.ply: 2 bytes after the elements"):
+        io.read_mesh(tmp_path / "b.ply")
+
+
+def test_obj_and_off_reader_errors(tmp_path):
+    V, F = tetrahedron()
+    p = tmp_path / "g.obj"
+    p.write_bytes(bytes(range(256)))
+    with pytest.raises(InputError, match=r"g\.obj: not a text OBJ file \(binary data at byte 0\)"):
+        io.read_mesh(p)
+    p.write_text("v 0 0 0\nv 1 0 x\n")
+    with pytest.raises(InputError, match=r"g\.obj:2: 'x' is not a number"):
+        io.read_mesh(p)
+    off = write_off(tmp_path / "o.off", V, F)
+    off.write_text(off.read_text().replace("4 4 0", "40 4 0"))
+    with pytest.raises(InputError, match=r"o\.off: the header says 40 vertices and 4 faces but the file has only 8"):
+        io.read_mesh(off)
+
+
+def test_readers_agree_with_libigl_on_the_shipped_meshes():
+    """An independent implementation: libigl's readers, on every shipped OBJ and OFF."""
+    import igl
+
+    names = ["armadillo_5k.obj", "libigl-tutorial-data/arm.obj", "libigl-tutorial-data/elephant.obj",
+             "libigl-tutorial-data/decimated-knight.off", "derived/hand_surface.obj"]
+    paths = [shared_file(n) for n in names]
+    if any(p is None for p in paths):
+        pytest.skip("../shared/data is absent: no shipped meshes to compare")
+    for p in paths:
+        V, F = io._READERS[p.suffix](p)
+        Vi, Fi = igl.read_triangle_mesh(str(p))
+        np.testing.assert_array_equal(V, Vi)
+        np.testing.assert_array_equal(F, Fi)
+
+
+@pytest.mark.parametrize("scale,match", [(1e150, r"beyond \+-1e\+09"), (1e-150, "span only")])
+def test_coordinate_magnitudes_are_bounded(scale, match):
+    """A mesh scaled by 1e150 once segfaulted inside igl.fast_winding_number."""
+    V, F = tetrahedron()
+    with pytest.raises(InputError, match=match):
+        io.check_mesh(V * scale, F, name="s.obj")
+
+
+@pytest.mark.parametrize("C,BE,match", [
+    ([[0, 0, 0], [0, 0, 0], [1, 0, 0]], [[0, 1], [1, 2]], "bone 0 has zero length"),
+    ([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1], [1, 2], [0, 1]], "bones 0 and 2 both join joints 1 and 2"),
+    ([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1], [1, 2], [2, 0]], "the bones form a cycle"),
+    ([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], [[0, 1], [2, 3], [3, 1]], "joint 2 is the child of bones 0 and 2"),
+])
+def test_skeleton_must_be_a_tree_of_real_bones(C, BE, match):
+    with pytest.raises(InputError, match=match):
+        io.check_skeleton(np.array(C, float), np.array(BE))
+
+
+def test_dmat_size_is_exact_on_every_route(tmp_path):
+    M = np.random.default_rng(2).random((5, 2))
+    b = write_dmat_binary(tmp_path / "b.dmat", M).read_bytes()
+    cases = {
+        "truncated.dmat": (b[:-3], "needs 80 bytes of values, the file holds 77 \\(truncated\\)"),
+        "header.dmat": (b"0 0\n2 5\n", "the file holds 0 \\(truncated\\)"),
+        "trailing.dmat": (b + b"\0", "the file holds 81 \\(trailing bytes\\)"),
+        "ascii-header.dmat": (b"2 5\n", "announces 5 x 2 values but the file holds only 0 bytes"),
+        "ascii-trailing.dmat": (write_dmat_ascii(tmp_path / "a.dmat", M).read_bytes() + b"1\n",
+                                "5 x 2 = 10 values, the file holds 11 \\(trailing values\\)"),
+    }
+    for name, (data, match) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(InputError, match=rf"{name}: .*{match}"):
+            io.read_dmat(tmp_path / name)
+
+
+def test_compiled_stderr_is_captured():
+    import os
+
+    with io.compiled_stderr() as captured:
+        os.write(2, b"ReadPLY error: glued\x00\xff")
+    assert captured[0].startswith("ReadPLY error: glued") and "\x00" not in captured[0]
+
+
+# ------------------------------------------------------------------ rigging checks
+
+
+def test_rig_refuses_a_component_no_bone_reaches():
+    """Bone heat once wrote NaN weights (exit 0) for such a component."""
+    from meshes import capsule_bar
+
+    from primo.models.model import Model
+    from primo.models.rig import rigged
+
+    V, F = capsule_bar(n_around=8, n_along=10)
+    V2, F2 = np.vstack([V, V + [0.0, 3.0, 0.0]]), np.vstack([F, F + len(V)])
+    C = np.array([[0.2, 0, 0], [2.0, 0, 0], [3.8, 0, 0]])
+    BE = np.array([[0, 1], [1, 2]])
+    m = Model(V=V2, F=F2, C=C, BE=BE, name="two", source="two.obj")
+    with pytest.raises(InputError, match=r"two\.obj: surface component 2 of 2 \(82 vertices, first vertex 82.*reached by no bone"):
+        rigged(m)
+    # A bone in each component: weights everywhere, finite, rows summing to 1.
+    C4 = np.vstack([C, C + [0, 3, 0]])
+    m = rigged(Model(V=V2, F=F2, C=C4, BE=np.array([[0, 1], [1, 2], [3, 4], [4, 5]]), source="two.obj"))
+    assert np.isfinite(m.W).all()
+    np.testing.assert_allclose(m.W.sum(1), 1)
+
+
+def test_skeleton_fit_passes_shipped_pairs_and_refuses_a_foreign_skeleton():
+    from primo.models.model import Model
+    from primo.models.rig import check_skeleton_fits
+
+    d = shared_file("libigl-tutorial-data/elephant.tgf")
+    arm5k = shared_file("armadillo_5k.obj")
+    hand = shared_file("derived/hand_surface.obj")
+    if d is None or arm5k is None or hand is None:
+        pytest.skip("../shared/data is absent: no shipped rigs to check")
+    d = d.parent
+    for mesh, tgf in [(d / "elephant.obj", d / "elephant.tgf"), (d / "arm.obj", d / "arm.tgf"), (hand, d / "hand.tgf")]:
+        V, F = io.read_mesh(mesh)
+        C, BE = io.read_tgf(tgf)
+        # The elephant has two of its 25 joints just outside its skin: still a fit.
+        assert check_skeleton_fits(Model(V=V, F=F, C=C, BE=BE, source=str(mesh))) > 0.95
+    V, F = io.read_mesh(arm5k)
+    C, BE = io.read_tgf(d / "elephant.tgf")
+    with pytest.raises(InputError, match=r"armadillo_5k\.obj: the skeleton does not fit this mesh: 71% .*14\.6% of the model's size outside"):
+        check_skeleton_fits(Model(V=V, F=F, C=C, BE=BE, source=str(arm5k)))
