@@ -258,6 +258,15 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     ms["model"] = (time.perf_counter() - t) * 1e3
     say(f"model {model.name}: {model.n_vertices} vertices, {model.n_bones} bones ({ms['model']:.0f} ms)")
     parents = bone_parents(model)
+    try:
+        from primo.pose import topological_order
+
+        topological_order(parents)
+    except InputError as exc:
+        # Joints alone make a tree (checked on reading); built-in bone names
+        # add parents of their own (left_arm -> torso), which may close a loop.
+        raise InputError(f"{scene.path}: [model] bone_names: {exc}; these names imply parents "
+                         f"(e.g. left_arm -> torso) that contradict the skeleton's joints") from None
     driving, keyed, _ = _driving_bones(scene, model, parents)
 
     c = scene.cage
@@ -392,8 +401,9 @@ def _build_cage(scene: Scene, model: Model):
         # options a scene does not have; keep the reason only.
         reason = re.sub(r"\s*\((pass|use) [^)]*\)", "", str(exc).split("\n")[0])
         reason = re.sub(r"^(h|n_cells|V, F|V|F): ", "", reason)
-        raise InputError(f"{scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); "
-                         f"try other cells or cell_size") from None
+        advice = ("the cage must be one connected piece: if the mesh is in several parts, join them; "
+                  "else use smaller cells" if "connected" in reason else "try other cells or cell_size")
+        raise InputError(f"{scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); {advice}") from None
 
 
 def build_embedding(model: Model, centres, e: dict):

@@ -112,7 +112,8 @@ def topological_order(P: np.ndarray) -> list[int]:
     while len(order) < b:
         ready = [i for i in range(b) if not placed[i] and (P[i] < 0 or placed[P[i]])]
         if not ready:
-            raise InputError("bone parents form a cycle")
+            loop = [i for i in range(b) if not placed[i]]
+            raise InputError(f"bone parents form a cycle (among bones {', '.join(map(str, loop[:8]))})")
         for i in ready:
             placed[i] = True
         order += ready

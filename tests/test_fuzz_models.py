@@ -148,8 +148,13 @@ def _cases() -> list[Case]:
     Vd = np.vstack([V0, V0 + [0.0, 3.0, 0.0]])
     Fd = np.vstack([F0, F0 + len(V0)])
     topo("disconnected-no-bone", Vd, Fd, fast=True)
-    topo("disconnected-bones-in-both", Vd, Fd, expect="run",
-         skeleton=tgf_bytes(np.vstack([C0, C0 + [0, 3, 0]]), np.array([[0, 1], [1, 2], [3, 4], [4, 5]])))
+    two = tgf_bytes(np.vstack([C0, C0 + [0, 3, 0]]), np.array([[0, 1], [1, 2], [3, 4], [4, 5]]))
+    topo("disconnected-bones-in-both", Vd, Fd, expect="run", skeleton=two)
+    # Through a scene: the cage of two separate bars is two pieces.
+    topo("disconnected-scene", Vd, Fd, skeleton=two, route="scene")
+    # Built-in bone names imply parents (left_arm -> torso) that here contradict the joints.
+    add("scene-bone-names-cycle", expect="error", fmt="obj", mesh=obj_bytes(V0, F0), route="scene",
+        model_extra='bone_names = ["left_arm", "torso"]')
     Fo = F0.copy()
     Fo[5] = Fo[5, ::-1]
     topo("inconsistent-orientation", V0, Fo)
@@ -274,14 +279,14 @@ def test_at_least_100_mutations():
     assert len(CASES) >= 100
 
 
-def _scene_text(mesh: str, skeleton: str, weights: str | None, normalise: bool) -> str:
-    lines = ["[scene]", 'name = "fuzz"', "[model]", f'mesh = "{mesh}"', f'skeleton = "{skeleton}"']
+def _scene_text(mesh: str, skeleton: str, weights: str | None, normalise: bool, extra: str = "") -> str:
+    lines = ["[scene]", 'name = "fuzz"', "[model]", f'mesh = "{mesh}"', f'skeleton = "{skeleton}"', extra]
     if weights:
         lines.append(f'weights = "{weights}"')
     if normalise:
         lines.append("normalise_weights = true")
     lines += ["[cage]", "cells = 8", "[embedding]", "centres = 40", "[animation]", "frames = 2",
-              'fixed = ["bone0"]', "[[animation.keys]]", 'bone = "bone1"', "frames = [0, 1]",
+              "fixed = [0]", "[[animation.keys]]", "bone = 1", "frames = [0, 1]",
               "rotations = [[0, 0, 0], [0, 0, 30]]", "[output]", 'dir = "out"']
     return "\n".join(lines) + "\n"
 
@@ -317,7 +322,8 @@ def test_model_mutation(case: Case, tmp_path):
             args.append("--normalise-weights")
     else:
         scene = tmp_path / "scene.toml"
-        scene.write_text(_scene_text(mesh.name, skeleton.name, weights.name if weights else None, d.get("normalise", False)))
+        scene.write_text(_scene_text(mesh.name, skeleton.name, weights.name if weights else None,
+                                     d.get("normalise", False), d.get("model_extra", "")))
         out = None
         args = ["info", str(scene)]
         names.append(scene.name)
