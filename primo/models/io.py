@@ -132,8 +132,35 @@ def _int(tok: str, path: Path, where: str) -> int:
         raise InputError(f"{_at(path, where)} {tok[:30]!r} is not an integer") from None
 
 
+def _read_obj_fast(lines: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The common OBJ (``v x y z`` and ``f i j k`` lines, nothing odd) parsed by numpy; None otherwise."""
+    v = [ln[2:] for ln in lines if ln.startswith("v ")]
+    f = [ln[2:] for ln in lines if ln.startswith("f ")]
+    for ln in lines:
+        if ln.startswith(("v ", "f ")):
+            continue
+        head = ln.split(maxsplit=1)[0] if ln.strip() else ""
+        if head and not head.startswith("#") and not (head.isascii() and head.isidentifier()):
+            return None
+    try:
+        V = np.array(" ".join(v).split(), dtype=np.float64)
+        ftext = " ".join(f)
+        if "/" in ftext or "-" in ftext:
+            return None
+        F = np.array(ftext.split(), dtype=np.int64)
+    except ValueError:
+        return None
+    if V.size != 3 * len(v) or F.size != 3 * len(f) or (F == 0).any():
+        return None
+    return V.reshape(-1, 3), F.reshape(-1, 3) - 1
+
+
 def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
     text = _read_text(path, "OBJ file")
+    fast = _read_obj_fast(text.splitlines())
+    if fast is not None:
+        return fast
+    # The careful reader: one line at a time, saying which line is wrong.
     verts: list[list[float]] = []
     faces: list[list[int]] = []
     for lineno, line in enumerate(text.splitlines(), start=1):
