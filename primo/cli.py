@@ -28,6 +28,9 @@ def load_model_from_args(args: argparse.Namespace):
     """The model a command's ``--character`` or ``--mesh/--skeleton/--weights`` name, rigged."""
     from primo.models.rig import rigged
 
+    if args.mesh is None and (args.skeleton is not None or args.weights is not None):
+        given = "--skeleton" if args.skeleton is not None else "--weights"
+        raise InputError(f"{given}: applies to --mesh; a built-in --character has its own skeleton and weights")
     if args.mesh is not None:
         from primo.models.io import read_model
 
