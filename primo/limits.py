@@ -30,8 +30,8 @@ MAX_NAME = 100
 MAX_LIST = 10_000
 #: Frames of an animation (each is a full solve and, by default, a mesh file).
 MAX_FRAMES = 10_000
-#: Cells along the longest axis of the cage (160 is already ~1M cells on a compact model).
-MAX_CELLS = 160
+#: Cells along the longest axis of the cage (100 is already ~80,000 cells, ~500,000 unknowns, on the Armadillo).
+MAX_CELLS = 100
 #: RBF centres.
 MAX_CENTRES = 20_000
 #: Seam-smoothing iterations and seam band rings.

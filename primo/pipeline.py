@@ -354,12 +354,23 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
 
         emb = TrilinearEmbedding(cage, model.V, cells=cage.vertex_cells)
     else:
+        from embedding.sampling import max_poisson_samples
+
+        limit = max_poisson_samples(model.V, model.F)
+        if e["centres"] > limit:
+            raise InputError(f"{scene.path}: [embedding] centres: {e['centres']} centres on a surface of "
+                             f"{model.n_vertices} vertices; at most {limit}")
         if e.get("sampling") == "quota":
             from embedding.domains import MIN_CENTRES
             from embedding.sampling import poisson_disk_quota_centres
 
             least = MIN_CENTRES if e.get("min_centres") is None else e["min_centres"]
-            centres = poisson_disk_quota_centres(model.V, model.F, model.W, e["centres"], minimum=least, seed=e["seed"])
+            try:
+                centres = poisson_disk_quota_centres(model.V, model.F, model.W, e["centres"], minimum=least,
+                                                     seed=e["seed"])
+            except ValueError as exc:  # the quotas cannot be met with this many centres
+                raise InputError(f"{scene.path}: [embedding] sampling = \"quota\", centres = {e['centres']}, "
+                                 f"min_centres = {least}: {str(exc).splitlines()[0]}") from None
         else:
             from embedding.sampling import poisson_disk_centres
 

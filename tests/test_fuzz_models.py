@@ -269,6 +269,10 @@ def _cases() -> list[Case]:
         wts("binary-marker-ascii-body", b"0 0\n" + a)
         wts("empty-matrix", b"0 0\n")
         wts("negative-header", b"-2 194\n")
+    # Command-line combinations.
+    add("cli-weights-for-character", expect="error", fmt="obj", mesh=obj_bytes(V0, F0), weights=dmat_ascii(W0),
+        route="character", names=["--weights"])
+    add("cli-mesh-without-skeleton", expect="error", fmt="obj", mesh=obj_bytes(V0, F0), route="no-skeleton")
     return cases
 
 
@@ -313,7 +317,13 @@ def test_model_mutation(case: Case, tmp_path):
         names = [weights.name]
     elif "skeleton" in d and d["mesh"] == obj_bytes(V0, F0):
         names = [skeleton.name, mesh.name]
-    if d["route"] == "rig":
+    if "names" in d:
+        names = d["names"]
+    if d["route"] in ("character", "no-skeleton"):
+        out = tmp_path / "rig"
+        args = (["rig", "--character", "hand", "--weights", str(weights), "--out", str(out)] if d["route"] == "character"
+                else ["rig", "--mesh", str(mesh), "--out", str(out)])
+    elif d["route"] == "rig":
         out = tmp_path / "rig"
         args = ["rig", "--mesh", str(mesh), "--skeleton", str(skeleton), "--out", str(out)]
         if weights:

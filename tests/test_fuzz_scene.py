@@ -222,7 +222,19 @@ def _cases() -> list[Case]:
     edit("pictures-huge", lambda d: d["output"].update(pictures=[10**9]), expect="error")
     edit("vertices-10", lambda d: d["model"].update(vertices=10), expect="error")
     edit("centres-huge", lambda d: d["embedding"].update(centres=10**6), expect="error")
-    edit("centres-more-than-vertices", lambda d: d["embedding"].update(centres=5000))
+    # Legal extremes: each must run (or, for the cage, refuse in scene terms).
+    edit("centres-4", lambda d: d["embedding"].update(centres=4))
+    edit("band-0", lambda d: d["embedding"].update(band=0), expect="run")
+    edit("band-100", lambda d: d["embedding"].update(band=100), expect="run")
+    edit("smoothing-1000", lambda d: d["embedding"].update(smoothing_iterations=1000), expect="run", cmd="run")
+    edit("sigma-factor-0.01", lambda d: d["embedding"].update(sigma_factor=0.01))
+    edit("sigma-factor-100", lambda d: d["embedding"].update(sigma_factor=100.0))
+    edit("handle-radius-10", lambda d: d["cage"].update(handle_radius=10.0), cmd="run")
+    edit("cells-2", lambda d: d["cage"].update(cells=2))
+    edit("max-iterations-1", lambda d: d["cage"].update(max_iterations=1), cmd="run", expect="run")
+    edit("tolerance-1e-16", lambda d: d["cage"].update(tolerance=1e-16), cmd="run", expect="run")
+    edit("frames-10000-keys", lambda d: d["animation"]["keys"][0].update(frames=[0, 9999]), expect="run")
+    edit("centres-more-than-vertices", lambda d: d["embedding"].update(centres=5000), expect="error")
 
     # Text-level mutations: syntax and encodings.
     text = dumps(BASE)
