@@ -376,7 +376,16 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
 
             centres = poisson_disk_centres(model.V, model.F, e["centres"], seed=e["seed"])
         centre_cells = surface_point_cells(cage, centres.C, model.F, centres.fid, centres.B)
-        emb = build_embedding(model, centres, e)
+        try:
+            emb = build_embedding(model, centres, e)
+        except InputError:
+            raise
+        except ValueError as exc:
+            # The embedding checks its systems (conditioning, affine rank of a
+            # domain's centres): with valid arrays, what fails is the choice of
+            # sigma and centres.
+            raise InputError(f"{scene.path}: [embedding] sigma_factor = {e['sigma_factor']:g}, centres = "
+                             f"{e['centres']}: {str(exc).splitlines()[0]}") from None
     ms["embedding"] = (time.perf_counter() - t) * 1e3
     say(f"embedding {e['method']}: {0 if centres is None else len(centres)} centres ({ms['embedding']:.0f} ms)")
     return Pipeline(scene=scene, model=model, parents=parents, cage=cage, handle_cells=handle_cells,

@@ -495,11 +495,11 @@ def load_scene(path: str | os.PathLike, overrides: dict[str, Any] | None = None)
         raise InputError(f"{name}: not valid TOML (nested too deeply)") from None
     for dotted, value in (overrides or {}).items():
         if "." not in dotted:
-            raise InputError(f"override {_show(dotted)}: expected section.key=value")
+            raise InputError(f"--set {_show(dotted)}: expected section.key=value (e.g. cage.cells=16)")
         sec, key = dotted.split(".", 1)
         raw.setdefault(sec, {})
         if not isinstance(raw[sec], dict):
-            raise InputError(f"override {_show(dotted)}: [{_name(sec)}] is not a table")
+            raise InputError(f"--set {_show(dotted)}: [{_name(sec)}] in {name} is not a table")
         raw[sec][key] = value
     for sec in raw:
         if sec not in SCHEMA:

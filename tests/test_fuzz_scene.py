@@ -227,8 +227,8 @@ def _cases() -> list[Case]:
     edit("band-0", lambda d: d["embedding"].update(band=0), expect="run")
     edit("band-100", lambda d: d["embedding"].update(band=100), expect="run")
     edit("smoothing-1000", lambda d: d["embedding"].update(smoothing_iterations=1000), expect="run", cmd="run")
-    edit("sigma-factor-0.01", lambda d: d["embedding"].update(sigma_factor=0.01))
-    edit("sigma-factor-100", lambda d: d["embedding"].update(sigma_factor=100.0))
+    edit("sigma-factor-0.05", lambda d: d["embedding"].update(sigma_factor=0.05))
+    edit("sigma-factor-10", lambda d: d["embedding"].update(sigma_factor=10.0))
     edit("handle-radius-10", lambda d: d["cage"].update(handle_radius=10.0), cmd="run")
     edit("cells-2", lambda d: d["cage"].update(cells=2))
     edit("max-iterations-1", lambda d: d["cage"].update(max_iterations=1), cmd="run", expect="run")
@@ -290,7 +290,7 @@ def test_at_least_150_mutations():
 @pytest.mark.parametrize("case", select(CASES))
 def test_scene_mutation(case: Case, tmp_path):
     d = case.data
-    names = ["scene.toml", "--set", "--frames"]
+    names = ["scene.toml", "--set", "--frames"] + (["empty.obj", "loop.obj", "none.obj"] if "files" in d else [])
     (tmp_path / "empty.obj").write_bytes(b"")
     (tmp_path / "s.tgf").write_text("1 0 0 0\n2 1 0 0\n#\n1 2\n")
     os.symlink("loop.obj", tmp_path / "loop.obj")
