@@ -4,7 +4,9 @@ Every case runs ``python -m primo.cli ...`` in a subprocess with a timeout and
 is put in one class:
 
 - ``error``: exit status 2 and exactly one stderr line, ``primo: error: ...``,
-  naming the file (or the option) that is wrong;
+  naming the file (or the option) that is wrong (the command line gives
+  status 2 to ``InputError`` only: any other exception is an internal error,
+  status 1, and fails here as ``crash``);
 - ``run``: exit status 0 and finite outputs (strict JSON without NaN or
   Infinity, finite mesh coordinates);
 - anything else (``traceback``, ``crash``, ``hang``, ``bad-error``,
@@ -62,30 +64,6 @@ def select(cases: list[Case]) -> list:
     return [pytest.param(c, id=c.id) for c in chosen]
 
 
-# With PRIMO_FUZZ_STRICT=1 a ValueError or FileNotFoundError that is not an
-# InputError escapes as a traceback, as it will once the command line treats
-# only InputError as bad input (everything else is an internal error).
-STRICT = """
-import sys
-import primo.cli as c
-from primo.errors import InputError
-
-def strict(f):
-    def g(args):
-        try:
-            return f(args)
-        except InputError:
-            raise
-        except (ValueError, FileNotFoundError) as exc:
-            raise RuntimeError(f"not an InputError: {type(exc).__name__}: {exc}") from exc
-    return g
-
-for name in ("cmd_rig", "cmd_run", "cmd_info", "cmd_bench", "cmd_reproduce"):
-    setattr(c, name, strict(getattr(c, name)))
-sys.exit(c.main(sys.argv[1:]))
-"""
-
-
 def cli(args: list[str], cwd: Path, timeout: float = TIMEOUT) -> subprocess.CompletedProcess | None:
     """Run ``python -m primo.cli ARGS``; ``None`` when it outlives ``timeout``."""
     env = dict(os.environ)
@@ -94,8 +72,7 @@ def cli(args: list[str], cwd: Path, timeout: float = TIMEOUT) -> subprocess.Comp
         env[var] = "1"  # the machine is shared; the cases are small
     env["MPLBACKEND"] = "Agg"
     try:
-        entry = ["-c", STRICT] if os.environ.get("PRIMO_FUZZ_STRICT") == "1" else ["-m", "primo.cli"]
-        return subprocess.run([sys.executable, *entry, *args], cwd=cwd, env=env, capture_output=True,
+        return subprocess.run([sys.executable, "-m", "primo.cli", *args], cwd=cwd, env=env, capture_output=True,
                               timeout=timeout, stdin=subprocess.DEVNULL)
     except subprocess.TimeoutExpired:
         return None
