@@ -7,8 +7,11 @@ MemoryError or a crash inside compiled code.
 """
 from __future__ import annotations
 
-#: Largest model file read (bytes); anything bigger is refused before parsing.
-MAX_FILE_BYTES = 2 * 1024**3
+#: Largest model file read (bytes); anything bigger is refused before parsing
+#: (a text mesh of that size is already ~10M vertices, parsed in memory).
+MAX_FILE_BYTES = 512 * 1024**2
+#: Most vertices (and twice as many triangles) of a mesh.
+MAX_VERTICES = 5_000_000
 #: Largest accepted coordinate magnitude. Compiled geometry code (winding
 #: numbers, float32 ray casting) overflows or crashes long before 1e150; 1e9
 #: leaves room for any model, even a building in millimetres.

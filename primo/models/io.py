@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from primo.errors import InputError
-from primo.limits import (MAX_BONES, MAX_COORDINATE, MAX_DMAT_ENTRIES, MAX_FILE_BYTES, MIN_EXTENT,
+from primo.limits import (MAX_BONES, MAX_COORDINATE, MAX_DMAT_ENTRIES, MAX_FILE_BYTES, MAX_VERTICES, MIN_EXTENT,
                           MIN_RELATIVE_EXTENT)
 from primo.models.model import Model
 
@@ -84,7 +84,7 @@ def _check_file(path: Path, what: str) -> int:
         raise InputError(f"{path}: not a regular file")
     size = path.stat().st_size
     if size > MAX_FILE_BYTES:
-        raise InputError(f"{path}: {size / 1024**3:.1f} GB is too large for a {what} (limit {MAX_FILE_BYTES / 1024**3:.0f} GB)")
+        raise InputError(f"{path}: {size / 1024**2:.0f} MB is too large for a {what} (at most {MAX_FILE_BYTES / 1024**2:.0f} MB)")
     if not os.access(path, os.R_OK):
         raise InputError(f"{path}: permission denied")
     return size
@@ -469,6 +469,9 @@ def check_mesh(
         raise InputError(f"{name}: empty mesh ({len(V)} vertices, {len(F)} triangles)")
     if F.ndim != 2 or F.shape[1] != 3:
         raise InputError(f"{name}: not a triangle mesh (faces have shape {F.shape})")
+    if len(V) > MAX_VERTICES or len(F) > 2 * MAX_VERTICES + 4:
+        raise InputError(f"{name}: {len(V)} vertices and {len(F)} triangles; primo handles at most {MAX_VERTICES} "
+                         f"vertices (decimate the mesh)")
     if not np.issubdtype(F.dtype, np.integer):
         raise InputError(f"{name}: face indices must be integers, got {F.dtype}")
     F = F.astype(np.int64)
