@@ -384,8 +384,9 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
             # The embedding checks its systems (conditioning, affine rank of a
             # domain's centres): with valid arrays, what fails is the choice of
             # sigma and centres.
-            raise InputError(f"{scene.path}: [embedding] sigma_factor = {e['sigma_factor']:g}, centres = "
-                             f"{e['centres']}: {str(exc).splitlines()[0]}") from None
+            factor = "default" if e.get("sigma_factor") is None else f"{e['sigma_factor']:g}"
+            raise InputError(f"{scene.path}: [embedding] sigma = {e.get('sigma')!r}, sigma_factor = {factor}, "
+                             f"centres = {e['centres']}: {str(exc).splitlines()[0]}") from None
     ms["embedding"] = (time.perf_counter() - t) * 1e3
     say(f"embedding {e['method']}: {0 if centres is None else len(centres)} centres ({ms['embedding']:.0f} ms)")
     return Pipeline(scene=scene, model=model, parents=parents, cage=cage, handle_cells=handle_cells,

@@ -103,7 +103,7 @@ def _cases() -> list[Case]:
     for fmt, (write, _) in WRITERS.items():
         good = write(V0, F0)
         text = fmt != "ply-binary"
-        add(f"{fmt}-valid", fast=fmt in ("obj", "ply-binary"), expect="run", fmt=fmt, mesh=good)
+        add(f"{fmt}-valid", fast=fmt == "obj", expect="run", fmt=fmt, mesh=good)
         for frac in (0.1, 0.5, 0.9):
             add(f"{fmt}-truncated-{frac}", expect="error", fmt=fmt, mesh=good[: int(frac * len(good))])
         add(f"{fmt}-truncated-1-byte", expect=None if text else "error", fmt=fmt, mesh=good[:-1])
@@ -240,7 +240,7 @@ def _cases() -> list[Case]:
         wts("binary-truncated-1", b[:-1], fast=True)
         wts("binary-truncated-8", b[:-8])
         wts("binary-header-only", b"0 0\n2 %d\n" % len(V0), fast=True)
-        wts("ascii-header-only", b"2 %d\n" % len(V0), fast=route == "rig")
+        wts("ascii-header-only", b"2 %d\n" % len(V0))
         wts("binary-trailing-bytes", b + b"\0" * 8, fast=route == "scene")
         wts("ascii-trailing-values", a + b"0.5\n")
         wts("ascii-truncated", a[: len(a) // 2])

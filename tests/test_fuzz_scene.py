@@ -176,7 +176,7 @@ def _cases() -> list[Case]:
     edit("issue-weights-for-character", lambda d: d["model"].update(weights="w.dmat"), fast=True, expect="error")
     edit("issue-drag-frames-reversed", lambda d: d["animation"].update(
         drag=[{"vertex": 10, "frames": [1, 0], "targets": [[0.0, 0, 0], [0.1, 0, 0]]}]), fast=True, expect="error")
-    edit("issue-huge-frames-memory", lambda d: d["animation"].update(frames=2**62), fast=True, expect="error")
+    edit("issue-huge-frames-memory", lambda d: d["animation"].update(frames=2**62), expect="error")
     edit("issue-drag-outside-cage", lambda d: d["animation"].update(
         drag=[{"point": [100.0, 0, 0], "frames": [0, 1], "targets": [[100.0, 0, 0], [100.0, 1, 0]]}]),
          fast=True, expect="error")
@@ -207,7 +207,7 @@ def _cases() -> list[Case]:
     edit("euler-XYZ-run", lambda d: d["animation"].update(rotation_mode="euler-XYZ"), cmd="run", expect="run")
     edit("euler-xYz", lambda d: d["animation"].update(rotation_mode="euler-xYz"), expect="error")
     edit("euler-xxy", lambda d: d["animation"].update(rotation_mode="euler-xxy"), expect="error")
-    edit("unknown-section", lambda d: d.update(solver={"x": 1}), fast=True, expect="error")
+    edit("unknown-section", lambda d: d.update(solver={"x": 1}), expect="error")
     edit("top-level-key", lambda d: d.update(frames=3), expect="error")
     edit("section-not-table", lambda d: d.update(cage=3), expect="error")
     edit("keys-not-tables", lambda d: d["animation"].update(keys=[1, 2]), expect="error")
@@ -251,7 +251,7 @@ def _cases() -> list[Case]:
     raw("syntax-empty-file", b"")
     raw("syntax-only-comment", b"# nothing\n")
     raw("syntax-nul-bytes", text.encode().replace(b"[cage]", b"[ca\0ge]"))
-    raw("encoding-utf16", text.encode("utf-16"), fast=True)
+    raw("encoding-utf16", text.encode("utf-16"))
     raw("encoding-latin1-comment", ("# caf\u00e9\n" + text).encode("latin-1"))
     raw("encoding-bom", b"\xef\xbb\xbf" + text.encode(), expect="run")
     raw("encoding-random-bytes", bytes(range(256)) * 8)
