@@ -338,6 +338,12 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         soft_targets = np.stack(tgts, axis=1)  # (frames, s, 3)
 
     if solver:
+        if c["backend"] != "auto":
+            from primo.linalg import available_backends
+
+            if c["backend"] not in available_backends():
+                raise InputError(f"{scene.path}: [cage] backend: {c['backend']!r} is not installed here "
+                                 f"(available: {', '.join(available_backends())})")
         t = time.perf_counter()
         solver = PrimoSolver(cage, handle_cells, soft_points, soft_weight, backend=c["backend"])
         ms["solver"] = (time.perf_counter() - t) * 1e3

@@ -341,12 +341,10 @@ def _check_ranges(s: Scene, name: str, given: set[str]) -> None:
     if "cage.cells" in given and "cage.cell_size" in given:
         bad("[cage] cell_size", "give cells or cell_size, not both")
     if c["backend"] != "auto":
-        from primo.linalg import BACKENDS, available_backends
+        from primo.linalg import BACKENDS
 
         if c["backend"] not in BACKENDS:
             bad("[cage] backend", f"must be auto or one of {', '.join(BACKENDS)}, got {c['backend'][:40]!r}")
-        if c["backend"] not in available_backends():
-            bad("[cage] backend", f"{c['backend']!r} is not installed here (available: {', '.join(available_backends())})")
     if not 1e-16 <= c["tolerance"] <= 1:
         bad("[cage] tolerance", f"must lie in 1e-16..1, got {c['tolerance']:g}")
     within("cage", "max_iterations", 1, MAX_ITERATIONS)

@@ -147,6 +147,14 @@ def _short(v) -> str:
     return s if len(s) <= 24 else s[:16] + f"...{len(s)}"
 
 
+def _missing_backend() -> str:
+    """A linear back-end primo knows but this machine lacks (else one it has: then the case runs)."""
+    from primo.linalg import BACKENDS, available_backends
+
+    missing = [b for b in BACKENDS if b not in available_backends()]
+    return missing[0] if missing else BACKENDS[0]
+
+
 def _cases() -> list[Case]:
     cases: list[Case] = [Case("baseline-info", fast=True, expect="run", data={"doc": BASE})]
     cases.append(Case("baseline-run", fast=True, expect="run", data={"doc": BASE, "cmd": "run"}))
@@ -197,6 +205,7 @@ def _cases() -> list[Case]:
     edit("method-single", lambda d: d["embedding"].update(method="single"), expect="run")
     edit("method-trilinear", lambda d: d["embedding"].update(method="trilinear"), expect="run", cmd="run")
     edit("method-geodesic", lambda d: d["embedding"].update(method="geodesic"), expect="run")
+    edit("backend-not-installed", lambda d: d["cage"].update(backend=_missing_backend()), cmd="run")
     edit("lbfgs-run", lambda d: d["cage"].update(solver="lbfgs"), expect="run", cmd="run")
     edit("drag-vertex-run", lambda d: d["animation"].update(
         drag=[{"vertex": 10, "frames": [0, 1], "targets": [[0.0, 0, 0], [0.0, 0, 0]]}]), cmd="run")
