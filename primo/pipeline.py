@@ -76,7 +76,7 @@ def load_scene_model(scene: Scene) -> Model:
         from primo.models.io import check_skeleton, check_weights, read_dmat, read_mesh, read_tgf
 
         V, F = read_mesh(m["mesh"])
-        model = Model(V=V, F=F, name=m["mesh"].stem)
+        model = Model(V=V, F=F, name=m["mesh"].stem, source=str(m["mesh"]))
         if m["skeleton"] is not None:
             model.C, model.BE = read_tgf(m["skeleton"])
         elif m["joints"] is None:  # handles only: no skeleton, no weights (primo.handles gives domains)
@@ -213,6 +213,12 @@ def _driving_bones(scene: Scene, model: Model, parents: np.ndarray) -> tuple[np.
     else:
         driving = descendants(parents, keyed) if a["follow_children"] else sorted(set(keyed))
         driving = sorted(set(driving) | set(fixed))
+    seen: dict[int, int] = {}
+    for i, bone in enumerate(keyed):
+        if bone in seen:
+            raise InputError(f"{scene.path}: [[animation.keys]] #{i + 1} bone: {model.bone_names[bone]!r} is already "
+                             f"keyed by #{seen[bone] + 1}; give all its key frames in one table")
+        seen[bone] = i
     both = set(keyed) & set(fixed)
     if both:
         raise InputError(f"{scene.path}: [animation] fixed: bone {model.bone_names[min(both)]!r} is also keyed")
@@ -254,7 +260,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         Build the solver (its factorisation). ``False`` (``primo info``)
         leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
-    from primo.cage import point_cells, surface_point_cells, voxelize
+    from primo.cage import point_cells, surface_point_cells
     from primo.handles import domain_weights, first_target_jump, handles_precompute, jump_message, soft_point_weights
     from primo.models.characters import bone_parents
     from primo.models.weights import point_segment_distances
@@ -267,11 +273,20 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     ms["model"] = (time.perf_counter() - t) * 1e3
     say(f"model {model.name}: {model.n_vertices} vertices, {model.n_bones} bones ({ms['model']:.0f} ms)")
     parents = bone_parents(model) if model.n_bones else np.zeros(0, np.int64)
+    try:
+        from primo.pose import topological_order
+
+        topological_order(parents)
+    except InputError as exc:
+        # Joints alone make a tree (checked on reading); built-in bone names
+        # add parents of their own (left_arm -> torso), which may close a loop.
+        raise InputError(f"{scene.path}: [model] bone_names: {exc}; these names imply parents "
+                         f"(e.g. left_arm -> torso) that contradict the skeleton's joints") from None
     driving, keyed, _ = _driving_bones(scene, model, parents)
 
     c = scene.cage
     t = time.perf_counter()
-    cage = voxelize(model.V, model.F, h=c["cell_size"]) if c["cell_size"] else voxelize(model.V, model.F, n_cells=c["cells"])
+    cage = _build_cage(scene, model)
     ms["cage"] = (time.perf_counter() - t) * 1e3
     rep = cage.report
     say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces, {rep.get('split_voxels', 0)} "
@@ -335,7 +350,16 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
             pts.append(p)
             tgts.append(tg)
         soft_points = np.asarray(pts)
-        soft_cells = point_cells(cage, soft_points)  # a drag point outside the cage is an error now, not mid-run
+        # A drag point outside the cage is an error now, not mid-run.
+        cells = point_cells(cage, soft_points, outside="minus_one")
+        if (cells < 0).any():
+            i = int(np.flatnonzero(cells < 0)[0])
+            lo, hi = model.V.min(axis=0), model.V.max(axis=0)
+            raise InputError(f"{scene.path}: [[animation.drag]] #{i + 1} point: "
+                             f"({', '.join(f'{x:.4g}' for x in soft_points[i])}) lies in no cell of the cage, which "
+                             f"fills the model (spanning ({', '.join(f'{x:.4g}' for x in lo)})-"
+                             f"({', '.join(f'{x:.4g}' for x in hi)})); drag a point inside it, or a vertex")
+        soft_cells = cells
         soft_targets = np.stack(tgts, axis=1)  # (frames, s, 3)
 
     regions = None
@@ -357,6 +381,12 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         model.W, why = domain_weights(scene.embedding["domains"], model.V, cage, regions)
         say(f"domains: {model.W.shape[1]} ({why})")
     if solver:
+        if c["backend"] != "auto":
+            from primo.linalg import available_backends
+
+            if c["backend"] not in available_backends():
+                raise InputError(f"{scene.path}: [cage] backend: {c['backend']!r} is not installed here "
+                                 f"(available: {', '.join(available_backends())})")
         t = time.perf_counter()
         solver = PrimoSolver(cage, hard, soft_points, soft_weight, backend=c["backend"], soft_cells=soft_cells)
         ms["solver"] = (time.perf_counter() - t) * 1e3
@@ -373,24 +403,77 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
 
         emb = TrilinearEmbedding(cage, model.V, cells=cage.vertex_cells)
     else:
+        from embedding.sampling import max_poisson_samples
+
+        limit = max_poisson_samples(model.V, model.F)
+        if e["centres"] > limit:
+            raise InputError(f"{scene.path}: [embedding] centres: {e['centres']} centres on a surface of "
+                             f"{model.n_vertices} vertices; at most {limit}")
         if e.get("sampling") == "quota":
             from embedding.domains import MIN_CENTRES
             from embedding.sampling import poisson_disk_quota_centres
 
             least = MIN_CENTRES if e.get("min_centres") is None else e["min_centres"]
-            centres = poisson_disk_quota_centres(model.V, model.F, model.W, e["centres"], minimum=least, seed=e["seed"])
+            try:
+                centres = poisson_disk_quota_centres(model.V, model.F, model.W, e["centres"], minimum=least,
+                                                     seed=e["seed"])
+            except ValueError as exc:  # the quotas cannot be met with this many centres
+                raise InputError(f"{scene.path}: [embedding] sampling = \"quota\", centres = {e['centres']}, "
+                                 f"min_centres = {least}: {str(exc).splitlines()[0]}") from None
         else:
             from embedding.sampling import poisson_disk_centres
 
             centres = poisson_disk_centres(model.V, model.F, e["centres"], seed=e["seed"])
         centre_cells = surface_point_cells(cage, centres.C, model.F, centres.fid, centres.B)
-        emb = build_embedding(model, centres, e)
+        try:
+            emb = build_embedding(model, centres, e)
+        except InputError:
+            raise
+        except ValueError as exc:
+            # The embedding checks its systems (conditioning, affine rank of a
+            # domain's centres): with valid arrays, what fails is the choice of
+            # sigma and centres.
+            factor = "default" if e.get("sigma_factor") is None else f"{e['sigma_factor']:g}"
+            raise InputError(f"{scene.path}: [embedding] sigma = {e.get('sigma')!r}, sigma_factor = {factor}, "
+                             f"centres = {e['centres']}: {str(exc).splitlines()[0]}") from None
     ms["embedding"] = (time.perf_counter() - t) * 1e3
     say(f"embedding {e['method']}: {0 if centres is None else len(centres)} centres ({ms['embedding']:.0f} ms)")
     return Pipeline(scene=scene, model=model, parents=parents, cage=cage, handle_cells=handle_cells,
                     handle_bone=handle_bone, solver=solver, pose_R=pose_R, pose_t=pose_t,
                     soft_targets=soft_targets, centres=centres, centre_cells=centre_cells, embedding=emb,
                     setup_ms=ms, regions=regions)
+
+
+def _build_cage(scene: Scene, model: Model):
+    """The voxel cage the scene's ``[cage]`` table asks for; errors speak of cells and cell_size."""
+    import re
+
+    from primo.cage import voxelize
+    from primo.limits import MAX_CELLS
+
+    c = scene.cage
+    extent = float(np.ptp(model.V, axis=0).max())
+    if c["cell_size"]:
+        key, value = "cell_size", f"{c['cell_size']:g}"
+        n = extent / c["cell_size"]
+        if not 2 <= n <= MAX_CELLS:
+            raise InputError(f"{scene.path}: [cage] cell_size: {value} gives {n:.3g} cells along the model's "
+                             f"longest axis ({extent:.4g} long); choose it for 2..{MAX_CELLS} cells "
+                             f"({extent / MAX_CELLS:.4g}..{extent / 2:.4g})")
+    else:
+        key, value = "cells", str(c["cells"])
+    try:
+        if c["cell_size"]:
+            return voxelize(model.V, model.F, h=c["cell_size"])
+        return voxelize(model.V, model.F, n_cells=c["cells"])
+    except ValueError as exc:
+        # The cage's own messages name its arguments (h, n_cells, V, F) and
+        # options a scene does not have; keep the reason only.
+        reason = re.sub(r"\s*\((pass|use) [^)]*\)", "", str(exc).split("\n")[0])
+        reason = re.sub(r"^(h|n_cells|V, F|V|F): ", "", reason)
+        advice = ("the cage must be one connected piece: if the mesh is in several parts, join them; "
+                  "else use smaller cells" if "connected" in reason else "try other cells or cell_size")
+        raise InputError(f"{scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); {advice}") from None
 
 
 def build_embedding(model: Model, centres, e: dict):
