@@ -190,6 +190,32 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from primo.output import check_output_dir, portable_path
+    from primo.sweep import load_sweep, run_sweep
+
+    if args.out is not None:
+        check_output_dir(args.out, force=args.force)  # a bad --out fails before the sweep is even read
+    sw = load_sweep(args.scene, args.grid, args.set, args.repeats, True if args.timing else None, args.per_host)
+    if args.out is not None:
+        out = Path(os.path.abspath(args.out))
+    elif sw.out is not None:
+        out = sw.out
+    else:
+        from primo.scene import load_scene
+
+        d = Path(os.path.abspath(load_scene(sw.scene, sw.fixed).output["dir"]))
+        out = d.with_name(d.name + "_sweep")
+    with _output_folder(out, args.force, f"sweep {portable_path(args.scene)}") as out:
+        t0 = time.perf_counter()
+        s = run_sweep(sw, out, scheduler=args.scheduler, workers=args.workers, force=args.force,
+                      progress=not args.quiet)
+    print(f"primo: sweep: {s['runs']} runs ({s['resumed']} resumed), {s['rows']} rows in "
+          f"{time.perf_counter() - t0:.1f} s; load average {s['load_min']:.1f}-{s['load_max']:.1f}")
+    print(f"wrote {out}/ (sweep.csv, sweep.json, {', '.join(s['plots'])})")
+    return 0
+
+
 #: reproductions that write their files into the folder (keeping others) instead of replacing it
 _WRITES_INTO = ("table1",)
 
@@ -293,6 +319,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=3, help="passes over the frames (default 3)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("sweep", help="run every combination of a grid of scene keys on Dask: one tidy table, plots",
+                       description="Run a scene for every combination of --grid values (and --repeats) on a Dask "
+                                   "cluster (a local one unless --scheduler); write sweep.csv (one row per run, "
+                                   "repeat and frame), sweep.json and plots. Resumable: an interrupted sweep "
+                                   "skips the runs already done. SCENE may be a sweep file with a [sweep] table.")
+    p.add_argument("scene", type=Path, help="a scene file, or a sweep file ([sweep] scene, grid, set, ...)")
+    p.add_argument("--grid", action="append", metavar="SECTION.KEY=V1,V2,...",
+                   help="a swept key and its values (TOML), e.g. --grid cage.cells=16,24 (repeatable)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="a fixed override of every run")
+    p.add_argument("--repeats", type=int, default=None, help="runs of each combination (default 1)")
+    p.add_argument("--timing", action="store_true",
+                   help="timing runs: at most --per-host runs at a time per machine, one thread each")
+    p.add_argument("--per-host", type=int, default=None, help="timing runs at a time per machine (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=None, help="local cluster workers (default: one per core)")
+    p.add_argument("--out", help="output folder (default: the scene's output dir + _sweep); see --force")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_sweep)
 
     from primo.reproduce import REPRODUCTIONS
 
