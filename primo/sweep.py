@@ -60,7 +60,7 @@ MEASURES = ["primo_ms", "embed_ms", "pose_ms", "solve_ms", "centres_ms", "interp
             "dihedral_change_p99_deg"]
 #: facts of a run, repeated on each of its rows
 RUN_FACTS = ["n_cells", "n_centres", "setup_ms", "host", "worker", "pid", "load_start", "load_end",
-             "timing_exclusive", "waited_s"]
+             "timing_exclusive", "waited_s", "started", "run_s"]
 #: what the plots show against each swept key (median over frames and repeats)
 PLOTTED = ["primo_ms", "embed_ms", "iterations", "volume_change", "dihedral_change_p99_deg"]
 SWEEP_KEYS = {"scene", "out", "repeats", "timing", "per_host", "set", "grid"}
@@ -221,9 +221,12 @@ def load_sweep(path: str | os.PathLike, grid: list[str] | None = None, sets: lis
 
 
 @contextlib.contextmanager
-def host_slot(n_slots: int, poll_s: float = 0.05):
-    """Hold one of ``n_slots`` machine-wide slots (file locks in the temporary folder); yields seconds waited."""
-    base = Path(tempfile.gettempdir())
+def host_slot(n_slots: int, poll_s: float = 0.05, base: Path | None = None):
+    """Hold one of ``n_slots`` machine-wide slots (file locks in ``base``, by default the temporary folder).
+
+    Yields the seconds waited for it.
+    """
+    base = Path(tempfile.gettempdir()) if base is None else Path(base)
     t0 = time.perf_counter()
     fds = []
     try:
@@ -271,6 +274,7 @@ def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int) -> di
     threads = threadpool_limits(1) if timing else frame_threads(scene)
     with slot as waited, threads:
         load_start = os.getloadavg()[0]
+        started = time.time()
         t0 = time.perf_counter()
         pipe = pipeline_precompute(scene, progress=False)
         setup_ms = (time.perf_counter() - t0) * 1e3
@@ -286,9 +290,11 @@ def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int) -> di
                        dihedral_change_p99_deg=sm["p99_deg"])
             rows.append(row)
         load_end = os.getloadavg()[0]
+        run_s = time.perf_counter() - t0
     facts = {"n_cells": int(pipe.cage.n_cells), "n_centres": 0 if pipe.centres is None else len(pipe.centres),
              "setup_ms": setup_ms, "host": socket.gethostname(), "worker": _worker_name(), "pid": os.getpid(),
-             "load_start": load_start, "load_end": load_end, "timing_exclusive": bool(timing), "waited_s": waited}
+             "load_start": load_start, "load_end": load_end, "timing_exclusive": bool(timing), "waited_s": waited,
+             "started": started, "run_s": run_s}
     return {"facts": facts, "rows": rows}
 
 
@@ -431,7 +437,7 @@ def _cell(v):
     if isinstance(v, bool):
         return int(v)
     if isinstance(v, float):
-        return f"{v:.6g}"
+        return repr(round(v, 6)) if abs(v) >= 1e6 else f"{v:.10g}"  # e.g. a Unix time, to the microsecond
     if isinstance(v, (list, dict)):
         return json.dumps(v)
     return v
