@@ -43,6 +43,7 @@ import itertools
 import json
 import os
 import socket
+import sys
 import tempfile
 import time
 import tomllib
@@ -360,7 +361,7 @@ def _client(scheduler: str | None, workers: int | None):
             raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     n = workers or max(1, os.cpu_count() or 1)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=40)
+                           silence_logs=50)  # a worker stopped mid-run (Ctrl-C) logs errors that are no news
     return Client(cluster), cluster
 
 
@@ -387,6 +388,7 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
         print(f"primo: sweep of {len(runs)} runs ({len(sw.combinations())} combinations x {sw.repeats} repeats"
               f"{', timing: one run at a time per machine' if sw.timing and sw.per_host == 1 else ''})"
               f"{f'; {resumed} already done' if resumed else ''}", flush=True)
+    interrupted: list = []
     if todo:
         client, cluster = _client(scheduler, workers)
         try:
@@ -395,6 +397,8 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
             futs = {client.submit(run_one, str(sw.scene), {**sw.fixed, **c}, sw.timing, sw.per_host,
                                   key=f"primo-sweep-{k}", pure=False): k for c, r, k in todo}
             new = 0
+            interrupted.append(lambda: f"primo: sweep interrupted: {resumed + new} of {len(runs)} runs kept in {w}; "
+                                       "the same command continues from there")
             for fut in as_completed(list(futs)):
                 res = fut.result()
                 atomic_write_json(w / f"{futs[fut]}.json", res)
@@ -404,6 +408,10 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
                     print(f"primo: sweep: {resumed + new}/{len(runs)} runs done", flush=True)
                 if stop_after is not None and new >= stop_after:
                     raise KeyboardInterrupt
+        except BaseException:
+            if interrupted and progress:
+                print(interrupted[0](), file=sys.stderr, flush=True)
+            raise
         finally:
             client.close()
             if cluster is not None:
@@ -416,6 +424,7 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
         wr.writerows(table)
         (tmp / "sweep.csv").write_text(buf.getvalue())
         plots = plot_sweep(tmp, sw, header, table)
+        (tmp / "README.md").write_text(readme(sw, runs, done, plots))
         loads = [done[k]["facts"][c] for _, _, k in runs for c in ("load_start", "load_end")]
         summary = {"scene": _portable(sw.scene), "grid": sw.grid, "fixed": sw.fixed, "repeats": sw.repeats,
                    "timing": sw.timing, "per_host": sw.per_host, "runs": len(runs), "rows": len(table),
@@ -453,6 +462,46 @@ def tidy_table(sw: Sweep, runs: list, done: dict) -> tuple[list[str], list[list]
             table.append([_cell(combo[k]) for k in sw.grid] + [rep, row["frame"]]
                          + [_cell(row[c]) for c in MEASURES] + [_cell(res["facts"][c]) for c in RUN_FACTS] + [key])
     return header, table
+
+
+def combination_rows(sw: Sweep, runs: list, done: dict) -> list[dict]:
+    """One row per combination: medians over its frames and repeats, and where and under what load it ran."""
+    import numpy as np
+
+    out = []
+    for combo in sw.combinations():
+        rs = [done[k] for c, _, k in runs if c == combo]
+        frames = [row for r in rs for row in r["rows"]]
+        row = {k: _cell(v) for k, v in combo.items()}
+        row.update(n_cells=rs[0]["facts"]["n_cells"], n_centres=rs[0]["facts"]["n_centres"], frames=len(frames))
+        for m in PLOTTED:
+            row[m] = float(np.median([float(f[m]) for f in frames]))
+        row["converged"] = f"{sum(bool(f['converged']) for f in frames)}/{len(frames)}"
+        row["setup_ms"] = float(np.median([r["facts"]["setup_ms"] for r in rs]))
+        loads = [r["facts"][c] for r in rs for c in ("load_start", "load_end")]
+        row["load"] = f"{min(loads):.1f}-{max(loads):.1f}"
+        row["where"] = ", ".join(sorted({f"{r['facts']['host']} {r['facts']['worker']}" for r in rs}))
+        out.append(row)
+    return out
+
+
+def readme(sw: Sweep, runs: list, done: dict, plots: list[str]) -> str:
+    """The output folder's README: what was swept, medians per combination, and the load."""
+    import platform
+
+    from primo.reproduce.measures import markdown_table
+
+    rows = combination_rows(sw, runs, done)
+    cols = list(sw.grid) + ["n_cells", "n_centres", "frames"] + PLOTTED + ["converged", "setup_ms", "load", "where"]
+    fixed = ", ".join(f"`{k} = {json.dumps(v)}`" for k, v in sw.fixed.items()) or "none"
+    mode = (f"timing runs: at most {sw.per_host} run(s) at a time per machine, one BLAS thread each" if sw.timing
+            else "quality runs: as many at a time as the cluster has threads (times measured under shared cores)")
+    return (f"# Sweep of {_portable(sw.scene)}\n\n"
+            f"Written by `primo sweep`. {len(runs)} runs ({len(sw.combinations())} combinations x {sw.repeats} "
+            f"repeats); fixed overrides: {fixed}; {mode}. Machine: {platform.machine()}, {os.cpu_count()} cores.\n\n"
+            "Medians over frames and repeats (`sweep.csv` has every frame; `load` is the 1-minute load average "
+            "at the runs' start and end: above the core count, absolute times are inflated by other work):\n\n"
+            + markdown_table(rows, cols) + "\n" + "".join(f"![{p}]({p})\n" for p in plots))
 
 
 def plot_sweep(folder: Path, sw: Sweep, header: list[str], table: list[list]) -> list[str]:

@@ -108,9 +108,11 @@ def test_table_has_every_combination_in_order(scene, tmp_path, cluster):
 
     assert float(rows[7]["volume_change"]) == pytest.approx(volume_change(pipe.model.V, r.V, pipe.model.F), abs=1e-9)
     assert float(rows[0]["volume_change"]) == pytest.approx(0.0, abs=1e-9)  # frame 0 is the rest pose
-    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "sweep.csv", "sweep.json",
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "sweep.csv", "sweep.json", "README.md",
                                                             "plot_cage_cells.png", "plot_embedding_centres.png"])
     assert not work_dir(out).exists()  # cleaned on success
+    text = (out / "README.md").read_text()
+    assert text.count("\n| 8 | 30 |") == 1 and "plot_cage_cells.png" in text
     assert json.loads((out / "sweep.json").read_text())["grid"] == {"cage.cells": [6, 8], "embedding.centres": [20, 30]}
 
 
