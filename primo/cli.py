@@ -212,7 +212,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                       progress=not args.quiet)
     print(f"primo: sweep: {s['runs']} runs ({s['resumed']} resumed), {s['rows']} rows in "
           f"{time.perf_counter() - t0:.1f} s; load average {s['load_min']:.1f}-{s['load_max']:.1f}")
-    print(f"wrote {out}/ (sweep.csv, sweep.json, {', '.join(s['plots'])})")
+    print(f"wrote {out}/ (sweep.csv, sweep.json, README.md, {', '.join(s['plots'])})")
     return 0
 
 

@@ -85,15 +85,33 @@ class Sweep:
         return [dict(zip(keys, vals)) for vals in itertools.product(*(self.grid[k] for k in keys))]
 
     def runs(self) -> list[tuple[dict, int, str]]:
-        """``(combination, repeat, key)`` of every run, in table order."""
+        """``(combination, repeat, key)`` of every run, in table order.
+
+        The key hashes the scene file, the overrides, the repeat, the mode and
+        primo's own code, so a resumed sweep never mixes results of another scene or code.
+        """
         text = self.scene.read_bytes()
+        code = code_hash()
         out = []
         for combo in self.combinations():
             for rep in range(self.repeats):
-                ident = json.dumps({"scene": hashlib.sha256(text).hexdigest(), "fixed": self.fixed,
+                ident = json.dumps({"scene": hashlib.sha256(text).hexdigest(), "code": code, "fixed": self.fixed,
                                     "combo": combo, "repeat": rep, "timing": self.timing}, sort_keys=True)
                 out.append((combo, rep, hashlib.sha256(ident.encode()).hexdigest()[:20]))
         return out
+
+
+def code_hash() -> str:
+    """SHA-256 of the Python sources of ``primo`` and ``embedding`` (the code that produces a run's numbers)."""
+    import embedding
+    import primo
+
+    h = hashlib.sha256()
+    for pkg in (primo, embedding):
+        root = Path(pkg.__file__).resolve().parent
+        for p in sorted(root.rglob("*.py")):
+            h.update(p.relative_to(root.parent).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def parse_grid(text: str) -> tuple[str, list]:
@@ -259,7 +277,7 @@ def _worker_name() -> str:
         return "local"
 
 
-def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int) -> dict:
+def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int, slot_dir: str | None = None) -> dict:
     """Solve every frame of one combination; the run's facts and one row per frame (JSON-able)."""
     from types import SimpleNamespace
 
@@ -271,7 +289,7 @@ def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int) -> di
     from primo.scene import load_scene
 
     scene = load_scene(scene_path, overrides)
-    slot = host_slot(per_host) if timing else contextlib.nullcontext(0.0)
+    slot = host_slot(per_host, base=slot_dir) if timing else contextlib.nullcontext(0.0)
     threads = threadpool_limits(1) if timing else frame_threads(scene)
     with slot as waited, threads:
         load_start = os.getloadavg()[0]
@@ -366,11 +384,13 @@ def _client(scheduler: str | None, workers: int | None):
 
 
 def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: int | None = None,
-              force: bool = False, progress: bool = True, stop_after: int | None = None) -> dict:
+              force: bool = False, progress: bool = True, stop_after: int | None = None,
+              slot_dir: str | None = None) -> dict:
     """Run every missing run of ``sw`` on Dask, then publish the table and plots into ``out``.
 
     ``stop_after`` (tests): raise KeyboardInterrupt once that many new runs are done,
-    as an interruption would.
+    as an interruption would. ``slot_dir`` (tests): where the per-machine timing
+    slots live (default: the temporary folder, shared by every sweep on the machine).
 
     Returns
     -------
@@ -390,11 +410,16 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
               f"{f'; {resumed} already done' if resumed else ''}", flush=True)
     interrupted: list = []
     if todo:
-        client, cluster = _client(scheduler, workers)
+        try:
+            client, cluster = _client(scheduler, workers)
+        except BaseException:
+            if not done:
+                remove_work_dir(out)  # nothing to resume: leave nothing behind
+            raise
         try:
             from distributed import as_completed
 
-            futs = {client.submit(run_one, str(sw.scene), {**sw.fixed, **c}, sw.timing, sw.per_host,
+            futs = {client.submit(run_one, str(sw.scene), {**sw.fixed, **c}, sw.timing, sw.per_host, slot_dir,
                                   key=f"primo-sweep-{k}", pure=False): k for c, r, k in todo}
             new = 0
             interrupted.append(lambda: f"primo: sweep interrupted: {resumed + new} of {len(runs)} runs kept in {w}; "

@@ -140,7 +140,7 @@ def test_resume_runs_only_the_missing_ones(scene, tmp_path, cluster):
 
 def test_timing_runs_do_not_overlap_on_a_host(scene, tmp_path, cluster):
     sw = load_sweep(scene, ["cage.cells=6,7,8"], timing=True)
-    s = run_sweep(sw, tmp_path / "t", scheduler=cluster, progress=False)
+    s = run_sweep(sw, tmp_path / "t", scheduler=cluster, progress=False, slot_dir=str(tmp_path))
     rows = read_table(tmp_path / "t")
     spans = sorted({(float(r["started"]), float(r["started"]) + float(r["run_s"])) for r in rows})
     assert len(spans) == s["runs"] == 3 and all(r["timing_exclusive"] == "1" for r in rows)
@@ -251,6 +251,9 @@ def test_cli_errors_are_one_line(scene, tmp_path):
     (w / "x.json").write_text("{}")
     r = cli(scene, "--grid", "cage.cells=6,8", "--out", tmp_path / "o2", "--workers", "1")
     assert r.returncode == 2 and "not a primo sweep's work folder" in r.stderr and (w / "x.json").exists()
+    r = cli(scene, "--grid", "cage.cells=6,8", "--out", tmp_path / "o4", "--scheduler", "tcp://127.0.0.1:1")
+    assert r.returncode == 2 and r.stderr.startswith("primo: error: --scheduler tcp://127.0.0.1:1: cannot connect")
+    assert r.stderr.count("\n") == 1 and not work_dir(tmp_path / "o4").exists() and not (tmp_path / "o4").exists()
     # a sweep already writing there
     with output_lock(tmp_path / "o3", wait=False):
         r = cli(scene, "--grid", "cage.cells=6,8", "--out", tmp_path / "o3")
