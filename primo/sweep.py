@@ -303,7 +303,7 @@ def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int, slot_
         for f in range(pipe.n_frames):
             kept: dict = {}
             row = dict(zip(TIMING_COLUMNS, _run_frame(pipe, f, quiet, Path("."), "none", [f], kept)))
-            V = kept[f]
+            V = getattr(kept[f], "V", kept[f])  # _run_frame keeps the frame (or, before, its surface)
             sm = seam_measure(m.V, V, m.F)
             row.update(volume_change=volume_change(m.V, V, m.F), dihedral_change_max_deg=sm["max_deg"],
                        dihedral_change_p99_deg=sm["p99_deg"])
