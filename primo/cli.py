@@ -375,7 +375,25 @@ class Terminated(BaseException):
         self.signum = signum
 
 
+def _in_compiled_code_loader(frame) -> bool:
+    """Whether Python code called back from numba's compiler or LLVM's loader is running."""
+    while frame is not None:
+        name = frame.f_code.co_filename
+        if f"{os.sep}numba{os.sep}" in name or f"{os.sep}llvmlite{os.sep}" in name:
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _on_signal(signum, frame):
+    if _in_compiled_code_loader(frame):
+        # An exception raised inside a callback from LLVM (numba compiling or
+        # loading cached code) can crash the process: deliver the signal again
+        # a moment later, once that code is loaded.
+        import threading
+
+        threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+        return
     for s in (signal.SIGTERM, signal.SIGHUP):  # a second signal must not interrupt the clean-up
         signal.signal(s, signal.SIG_IGN)
     raise Terminated(signum)

@@ -177,7 +177,7 @@ class Pipeline:
         init = self._state
         if len(h) == 2 and h[0][0] == f - 2 and h[1][0] == f - 1 and init is h[1][1]:
             init = extrapolate(h[1][1], h[0][1])
-        res = self.solver.solve(hR, ht, soft, init, method="gn" if c["solver"] == "gauss-newton" else "lbfgs",
+        res = self.solver.solve(hR, ht, soft, init, method="lbfgs" if c["solver"] == "lbfgs" else "gn",
                                 rel_tol=c["tolerance"], max_iter=c["max_iterations"])
         t2 = time.perf_counter()
         self._state = res
@@ -388,7 +388,8 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
                 raise InputError(f"{scene.path}: [cage] backend: {c['backend']!r} is not installed here "
                                  f"(available: {', '.join(available_backends())})")
         t = time.perf_counter()
-        solver = PrimoSolver(cage, hard, soft_points, soft_weight, backend=c["backend"], soft_cells=soft_cells)
+        solver = PrimoSolver(cage, hard, soft_points, soft_weight, backend=c["backend"], soft_cells=soft_cells,
+                             hessian="gn" if c["solver"] == "gauss-newton" else "newton")
         ms["solver"] = (time.perf_counter() - t) * 1e3
         say(f"solver: {len(hard)} handle cells on {len(driving)} bones and {0 if regions is None else len(regions.handles)} "
             f"handles, {cage.n_cells - len(hard)} free, back-end {solver.backend} ({ms['solver']:.0f} ms)")

@@ -44,7 +44,7 @@ __all__ = ["Scene", "load_scene", "scene_from_dict", "parse_override", "bundled_
            "SCHEMA", "METHODS", "SOLVERS"]
 
 METHODS = ("multi", "single", "geodesic", "trilinear")
-SOLVERS = ("gauss-newton", "lbfgs")
+SOLVERS = ("newton", "gauss-newton", "lbfgs")  # exact Newton (default), the paper's Gauss-Newton, nlopt L-BFGS
 
 ROTATION_MODES = "axis-angle, or euler- and three axes: xyz, zyx, ... (extrinsic) or XYZ, ZYX, ... (intrinsic)"
 
@@ -70,7 +70,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     "cage": {
         "cells": ("int", 24),
         "cell_size": ("float", None),
-        "solver": ("choice:" + "|".join(SOLVERS), "gauss-newton"),
+        "solver": ("choice:" + "|".join(SOLVERS), "newton"),
         "backend": ("str", "auto"),
         "tolerance": ("float", DEFAULT_REL_TOL),
         "max_iterations": ("int", DEFAULT_MAX_ITER),
