@@ -216,7 +216,9 @@ def bench_main(argv: list[str] | None = None) -> int:
     p.add_argument("--rel-tol", type=float, default=1e-5, help="stopping rule: relative energy decrease")
     p.add_argument("--backends", nargs="*", default=None,
                    help="linear/back-end pairs to compare at the first --cells value, e.g. pcg/pardiso direct/splu "
-                        "(default: every installed back-end, pcg and direct)")
+                        "pcg/pardiso/gauss-newton (a third field gauss-newton runs the paper's Gauss-Newton "
+                        "instead of Newton; default: every installed back-end, pcg and direct, and "
+                        "Gauss-Newton on the first)")
     p.add_argument("--no-reference", action="store_true", help="skip the 1e-12 reference solves")
     p.add_argument("--no-arap", action="store_true", help="skip libigl's ARAP beside every size")
     p.add_argument("--scaling-repeats", type=int, default=1, help="runs per scaling size not in --cells")
@@ -255,16 +257,22 @@ def _bench(a, command, T_start, tqdm) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     rows, lines, ok = [], [], True
     pairs = a.backends if a.backends is not None else \
-        [f"{lin}/{be}" for lin in ("pcg", "direct") for be in available_backends()]
+        [f"{lin}/{be}" for lin in ("pcg", "direct") for be in available_backends()] + \
+        [f"pcg/{available_backends()[0]}/gauss-newton"]
 
     # 1. back-end comparison at the first size
     base = arm_scene(V, F, a.cells[0], a.frames, a.angle)
     cmp = {}
     with tqdm(total=len(pairs) * a.repeats, desc=f"back-ends at {a.cells[0]} cells/axis", file=sys.stderr) as bar:
         for pair in pairs:
-            lin, be = pair.split("/")
-            cmp[pair] = _median_runs(base, lambda: PrimoSolver(base.cage, base.handles, linear=lin, backend=be),
+            # linear/back-end[/gauss-newton]: the third field compares the paper's Gauss-Newton with Newton
+            lin, be, *hess = pair.split("/")
+            gn = hess == ["gauss-newton"]
+            cmp[pair] = _median_runs(base, lambda: PrimoSolver(base.cage, base.handles, linear=lin, backend=be,
+                                                               hessian="gn" if gn else "newton"),
                                      a.repeats, a.rel_tol, bar)
+            if gn:
+                cmp[pair]["linear"] = f"{lin} (gauss-newton)"
     # 2. the chosen configuration at every detailed size, with the reference
     detail = {}
     for n in a.cells:
