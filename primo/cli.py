@@ -375,24 +375,37 @@ class Terminated(BaseException):
         self.signum = signum
 
 
+#: how long a signal may wait for numba's compiler or loader to return (seconds)
+_SIGNAL_DEFER_S = 1.0
+_deferred_since: list[float] = []
+
+
 def _in_compiled_code_loader(frame) -> bool:
-    """Whether Python code called back from numba's compiler or LLVM's loader is running."""
+    """Whether numba's compiler or LLVM's loader (llvmlite) is on the stack."""
     while frame is not None:
         name = frame.f_code.co_filename
-        if f"{os.sep}numba{os.sep}" in name or f"{os.sep}llvmlite{os.sep}" in name:
+        if f"{os.sep}llvmlite{os.sep}" in name or f"{os.sep}numba{os.sep}core{os.sep}" in name:
             return True
         frame = frame.f_back
     return False
 
 
 def _on_signal(signum, frame):
-    if _in_compiled_code_loader(frame):
+    import time
+
+    now = time.monotonic()
+    if _in_compiled_code_loader(frame) and (not _deferred_since or now - _deferred_since[0] < _SIGNAL_DEFER_S):
         # An exception raised inside a callback from LLVM (numba compiling or
         # loading cached code) can crash the process: deliver the signal again
-        # a moment later, once that code is loaded.
+        # a moment later, once that code has returned (for at most a second).
         import threading
 
-        threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+        _deferred_since[:1] = _deferred_since[:1] or [now]
+        if os.environ.get("PRIMO_DEBUG_SIGNALS"):
+            print(f"primo: signal {signum} deferred in {frame.f_code.co_filename}:{frame.f_lineno}", file=sys.stderr)
+        timer = threading.Timer(0.05, os.kill, (os.getpid(), signum))
+        timer.daemon = True
+        timer.start()
         return
     for s in (signal.SIGTERM, signal.SIGHUP):  # a second signal must not interrupt the clean-up
         signal.signal(s, signal.SIG_IGN)
