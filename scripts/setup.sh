@@ -42,7 +42,7 @@ stamp=.venv/.primo-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     echo "setup: installing primo and its dependencies into .venv (log: .venv/setup.log)"
     log=.venv/setup.log
-    if ! { .venv/bin/python -m pip install --upgrade pip \
+    if ! { .venv/bin/python -m pip install --upgrade pip "setuptools>=77" \
            && .venv/bin/python -m pip install -e '.[fast,geodesic,export,edit,test]'; } >"$log" 2>&1; then
         tail -n 30 "$log" >&2
         echo "setup: pip install failed; the whole log is in $log" >&2
