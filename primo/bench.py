@@ -17,6 +17,7 @@ Entry point: :func:`bench_main` (``argv`` as for a command line); it writes
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import sys
 import time
@@ -31,6 +32,7 @@ from .data import results_root
 from .energy import rodrigues
 from .errors import InputError
 from .linalg import available_backends
+from .output import check_files_into, write_into
 from .solver import PrimoSolver, extrapolate
 
 RESULTS = results_root() / "primo_bench"
@@ -197,10 +199,8 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
             "backend": s.backend, "linear": s.linear}
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+#: the files the benchmark writes into its folder (it keeps whatever else is there)
+BENCH_FILES = ("bench.csv", "bench.md", "scaling.png")
 
 
 def bench_main(argv: list[str] | None = None) -> int:
@@ -254,7 +254,7 @@ def _arap_median(V, F, scene, repeats):
 
 def _bench(a, command, T_start, tqdm) -> int:
     V, F, source = load_armadillo()
-    a.out.mkdir(parents=True, exist_ok=True)
+    a.out = check_files_into(a.out, BENCH_FILES)  # before minutes of solves
     rows, lines, ok = [], [], True
     pairs = a.backends if a.backends is not None else \
         [f"{lin}/{be}" for lin in ("pcg", "direct") for be in available_backends()] + \
@@ -331,7 +331,7 @@ def _bench(a, command, T_start, tqdm) -> int:
         rows.append(row("detail", n, r))
     for n, r in scaling.items():
         rows.append(row("scaling", n, r))
-    _write_atomic(a.out / "bench.csv", "\n".join(",".join(str(x) for x in r) for r in [hdr] + rows) + "\n")
+    write_into(a.out, "bench.csv", ("\n".join(",".join(str(x) for x in r) for r in [hdr] + rows) + "\n").encode())
 
     # power-law fits on the log-log scaling data: cost ~ cells^k
     ns = np.array([scaling[n]["n_cells"] for n in scaling], float)
@@ -413,7 +413,7 @@ def _bench(a, command, T_start, tqdm) -> int:
               f"time/frame ~ cells^{k_frame:.2f}, time/iteration ~ cells^{k_iter:.2f}, iterations/frame ~ "
               f"cells^{k_its:.2f}; from 2,000 cells up: time/frame ~ cells^{k_frame_big:.2f}, "
               f"time/iteration ~ cells^{k_iter_big:.2f}.", "", "![scaling](scaling.png)", ""]
-    _write_atomic(a.out / "bench.md", "\n".join(lines))
+    write_into(a.out, "bench.md", "\n".join(lines).encode())
 
     import matplotlib
 
@@ -432,10 +432,10 @@ def _bench(a, command, T_start, tqdm) -> int:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = a.out / "scaling.tmp.png"
-    fig.savefig(tmp, dpi=120)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
-    os.replace(tmp, a.out / "scaling.png")
+    write_into(a.out, "scaling.png", buf.getvalue())
     print("\n".join(lines))
     return 0 if ok else 1
 

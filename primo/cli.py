@@ -177,10 +177,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             outs[name] = RESULTS / name
         else:
             outs[name] = Path(args.out) / name if args.name == "all" else Path(args.out)
-    from primo.output import check_output_dir
+    from primo.output import check_files_into, check_output_dir
 
     for name in names:  # every folder checked before the first reproduction starts
-        check_output_dir(outs[name], force=args.force, into=name in _WRITES_INTO)
+        if name in _WRITES_INTO:
+            check_files_into(outs[name], _WRITES_INTO[name](), force=args.force)
+        else:
+            check_output_dir(outs[name], force=args.force)
     t_all = time.perf_counter()
     for name in names:
         t0 = time.perf_counter()
@@ -220,7 +223,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 #: reproductions that write their files into the folder (keeping others) instead of replacing it
-_WRITES_INTO = ("table1",)
+def _table1_files() -> tuple[str, ...]:
+    from primo.reproduce.table1 import TABLE1_FILES
+
+    return TABLE1_FILES
+
+
+#: reproductions that write their files into a folder (keeping the rest), with the names they write
+_WRITES_INTO = {"table1": _table1_files}
 
 FORCE_HELP = ("replace the output folder even if primo did not write it: DELETES EVERYTHING IN IT; "
               "if it is a symbolic link, the link (never its target) is replaced by a new folder. "
@@ -509,8 +519,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _solver_bench(argv: list[str]) -> int:
     """``primo bench`` without a scene: check its --out (it writes files into the folder), then run it."""
-    from primo.bench import RESULTS, bench_main
-    from primo.output import check_output_dir, output_lock
+    from primo.bench import BENCH_FILES, RESULTS, bench_main
+    from primo.output import check_files_into, output_lock
 
     out = RESULTS
     for i, a in enumerate(argv):
@@ -520,7 +530,7 @@ def _solver_bench(argv: list[str]) -> int:
             out = a.split("=", 1)[1]
     if any(a in ("-h", "--help") for a in argv):
         return int(bench_main(argv) or 0)
-    out = check_output_dir(out, into=True)
+    out = check_files_into(out, BENCH_FILES)
     with output_lock(out, wait=False):  # two benchmarks writing the same files would mix their tables
         return int(bench_main(argv) or 0)
 

@@ -200,16 +200,39 @@ class EditSession:
                 d["targets"] = [[float(x) for x in k[f]] for f in sorted(k)]  # absolute, as the editor moved them
                 d.pop("offsets", None)
             anim["drag"] = drags
-        return "# Written by primo edit from " + os.path.relpath(self.scene.path, here) + "\n\n" + to_toml(raw)
+        return SAVE_HEADER + " from " + os.path.relpath(self.scene.path, here) + "\n\n" + to_toml(raw)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the edited scene to ``path`` (atomically) and check that it loads."""
         from primo.output import atomic_write_text
 
-        path = Path(path)
+        path = check_save_path(path)
         atomic_write_text(path, self.scene_toml(path))
         load_scene(path)  # what was written must be a valid scene
         return path
+
+
+SAVE_HEADER = "# Written by primo edit"
+
+
+def check_save_path(path: str | os.PathLike) -> Path:
+    """``path`` if "Save" may write there: absent, or a file an earlier Save wrote (never a user's file or a link)."""
+    from primo.output import OutputError
+
+    path = Path(path)
+    if not os.path.lexists(path):
+        return path
+    if path.is_symlink() or not path.is_file():
+        raise OutputError(f"{path}: is not a regular file; Save writes a scene file there and replaces nothing "
+                          "else: give --save another path")
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            first = fh.readline()
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot read the existing file ({exc.strerror or exc})") from None
+    if not first.startswith(SAVE_HEADER):
+        raise OutputError(f"{path}: exists and was not written by primo edit; move it or give --save another path")
+    return path
 
 
 # ---------------------------------------------------------------------- TOML
@@ -288,6 +311,7 @@ class Editor:
         p, m = session.pipe, session.pipe.model
         self.save_path = Path(save_path) if save_path else session.scene.path.with_name(
             session.scene.path.stem + "_edited.toml")
+        check_save_path(self.save_path)  # a user's file there is refused now, not at the first Save
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.scene.set_up_direction(up)
         self.url = f"http://{host}:{self.server.get_port()}"

@@ -277,10 +277,17 @@ def output_lock(out: str | os.PathLike, *, wait: bool) -> Iterator[None]:
 def _acquire_file_lock(lp: Path, out: Path, wait: bool) -> int:
     lp.parent.mkdir(parents=True, exist_ok=True)
     while True:
-        try:
-            fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        try:  # never through a link: a link of that name would have its target truncated
+            fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
         except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise OutputError(f"{out}: {lp} is a symbolic link, not primo's lock file; remove it") from None
             raise OutputError(f"{out}: cannot write beside the output folder ({lp.parent}: {_reason(exc)})") from None
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or not re.fullmatch(rb"\d*\n?", os.pread(fd, 32, 0)):
+            os.close(fd)  # someone else's file of that name: truncating or removing it would destroy it
+            raise OutputError(f"{out}: {lp} is in the way and is not primo's lock file (a process id); "
+                              "move it, or choose another --out")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
@@ -522,6 +529,67 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    return path
+
+
+def check_files_into(folder: str | os.PathLike, names, *, force: bool = False) -> Path:
+    """Check, touching nothing, that primo may write the files ``names`` into ``folder``, keeping the rest.
+
+    For writers that add files to a folder instead of replacing it (the solver
+    benchmark, Table 1). A name already present must be a regular file that the
+    folder's marker says primo wrote (``force``: any regular file or link, the
+    link itself being replaced); a folder, device or other special file there is
+    always refused.
+
+    Returns
+    -------
+    Path
+        ``folder`` made absolute.
+    """
+    folder = check_output_dir(folder, force=force, into=True)
+    if not os.path.isdir(folder):
+        return folder
+    m = read_marker(folder)
+    ours = set() if m is None else {str(x) for x in m["entries"]}
+    for name in names:
+        p = folder / name
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            raise OutputError(f"{p}: cannot use the output file: {_reason(exc)}") from None
+        if stat.S_ISLNK(st.st_mode):
+            if _forced(folder, force):
+                continue
+            raise OutputError(f"{p}: is a symbolic link; primo does not write through links: remove it, choose "
+                              "another --out, or pass --force to replace the link (only the link)")
+        if not stat.S_ISREG(st.st_mode):
+            raise OutputError(f"{p}: is {'a folder' if stat.S_ISDIR(st.st_mode) else _kind(st.st_mode)}; primo "
+                              "writes a file of that name there and never replaces anything else: choose another --out")
+        if name not in ours and not _forced(folder, force):
+            raise OutputError(f"{p}: a file primo did not write; move it, choose another --out, or pass --force "
+                              "to replace it")
+    return folder
+
+
+def write_into(folder: str | os.PathLike, name: str, data: bytes, *, force: bool = False) -> Path:
+    """Write the file ``name`` into ``folder`` atomically, keeping the folder's other entries.
+
+    The file is checked as :func:`check_files_into` does, written through a
+    fresh temporary name and a rename (a link of that name is replaced, never
+    followed), and recorded in the folder's marker so that a later run may
+    replace it. Call with the folder's :func:`output_lock` held.
+    """
+    folder = check_files_into(folder, [name], force=force)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        path = atomic_write_bytes(folder / name, data)
+        m = read_marker(folder) or {"written_by": "primo", "run": secrets.token_hex(8), **_IDENTITY, "entries": []}
+        m["entries"] = sorted({str(x) for x in m["entries"]} | {name})
+        atomic_write_json(folder / MARKER, m)
+    except OSError as exc:
+        raise OutputError(f"{folder / name}: cannot write the result: {_reason(exc)}") from None
     return path
 
 

@@ -27,8 +27,7 @@ deterministic: same input, same bytes.
 """
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -41,6 +40,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib import colormaps  # noqa: E402
+
+from primo.output import atomic_write_bytes  # noqa: E402
 
 __all__ = ["render_mesh", "render_meshes_grid", "render_frame_image", "label_colors", "view_basis", "view_title",
            "cage_lines", "VIEW_NAMES"]
@@ -449,19 +450,9 @@ def _save(fig, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.stem + ".", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=_DPI, format="png", metadata={"Software": None})
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=_DPI, format="png", metadata={"Software": None})
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def _check_size(size):

@@ -1,6 +1,10 @@
 """Small closed test meshes built in code (no data files)."""
 from __future__ import annotations
 
+import os
+import textwrap
+from pathlib import Path
+
 import numpy as np
 
 
@@ -22,3 +26,44 @@ def capsule_bar(length=4.0, radius=0.5, n_around=24, n_along=64):
         F.append([s, (j + 1) % n_around, j])
         F.append([e, last + j, last + (j + 1) % n_around])
     return V, np.array(F)
+
+
+#: the checkout's root, and the environment for subprocesses: this checkout's primo first on the path
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+#: a two-bone bar bent 30 degrees over two frames (a second or two to run); ``{output}`` ends [output]
+BAR_SCENE = """
+[scene]
+name = "bar"
+[model]
+mesh = "bar.obj"
+joints = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]]
+bones = [[0, 1], [1, 2]]
+bone_names = ["upper", "lower"]
+[cage]
+cells = 8
+[embedding]
+centres = 30
+[animation]
+frames = 2
+fixed = ["upper"]
+[[animation.keys]]
+bone = "lower"
+frames = [0, 1]
+rotations = [[0, 0, 0], [0, 0, 30]]
+[output]
+dir = "out"
+{output}
+"""
+
+
+def write_bar_scene(folder: Path, text: str | None = None, *, output: str = 'meshes = "ply"\npictures = [1]') -> Path:
+    """Write ``bar.obj`` (a capsule bar of length 4) and ``bar.toml`` (``text``, or :data:`BAR_SCENE`) into ``folder``."""
+    from primo.run import write_mesh
+
+    V, F = capsule_bar(4.0, 0.5, 12, 24)
+    write_mesh(folder / "bar.obj", V, F)
+    p = folder / "bar.toml"
+    p.write_text(textwrap.dedent(text if text is not None else BAR_SCENE.format(output=output)))
+    return p

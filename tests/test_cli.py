@@ -107,6 +107,14 @@ def test_committed_results_hold_no_machine_paths_and_are_marked():
         if d.is_dir():
             assert read_marker(d) is not None, f"{d} has no .primo-output.json: primo would refuse to replace it"
             assert foreign_entries(d) == [], f"{d}: entries its marker does not name"
+    from primo.bench import BENCH_FILES
+    from primo.reproduce.table1 import TABLE1_FILES
+
+    for d, names in ((results / "table1", TABLE1_FILES), (results / "primo_bench", BENCH_FILES),
+                     (results / "primo_bench" / "quiet_24", BENCH_FILES)):
+        if d.is_dir():  # writers into a folder replace only the files its marker names
+            present = {n for n in names if (d / n).exists()}
+            assert read_marker(d) is not None and present <= set(read_marker(d)["entries"]), d
 
 
 def test_internal_error_in_a_real_process_is_exit_1(tmp_path):

@@ -198,3 +198,21 @@ def test_browser_shows_the_mesh_and_follows_a_drag(editor):
         br.close()
         for g in editor._gizmos.values():
             g.visible = True
+
+
+def test_save_never_replaces_a_users_file(tmp_path):
+    from primo.edit import SAVE_HEADER, check_save_path
+    from primo.output import OutputError
+
+    mine = tmp_path / "default_edited.toml"
+    mine.write_text("# my own notes\n")
+    with pytest.raises(OutputError, match="not written by primo edit"):
+        check_save_path(mine)
+    link = tmp_path / "l.toml"
+    link.symlink_to(mine)
+    with pytest.raises(OutputError, match="not a regular file"):
+        check_save_path(link)
+    ours = tmp_path / "x.toml"
+    ours.write_text(SAVE_HEADER + " from default.toml\n")
+    assert check_save_path(ours) == ours and check_save_path(tmp_path / "new.toml") == tmp_path / "new.toml"
+    assert mine.read_text() == "# my own notes\n"

@@ -5,6 +5,7 @@ import numpy as np
 
 from embedding.sampling import poisson_disk_centres
 from embedding.synthetic import capsule_model
+from primo.output import MARKER, read_marker
 from primo.reproduce.table1 import PAPER, lbs_centre_frames, table1
 
 
@@ -36,4 +37,5 @@ def test_table1_writes_csv_md_png(tmp_path):
     assert "5 cotangent Laplacian iterations on a band of 2 rings" in md and "mean nearest-neighbour" in md
     assert "interpolate" in md and "smooth" in md
     assert (tmp_path / "table1.png").read_bytes()[:4] == b"\x89PNG"
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".") and p.name != MARKER]  # no temporaries left
+    assert set(read_marker(tmp_path)["entries"]) == {"table1.csv", "table1.md", "table1.png", "smoothing.png"}  # a re-run may replace them

@@ -170,3 +170,14 @@ def test_least_recently_used_entries_are_pruned(folder, monkeypatch):
     assert len(names) == 3
     assert f"{cache.entry_key('toy', {'n': 0})}.npz" in names and f"{cache.entry_key('toy', {'n': 1})}.npz" not in names
     assert stranger.read_text() == "not an entry"
+
+
+def test_prune_never_touches_a_link_or_folder_named_like_an_entry(tmp_path):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    target = tmp_path / "precious.npz"
+    target.write_bytes(b"mine")
+    (folder / ("toy-" + "0" * 32 + ".npz")).symlink_to(target)
+    (folder / ("toy-" + "1" * 32 + ".npz")).mkdir()
+    assert cache.prune(folder, keep=0) == []
+    assert target.read_bytes() == b"mine" and len(list(folder.iterdir())) == 2

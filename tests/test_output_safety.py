@@ -14,54 +14,21 @@ import socket
 import stat
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
 
-from meshes import capsule_bar
+from meshes import ENV, ROOT, write_bar_scene
 from primo.cli import main
 from primo.output import MARKER, atomic_dir, atomic_write_json, check_output_dir, clean_leftovers, OutputError
-from primo.run import write_mesh
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-
-SCENE = """
-[scene]
-name = "bar"
-[model]
-mesh = "bar.obj"
-joints = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]]
-bones = [[0, 1], [1, 2]]
-bone_names = ["upper", "lower"]
-[cage]
-cells = 8
-[embedding]
-centres = 30
-[animation]
-frames = 2
-fixed = ["upper"]
-[[animation.keys]]
-bone = "lower"
-frames = [0, 1]
-rotations = [[0, 0, 0], [0, 0, 30]]
-[output]
-dir = "out"
-meshes = "ply"
-pictures = [1]
-"""
 
 
 @pytest.fixture
 def scene(tmp_path) -> Path:
     """A two-frame bent bar (a second or two to run)."""
-    V, F = capsule_bar(4.0, 0.5, 12, 24)
-    write_mesh(tmp_path / "bar.obj", V, F)
-    p = tmp_path / "bar.toml"
-    p.write_text(textwrap.dedent(SCENE))
-    return p
+    return write_bar_scene(tmp_path, output='meshes = "ply"\npictures = [1]')
 
 
 def run(*args) -> subprocess.CompletedProcess:
@@ -567,3 +534,76 @@ def test_an_input_error_inside_the_body_is_not_blamed_on_the_output(tmp_path):
         with atomic_dir(out) as tmp:
             raise OSError(28, "No space left on device", str(tmp / "frame_0001.ply"))
     assert not out.exists() and beside(out) == []
+
+
+# ------------------------------------------------ writers that add files to a folder (bench, Table 1)
+
+
+def test_write_into_keeps_a_users_files_and_never_follows_a_link(tmp_path):
+    from primo.output import check_files_into, output_lock, read_marker, write_into
+
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "notes.txt").write_text("mine")
+    (d / "bench.csv").write_text("my own table")
+    target = tmp_path / "target.txt"
+    target.write_text("precious")
+    (d / "bench.md").symlink_to(target)
+    with pytest.raises(OutputError, match=r"bench\.csv: a file primo did not write"):
+        check_files_into(d, ["bench.csv"])
+    with pytest.raises(OutputError, match=r"bench\.md: is a symbolic link"):
+        write_into(d, "bench.md", b"x")
+    os.mkfifo(d / "scaling.png")
+    with pytest.raises(OutputError, match=r"scaling\.png: is a FIFO"):
+        check_files_into(d, ["scaling.png"], force=True)  # never, even with --force
+    with output_lock(d, wait=False):
+        write_into(d, "table.csv", b"1,2\n")
+        write_into(d, "table.csv", b"3,4\n")  # primo's own file: replaced
+        write_into(d, "bench.md", b"new", force=True)  # --force replaces the link itself
+    assert (d / "table.csv").read_bytes() == b"3,4\n"
+    assert target.read_text() == "precious" and not (d / "bench.md").is_symlink()
+    assert (d / "notes.txt").read_text() == "mine" and (d / "bench.csv").read_text() == "my own table"
+    assert set(read_marker(d)["entries"]) == {"table.csv", "bench.md"}
+    assert stat.S_IMODE((d / "table.csv").stat().st_mode) == 0o666 & ~_umask()
+    assert sorted(p.name for p in d.iterdir() if p.name.endswith(".tmp")) == []
+
+
+def _umask() -> int:
+    u = os.umask(0)
+    os.umask(u)
+    return u
+
+
+def test_solver_bench_refuses_a_users_file_before_any_work(tmp_path):
+    out = tmp_path / "b"
+    out.mkdir()
+    (out / "bench.csv").write_text("my own table")
+    t = time.perf_counter()
+    r = run("bench", "--cells", "8", "--scaling", "8", "10", "--out", out)
+    assert r.returncode == 2, r.stderr
+    one_line_error(r.stderr, str(out / "bench.csv"), "primo did not write")
+    assert time.perf_counter() - t < 30  # refused at the check, not after the solves
+    assert (out / "bench.csv").read_text() == "my own table"
+
+
+def test_a_lock_name_in_the_way_is_never_truncated_or_removed(tmp_path):
+    from primo.output import output_lock
+
+    out = tmp_path / "o"
+    target = tmp_path / "target.txt"
+    target.write_text("precious")
+    (tmp_path / ".o.lock").symlink_to(target)
+    with pytest.raises(OutputError, match="symbolic link, not primo's lock file"):
+        with output_lock(out, wait=False):
+            pass
+    assert target.read_text() == "precious"
+    (tmp_path / ".o.lock").unlink()
+    (tmp_path / ".o.lock").write_text("my notes\n")
+    with pytest.raises(OutputError, match="not primo's lock file"):
+        with output_lock(out, wait=False):
+            pass
+    assert (tmp_path / ".o.lock").read_text() == "my notes\n"
+    (tmp_path / ".o.lock").write_text("12345\n")  # a stale lock of a killed primo: taken and removed
+    with output_lock(out, wait=False):
+        pass
+    assert not (tmp_path / ".o.lock").exists()

@@ -4,12 +4,10 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import textwrap
 
 import pytest
 
-from meshes import capsule_bar
-from primo.run import write_mesh
+from meshes import write_bar_scene
 
 SCENE = """
 [scene]
@@ -36,11 +34,7 @@ dir = "out"
 
 @pytest.fixture
 def scene(tmp_path):
-    V, F = capsule_bar(4.0, 0.5, 12, 24)
-    write_mesh(tmp_path / "bar.obj", V, F)
-    p = tmp_path / "bar.toml"
-    p.write_text(textwrap.dedent(SCENE))
-    return p
+    return write_bar_scene(tmp_path, SCENE)
 
 
 def test_info_builds_no_solver_and_renders_nothing(scene, tmp_path, monkeypatch, capsys):

@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 from pathlib import Path
@@ -16,38 +15,11 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from meshes import capsule_bar  # noqa: E402
+from meshes import ENV, write_bar_scene  # noqa: E402
 from primo.errors import InputError  # noqa: E402
 from primo.output import MARKER, output_lock  # noqa: E402
-from primo.run import write_mesh  # noqa: E402
 from primo.sweep import host_slot, load_sweep, parse_grid, run_sweep, work_dir  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-
-SCENE = """
-[scene]
-name = "bar"
-[model]
-mesh = "bar.obj"
-joints = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]]
-bones = [[0, 1], [1, 2]]
-bone_names = ["upper", "lower"]
-[cage]
-cells = 8
-[embedding]
-centres = 30
-[animation]
-frames = 2
-fixed = ["upper"]
-[[animation.keys]]
-bone = "lower"
-frames = [0, 1]
-rotations = [[0, 0, 0], [0, 0, 30]]
-[output]
-dir = "out"
-meshes = "none"
-"""
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +42,7 @@ def cluster():
 
 @pytest.fixture
 def scene(tmp_path) -> Path:
-    V, F = capsule_bar(4.0, 0.5, 12, 24)
-    write_mesh(tmp_path / "bar.obj", V, F)
-    p = tmp_path / "bar.toml"
-    p.write_text(textwrap.dedent(SCENE))
-    return p
+    return write_bar_scene(tmp_path, output='meshes = "none"')
 
 
 def read_table(out: Path) -> list[dict]:

@@ -19,13 +19,14 @@ import io
 import json
 import os
 import sys
-import tempfile
+import stat
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from primo.models.model import Model
+from primo.output import atomic_write_bytes
 
 _PRIMO = Path(__file__).resolve().parents[1]
 #: Libraries whose results end up in a built model (marching cubes, remeshing
@@ -128,22 +129,6 @@ def _check_shapes(a: dict) -> None:
         raise ValueError("W of the wrong shape")
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
     """``build()``'s model, read from the disk cache when an intact entry exists, else built and stored.
 
@@ -185,7 +170,7 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
             return model
     model = build()
     try:
-        _write_atomic(path, _encode(model, key))
+        atomic_write_bytes(path, _encode(model, key))
     except OSError as exc:
         print(f"primo: cannot write the model cache in {folder} ({exc}); set PRIMO_CACHE_DIR or PRIMO_CACHE=0",
               file=sys.stderr)
@@ -212,9 +197,11 @@ def prune(folder: Path, keep: int | None = None) -> list[Path]:
     for p in names:
         if pattern.match(p.name):
             try:
-                entries.append((p.stat().st_mtime_ns, p))
+                st = p.lstat()
             except OSError:
                 continue
+            if stat.S_ISREG(st.st_mode):  # an entry primo wrote; a link or folder of that name is not
+                entries.append((st.st_mtime_ns, p))
     gone = []
     for _, p in sorted(entries, reverse=True)[keep:]:
         try:

@@ -22,6 +22,7 @@ import csv
 import io
 import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,6 +34,7 @@ from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import barycentric_interpolate, poisson_disk_centres
 from embedding.sigma import SIGMA_FACTOR
 from embedding.surface import surface_precompute
+from primo.output import check_files_into, write_into
 
 SAMPLES = (50, 100, 150, 200, 250, 300, 350)
 
@@ -260,10 +262,8 @@ def smoothing_figure(
     }
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+#: the files Table 1 writes into its folder (it keeps whatever else is there)
+TABLE1_FILES = ("table1.csv", "table1.md", "table1.png", "smoothing.png")
 
 
 def table1(
@@ -322,8 +322,7 @@ def table1(
     W = np.asarray(W, dtype=float)
     if frames < 1 or init_repeats < 1:
         raise ValueError(f"frames and init_repeats must be >= 1, got {frames} and {init_repeats}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_files_into(out_dir, TABLE1_FILES if figure else TABLE1_FILES[:3])  # before the measurements
     results = {}
     with _blas_one_thread():
         surface = surface_precompute(V, F)
@@ -343,17 +342,19 @@ def table1(
     w = csv.DictWriter(buf, fieldnames=["samples", "method", "init_ms", "runtime_ms", "total_ms"], lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
-    _atomic_write(out / "table1.csv", buf.getvalue().encode())
+    write_into(out, "table1.csv", buf.getvalue().encode())
     fig = None
     if figure:
-        fig = smoothing_figure(out / "smoothing.png", V, F, W, n=max(samples), seed=seed,
-                               iterations=smoothing_iterations or 5, band=band, sigma_factor=sigma_factor,
-                               min_centres=min_centres)
+        with tempfile.TemporaryDirectory() as tmp:  # rendered aside, then written into the folder like the rest
+            fig = smoothing_figure(Path(tmp) / "smoothing.png", V, F, W, n=max(samples), seed=seed,
+                                   iterations=smoothing_iterations or 5, band=band, sigma_factor=sigma_factor,
+                                   min_centres=min_centres)
+            write_into(out, "smoothing.png", (Path(tmp) / "smoothing.png").read_bytes())
     settings = dict(frames=frames, seed=seed, smoothing_iterations=smoothing_iterations, band=band, smooth=smooth,
                     sigma_factor=sigma_factor, init_repeats=init_repeats, surface_ms=settings_surface_ms, figure=fig,
                     min_centres=min_centres)
-    _atomic_write(out / "table1.md", _markdown(results, samples, V, F, W, model_name, settings).encode())
-    _atomic_write(out / "table1.png", _plot(results, samples))
+    write_into(out, "table1.md", _markdown(results, samples, V, F, W, model_name, settings).encode())
+    write_into(out, "table1.png", _plot(results, samples))
     return rows
 
 
