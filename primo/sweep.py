@@ -422,10 +422,15 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
             futs = {client.submit(run_one, str(sw.scene), {**sw.fixed, **c}, sw.timing, sw.per_host, slot_dir,
                                   key=f"primo-sweep-{k}", pure=False): k for c, r, k in todo}
             new = 0
-            interrupted.append(lambda: f"primo: sweep interrupted: {resumed + new} of {len(runs)} runs kept in {w}; "
+            interrupted.append(lambda: f"primo: sweep stopped: {resumed + new} of {len(runs)} runs kept in {w}; "
                                        "the same command continues from there")
+            combo = {k: c for c, r, k in todo}
             for fut in as_completed(list(futs)):
-                res = fut.result()
+                try:
+                    res = fut.result()
+                except InputError as exc:  # one combination is bad input: say which
+                    where = ", ".join(f"{key}={val!r}" for key, val in combo[futs[fut]].items())
+                    raise InputError(f"{str(exc).splitlines()[0]} (in the sweep's run {where})") from None
                 atomic_write_json(w / f"{futs[fut]}.json", res)
                 done[futs[fut]] = res
                 new += 1

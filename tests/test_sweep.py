@@ -106,6 +106,15 @@ def test_resume_runs_only_the_missing_ones(scene, tmp_path, cluster):
     assert not {k for _, _, k in sw.runs()} & {k for _, _, k in sw2.runs()}
 
 
+def test_a_combination_that_is_bad_input_is_named(scene, tmp_path, cluster):
+    # found by trying a grid with one impossible value: the error named neither the run nor the cause
+    sw = load_sweep(scene, ["embedding.centres=25,10000"])
+    out = tmp_path / "bad"
+    with pytest.raises(InputError, match=r"centres.*\(in the sweep's run embedding\.centres=10000\)$"):
+        run_sweep(sw, out, scheduler=cluster, progress=False)
+    assert not out.exists()
+
+
 def test_timing_runs_do_not_overlap_on_a_host(scene, tmp_path, cluster):
     sw = load_sweep(scene, ["cage.cells=6,7,8"], timing=True)
     s = run_sweep(sw, tmp_path / "t", scheduler=cluster, progress=False, slot_dir=str(tmp_path))
