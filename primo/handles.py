@@ -111,6 +111,115 @@ def check_handle_specs(items: list[dict], name: str) -> None:
         seen.add(h["name"])
 
 
+def bone_handle_cells(anchors: np.ndarray, h: float, C: np.ndarray, BE: np.ndarray, parents: np.ndarray,
+                      driving: np.ndarray, fixed, radius: float, bone_names: list[str], where: str,
+                      vertex_cells: np.ndarray | None = None, vertex_bones: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The cells each driving bone holds, and which bone holds each.
+
+    A cell belongs to the bone nearest to it (its anchor: the cell centre, or its
+    piece's centroid in a split voxel), except that a bone with a parent never
+    claims cells behind its root joint (whose closest point on the bone is the
+    root, on the side away from the bone): a finger's base bone does not reach
+    back into the palm, nor an arm into the chest, and those cells fall to the
+    next nearest bone. A cell whose surface holds the vertices of two limbs
+    (bones neither of which descends from the other: the web between two
+    fingers, a crotch) belongs to their common ancestor (the palm, the pelvis),
+    so that bending one limb does not carry its neighbour through the flesh
+    they share; with no common ancestor no bone holds it. A *fixed* bone holds every cell that belongs to it, so
+    that what the scene calls fixed does not move; any other driving bone holds
+    the cells that belong to it within ``radius`` cell sizes of its segment,
+    leaving the flesh near its joints free for the solve. A short bone with no
+    cell in reach still holds its nearest cells (within half a cell of the
+    closest), so that every driving bone holds something.
+
+    Parameters
+    ----------
+    anchors : (n, 3) cell positions (:attr:`primo.cage.Cage.anchors`)
+    h : float, the cell size
+    C : (j, 3) joints;  BE : (b, 2) bones as joint index pairs (root, tip)
+    parents : (b,) parent bone of each bone, -1 for a root
+    driving : (d,) the bones with a prescribed motion (keyed, their followers, fixed)
+    fixed : sequence of int, the driving bones held at rest
+    radius : float, reach of a moving bone in cell sizes
+    bone_names : list of str, for messages;  where : str, the scene key for messages
+    vertex_cells : (m,) int, optional, the cell of each surface vertex (:attr:`primo.cage.Cage.vertex_cells`)
+    vertex_bones : (m,) int, optional, the bone each vertex follows most (``W.argmax(axis=1)``)
+
+    Returns
+    -------
+    cells : (k,) int, the handle cells, ascending
+    bone : (k,) int, the bone holding each
+
+    Examples
+    --------
+    >>> C = np.array([[0.0, 0, 0], [0, 1, 0], [0.5, 0.5, 0], [1.5, 0.5, 0]])
+    >>> BE = np.array([[0, 1], [2, 3]])
+    >>> A = np.array([[0.25, 0.5, 0], [1.0, 0.5, 0], [2.2, 0.5, 0]])
+    >>> bone_handle_cells(A, 0.5, C, BE, np.array([-1, 0]), np.array([0, 1]), [0], 1.0, ["a", "b"], "x")
+    (array([0, 1]), array([0, 1]))
+    """
+    from primo.models.weights import point_segment_distances
+
+    n = len(anchors)
+    if BE is None or len(BE) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    A, B = C[BE[:, 0]], C[BE[:, 1]]
+    D, _ = point_segment_distances(anchors, A, B)
+    AB = B - A
+    along = ((anchors[:, None, :] - A[None]) * AB[None]).sum(axis=2)  # < 0: behind the root joint
+    behind = (along < 0) & (np.asarray(parents) >= 0)[None, :]
+    D = np.where(behind, np.inf, D)
+    nearest = D.argmin(axis=1)
+    d_near = D[np.arange(n), nearest]
+    moving = np.setdiff1d(driving, np.asarray(list(fixed), dtype=np.int64))
+    free = np.zeros(n, bool)
+    if vertex_cells is not None:
+        for cell, bones in _shared_cells(vertex_cells, vertex_bones, n, parents):
+            lca = _common_ancestor(bones, parents)
+            if lca < 0:  # limbs of different trees meet here: no bone may claim it
+                free[cell] = True
+            else:
+                nearest[cell], d_near[cell] = lca, D[cell, lca]
+    is_handle = ~free & (np.isin(nearest, fixed) | ((d_near <= radius * h) & np.isin(nearest, moving)))
+    for b in moving:
+        if is_handle[nearest == b].any():
+            continue
+        own = np.flatnonzero(nearest == b)
+        if len(own) == 0:
+            raise InputError(f"{where}: no cell is nearer to bone {bone_names[b]!r} than to any other bone; "
+                             f"use smaller cells")
+        d = D[own, b]
+        is_handle[own[d <= d.min() + 0.5 * h]] = True
+    cells = np.flatnonzero(is_handle)
+    return cells, nearest[cells]
+
+
+def _shared_cells(vertex_cells: np.ndarray, vertex_bones: np.ndarray, n_cells: int, parents: np.ndarray):
+    """(cell, bones) for every cell whose vertices follow bones of two limbs (neither descends from the other)."""
+    pairs = np.unique(np.stack([vertex_cells, vertex_bones], axis=1), axis=0)
+    starts = np.flatnonzero(np.r_[True, pairs[1:, 0] != pairs[:-1, 0]])
+    for cell, bones in zip(pairs[starts, 0], np.split(pairs[:, 1], starts[1:])):
+        if len(bones) > 1 and any(_common_ancestor([a, b], parents) not in (a, b) for a in bones for b in bones):
+            yield int(cell), bones
+
+
+def _common_ancestor(bones, parents: np.ndarray) -> int:
+    """The deepest bone that is an ancestor of (or equal to) every bone of ``bones``; -1 if none."""
+    def chain(b):
+        out = []
+        while b >= 0:
+            out.append(int(b))
+            b = parents[b]
+        return out
+
+    common = None
+    for b in bones:
+        c = chain(b)
+        common = c if common is None else [x for x in common if x in set(c)]
+    return common[0] if common else -1
+
+
 def first_target_jump(rest: np.ndarray, first: np.ndarray, diagonal: float) -> float | None:
     """Distance by which a first absolute target leaves the rest position, None when within tolerance."""
     d = float(np.linalg.norm(np.asarray(first, float) - np.asarray(rest, float)))

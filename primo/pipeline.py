@@ -6,11 +6,11 @@ solver's factorisation, the centres and the embedding's factors);
 :meth:`Pipeline.frame` then only fills in numbers. Both stages are timed
 separately, every frame.
 
-How a bone drives the cage: a cell is a handle of bone b when b is the bone
-nearest to the cell's centre and the centre lies within ``handle_radius``
-cell sizes of b's segment. Driving bones are the keyed ones (with their
-descendants when ``follow_children``), the fixed ones, and every bone of an
-animation file. A handle cell gets its bone's rigid motion; all other cells
+How a bone drives the cage: :func:`primo.handles.bone_handle_cells` (a cell
+belongs to its nearest bone; fixed bones hold all their cells, moving ones
+those within ``handle_radius`` cell sizes). Driving bones are the keyed ones
+(with their descendants when ``follow_children``), the fixed ones, and every
+bone of an animation file. A handle cell gets its bone's rigid motion; all other cells
 are free and found by the PriMO solve. Region handles (``[[animation.handles]]``,
 :mod:`primo.handles`) add their hard cells after the bones' and their soft points
 after the drags'; they need no skeleton.
@@ -261,9 +261,8 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
     from primo.cage import point_cells, surface_point_cells
-    from primo.handles import domain_weights, first_target_jump, handles_precompute, jump_message, soft_point_weights
+    from primo.handles import bone_handle_cells, domain_weights, first_target_jump, handles_precompute, jump_message, soft_point_weights
     from primo.models.characters import bone_parents
-    from primo.models.weights import point_segment_distances
     from primo.solver import PrimoSolver
 
     say = (lambda msg: print(f"  {msg}", flush=True)) if progress else (lambda msg: None)
@@ -282,7 +281,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         # add parents of their own (left_arm -> torso), which may close a loop.
         raise InputError(f"{scene.path}: [model] bone_names: {exc}; these names imply parents "
                          f"(e.g. left_arm -> torso) that contradict the skeleton's joints") from None
-    driving, keyed, _ = _driving_bones(scene, model, parents)
+    driving, keyed, fixed = _driving_bones(scene, model, parents)
 
     c = scene.cage
     t = time.perf_counter()
@@ -292,29 +291,11 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     say(f"cage: {cage.n_cells} cells of size {cage.h:.4g}, {cage.n_faces} coupled faces, {rep.get('split_voxels', 0)} "
         f"voxels split into {rep.get('pieces_in_split_voxels', 0)} pieces ({ms['cage']:.0f} ms)")
 
-    # Handle cells: nearest bone within handle_radius cell sizes, if that bone drives (none without bones).
-    # A cell that is one piece of a split voxel is placed at its piece's centroid (cage.anchors).
-    ends = (model.C[model.BE[:, 0]], model.C[model.BE[:, 1]]) if model.n_bones else (np.zeros((1, 3)),) * 2
-    D, _ = point_segment_distances(cage.anchors, *ends)
-    nearest = D.argmin(axis=1)
-    close = D[np.arange(cage.n_cells), nearest] <= c["handle_radius"] * cage.h
-    is_handle = close & np.isin(nearest, driving)
-    # A short bone in a coarse cage may have no cell centre within the radius:
-    # it still drives the cells it is nearest to, the closest of them (within
-    # half a cell of the closest), so that every driving bone holds something.
-    for b in driving:
-        if is_handle[nearest == b].any():
-            continue
-        own = np.flatnonzero(nearest == b)
-        if len(own) == 0:
-            raise InputError(
-                f"{scene.path}: [cage] cells: no cell is nearer to bone {model.bone_names[b]!r} than to any other "
-                f"bone; use smaller cells"
-            )
-        d = D[own, b]
-        is_handle[own[d <= d.min() + 0.5 * cage.h]] = True
-    handle_cells = np.flatnonzero(is_handle)
-    handle_bone = nearest[handle_cells]
+    # Handle cells: which cells each driving bone holds (a split voxel's piece sits at its centroid).
+    handle_cells, handle_bone = bone_handle_cells(
+        cage.anchors, cage.h, model.C, model.BE, parents, driving, fixed, c["handle_radius"],
+        model.bone_names, f"{scene.path}: [cage] cells", vertex_cells=cage.vertex_cells,
+        vertex_bones=None if model.W is None else model.W.argmax(axis=1))
 
     # Soft drags: a rest point (or vertex) pulled to targets interpolated between key frames.
     a = scene.animation

@@ -1,20 +1,43 @@
-"""Drift of the built-in hand's other fingers when the middle finger bends 60 degrees and only the palm is fixed (issue 11)."""
+"""Drift of the built-in hand's other fingers when the middle finger bends 60 degrees and only the palm is fixed (issue 11).
+
+    python scripts/hand_drift.py [--cells 24]
+
+Through a scene (the bones drive the cage by :func:`primo.handles.bone_handle_cells`): for each other
+finger, the largest move of its vertices (those nearest to its bones) as a fraction of the bounding-box
+diagonal, by the PriMO cells themselves (each vertex carried rigidly by its cell), by the trilinear cage
+and by the multi-domain RBF embedding; and the same over the finger proper (more than a cell past the
+knuckles), leaving out the web the finger shares with the middle finger.
+"""
+import argparse
+
 import numpy as np
-from primo.scene import scene_from_dict
+
+from primo.cage import rigid_transform_points
+from primo.models.characters import nearest_bone
 from primo.pipeline import pipeline_precompute
-d = {"scene": {"name": "hand-drift"}, "model": {"character": "hand"}, "cage": {"cells": 24},
-     "embedding": {"method": "trilinear"},
-     "animation": {"frames": 2, "fixed": ["palm"],
-                   "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [60, 0, 0]]}]},
-     "output": {"meshes": "none"}}
-sc = scene_from_dict(d, base_dir=".")
-pipe = pipeline_precompute(sc)
-m = pipe.model
-r = pipe.frame(1)
-dom = m.W.argmax(1)
-names = m.bone_names
-diag = np.linalg.norm(m.V.max(0) - m.V.min(0))
-for fing in ["index", "ring", "thumb", "pinky"]:
-    ids = [i for i, n in enumerate(names) if n.startswith(fing)]
-    sel = np.isin(dom, ids)
-    print(fing, f"max drift {np.linalg.norm(r.V[sel] - m.V[sel], axis=1).max() / diag:.4f} of diagonal", r.converged)
+from primo.scene import scene_from_dict
+
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("--cells", type=int, default=24)
+args = ap.parse_args()
+for method in ("trilinear", "multi"):
+    d = {"scene": {"name": "hand-drift"}, "model": {"character": "hand"}, "cage": {"cells": args.cells},
+         "embedding": {"method": method},
+         "animation": {"frames": 2, "fixed": ["palm"],
+                       "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [60, 0, 0]]}]},
+         "output": {"meshes": "none"}}
+    pipe = pipeline_precompute(scene_from_dict(d, base_dir="."))
+    m, c = pipe.model, pipe.cage
+    r = pipe.frame(1)
+    names = m.bone_names
+    diag = np.linalg.norm(np.ptp(m.V, axis=0))
+    vb = nearest_bone(m.V, m.C, m.BE)
+    rigid = rigid_transform_points(c, r.R, r.t, m.V, c.vertex_cells)
+    knuckle_y = m.C[m.BE[names.index("middle_1"), 0], 1]
+    print(f"{method}: {len(pipe.handle_cells)} handle cells, converged {r.converged} in {r.iterations} iterations")
+    for finger in ("index", "ring", "pinky", "thumb", "middle"):
+        sel = np.isin(vb, [names.index(f"{finger}_{i}") for i in (1, 2, 3)])
+        cells = np.linalg.norm(rigid[sel] - m.V[sel], axis=1).max() / diag
+        surf = np.linalg.norm(r.V[sel] - m.V[sel], axis=1) / diag
+        proper = surf[m.V[sel, 1] > knuckle_y + c.h].max()
+        print(f"  {finger:7s} cells {cells:.2e}  surface {surf.max():.4f}  finger proper {proper:.4f}  (of the diagonal)")

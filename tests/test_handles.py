@@ -358,3 +358,59 @@ def test_cli_refuses_a_jumping_target_in_one_line_and_info_lists_handles(bar, ca
     assert [h["name"] for h in info["handles"]] == ["tip", "root"]
     assert info["handles"][0]["weight"] == 3.0 and info["handles"][1]["weight"] == "hard"
     assert info["bones"] == 0 and info["domains"]["count"] == 2
+
+
+def test_bone_handle_cells_rules():
+    from primo.handles import bone_handle_cells
+
+    # a root bone along +Y (fixed) and a child bone along +X whose root joint is off the parent's segment
+    C = np.array([[0.0, 0, 0], [0, 1, 0], [0.5, 0.5, 0], [1.5, 0.5, 0], [0.5, -0.5, 0], [1.5, -0.5, 0]])
+    BE = np.array([[0, 1], [2, 3], [4, 5]])
+    parents = np.array([-1, 0, 0])
+    A = np.array([[0.05, 0.5, 0],    # on the root bone
+                  [0.3, 0.5, 0],     # behind the child's root joint, nearer to it than to the root bone
+                  [1.0, 0.5, 0],     # on the child
+                  [1.4, 0.0, 0],     # shared by the two children (their vertices both lie in it)
+                  [3.0, 0.5, 0]])    # on the child's line, far beyond reach
+    cells, bone = bone_handle_cells(A, 0.25, C, BE, parents, np.array([0, 1]), [0], 1.0, ["r", "a", "b"], "x",
+                                    vertex_cells=np.array([3, 3, 2]), vertex_bones=np.array([1, 2, 1]))
+    got = dict(zip(cells.tolist(), bone.tolist()))
+    assert got[0] == 0 and got[1] == 0  # behind the child's root: the (fixed) parent holds it, all of its domain
+    assert got[2] == 1 and 4 not in got  # a moving bone holds only what is within its reach
+    assert got[3] == 0  # the cell two sibling limbs share goes to their common ancestor
+
+
+def test_bending_the_middle_finger_leaves_the_held_palm_and_the_other_fingers_still():
+    """Issue 11 through a scene: only the palm fixed, middle_1 bent 60 degrees, the other fingers free."""
+    from primo.cage import rigid_transform_points
+    from primo.models.characters import nearest_bone
+    from primo.scene import scene_from_dict
+
+    d = {"scene": {"name": "hand"}, "model": {"character": "hand"}, "cage": {"cells": 24},
+         "animation": {"frames": 2, "fixed": ["palm"],
+                       "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [60, 0, 0]]}]},
+         "output": {"meshes": "none"}}
+    pipe = pipeline_precompute(scene_from_dict(d, base_dir="."))
+    m, c = pipe.model, pipe.cage
+    r = pipe.frame(1)
+    assert r.converged
+    names = m.bone_names
+    diag = np.linalg.norm(np.ptp(m.V, axis=0))
+    vb = nearest_bone(m.V, m.C, m.BE)
+    rigid = rigid_transform_points(c, r.R, r.t, m.V, c.vertex_cells)
+    knuckle_y = m.C[m.BE[names.index("middle_1"), 0], 1]
+    for finger in ("index", "ring", "pinky", "thumb"):
+        sel = np.isin(vb, [names.index(f"{finger}_{i}") for i in (1, 2, 3)])
+        # the cells of the other fingers do not move at all
+        assert np.linalg.norm(rigid[sel] - m.V[sel], axis=1).max() < 1e-9 * diag, finger
+        moved = np.linalg.norm(r.V[sel] - m.V[sel], axis=1) / diag
+        # the surface: the finger itself stays within 0.5 % of the diagonal; the web it shares with the
+        # middle finger (within a cell of the knuckles) is carried by the seam smoothing, a little
+        assert moved[m.V[sel, 1] > knuckle_y + c.h].max() <= 0.005, finger
+        assert moved.max() <= 0.015, finger
+    mid = np.isin(vb, [names.index(f"middle_{i}") for i in (1, 2, 3)])
+    assert (np.linalg.norm(r.V[mid] - m.V[mid], axis=1) / diag).max() > 0.2  # it did bend
+    palm = vb == names.index("palm")
+    low = palm & (m.V[:, 1] < knuckle_y - c.h)
+    assert np.linalg.norm(rigid[low] - m.V[low], axis=1).max() < 1e-9 * diag  # the held palm's cells stay
+    assert np.linalg.norm(r.V[palm] - m.V[palm], axis=1).max() <= 0.015 * diag
