@@ -24,13 +24,13 @@ from .sigma import GEODESIC_SIGMA_FACTOR, SIGMA_FACTOR, SIGMA_RULES, describe_ru
 from .smoothing import seam_smoothing_precompute
 
 
-def _smoother(V, F, C, band, iterations, smooth, groups=None):
-    if band is None or smooth is None or iterations == 0:
+def _smoother(V, F, C, band_mask, iterations, smooth, groups=None):
+    if band_mask is None or smooth is None or iterations == 0:
         return None
     if F is None:
         raise ValueError("smoothing on a band needs the faces F")
     vg, cg = (None, None) if groups is None else groups
-    return seam_smoothing_precompute(V, F, band, iterations=iterations, mode=smooth, C=C, vertex_groups=vg, centre_groups=cg)
+    return seam_smoothing_precompute(V, F, band_mask, iterations=iterations, mode=smooth, C=C, vertex_groups=vg, centre_groups=cg)
 
 
 def single_rbf_precompute(
@@ -41,7 +41,7 @@ def single_rbf_precompute(
     sigma_factor: float = SIGMA_FACTOR,
     cond_max: float = COND_MAX,
     F: np.ndarray | None = None,
-    band: np.ndarray | None = None,
+    band_mask: np.ndarray | None = None,
     smoothing_iterations: int = 5,
     smooth: str | None = "displacements",
     groups: tuple[np.ndarray, np.ndarray] | None = None,
@@ -58,8 +58,8 @@ def single_rbf_precompute(
         Default (or ``"spacing"``) ``sigma_factor`` times the mean nearest-neighbour
         distance of ``C``; ``"paper"``: the mean pairwise distance of ``C``.
     F : (f, 3) int array, optional
-        Needed only with ``band``.
-    band : (m,) bool array, optional
+        Needed only with ``band_mask``.
+    band_mask : (m,) bool array, optional
         Vertices to smooth after interpolation (none by default, as in the paper).
     groups : ((m,) int array, (n,) int array), optional
         Domain of every vertex and centre (e.g. a :class:`~embedding.domains.DomainPartition`'s
@@ -90,7 +90,7 @@ def single_rbf_precompute(
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
     K = vertex_values(V - frame.shift, C - frame.shift, s, frame.scale)
     t1 = time.perf_counter()
-    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth, groups)
+    smoother = _smoother(V, F, C, band_mask, smoothing_iterations, smooth, groups)
     t2 = time.perf_counter()
     allv, allc = np.arange(V.shape[0]), np.arange(C.shape[0])
     emb = _assemble(
@@ -260,7 +260,7 @@ def geodesic_rbf_precompute(
     geodesics: str = "heat",
     backend: str = "pygeodesic",
     progress: bool = False,
-    band: np.ndarray | None = None,
+    band_mask: np.ndarray | None = None,
     smoothing_iterations: int = 5,
     smooth: str | None = "displacements",
     groups: tuple[np.ndarray, np.ndarray] | None = None,
@@ -282,7 +282,7 @@ def geodesic_rbf_precompute(
         Exact geodesics' implementation.
     progress : bool
         Progress bar over the centres while the distances are computed.
-    band : (m,) bool array, optional
+    band_mask : (m,) bool array, optional
         Vertices to smooth after interpolation.
     groups : ((m,) int array, (n,) int array), optional
         As in :func:`single_rbf_precompute`.
@@ -313,7 +313,7 @@ def geodesic_rbf_precompute(
     fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")
     K = np.hstack([gaussian(Dvc**2, s), frame.P(V)])
     t2 = time.perf_counter()
-    smoother = _smoother(V, F, C, band, smoothing_iterations, smooth, groups)
+    smoother = _smoother(V, F, C, band_mask, smoothing_iterations, smooth, groups)
     t3 = time.perf_counter()
     emb = _assemble(
         "geodesic", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(n, dtype=np.int64),

@@ -76,7 +76,7 @@ class DomainPartition:
         Other decisions worth reporting (e.g. a small domain kept for want of a neighbour).
     seam : (m,) bool
         Vertices with a one-ring neighbour in another domain.
-    band : (m,) bool
+    band_mask : (m,) bool
         ``seam`` grown by ``rings`` rings.
     rings : int
     min_centres : int
@@ -88,7 +88,7 @@ class DomainPartition:
     merges: list[Merge]
     notes: list[str]
     seam: np.ndarray
-    band: np.ndarray
+    band_mask: np.ndarray
     rings: int
     min_centres: int
     centres_per_domain: np.ndarray = field(default=None)  # type: ignore[assignment]
@@ -242,7 +242,7 @@ def _affine_rank_ok_groups(C: np.ndarray, labels: np.ndarray, groups: list[int],
     return enough & (ev[:, 2] > 0) & (ev[:, 0] > rtol * rtol * ev[:, 2])
 
 
-def seam_band(F: np.ndarray, W: np.ndarray, rings: int) -> np.ndarray:
+def seam_band(F: np.ndarray, W: np.ndarray, rings: int, between: tuple | None = None) -> np.ndarray:
     """Vertices within ``rings`` one-rings of a seam between dominant-bone domains.
 
     Parameters
@@ -251,12 +251,26 @@ def seam_band(F: np.ndarray, W: np.ndarray, rings: int) -> np.ndarray:
     W : (m, b) float array
         Skinning weights; a vertex's domain is its dominant bone.
     rings : int, >= 0
+    between : (bones_a, bones_b), optional
+        Only the seam between the domains of the bones ``bones_a`` and those of ``bones_b``
+        (vertices of one group with a one-ring neighbour in the other); default every seam.
 
     Returns
     -------
     (m,) bool
     """
-    return grow_rings(F, seam_vertices(F, dominant_bone(W)), rings)
+    if between is None:
+        return grow_rings(F, seam_vertices(F, dominant_bone(W)), rings)
+    bones_a, bones_b = between
+    F = np.asarray(F, dtype=np.int64)
+    lab = dominant_bone(W)
+    in_a = np.isin(lab, list(bones_a))
+    in_b = np.isin(lab, list(bones_b))
+    A = adjacency(F, len(lab)).astype(np.float64)
+    seam = (in_a & (A @ in_b.astype(float) > 0)) | (in_b & (A @ in_a.astype(float) > 0))
+    if not seam.any():
+        raise ValueError(f"between: bones {list(bones_a)} and {list(bones_b)} share no seam")
+    return grow_rings(F, seam, rings)
 
 
 def partition_domains(
@@ -424,7 +438,7 @@ def _partition(V, F, W, C, fid, B, *, min_centres, rings, centre_bone, surface, 
         merges=merges,
         notes=notes,
         seam=seam,
-        band=band,
+        band_mask=band,
         rings=int(rings),
         min_centres=int(min_centres),
         centres_per_domain=np.bincount(cdom, minlength=len(order)),

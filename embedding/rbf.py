@@ -476,7 +476,7 @@ def multi_domain_rbf_precompute(
     smoother = None
     if smooth is not None and smoothing_iterations > 0:
         smoother = seam_smoothing_precompute(
-            V, F, part.band, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface,
+            V, F, part.band_mask, iterations=smoothing_iterations, mode=smooth, C=C, surface=surface,
             vertex_groups=part.vertex_domain, centre_groups=part.centre_domain,
         )
     t4 = time.perf_counter()

@@ -161,10 +161,10 @@ class SeamSmoothing:
 
     Attributes
     ----------
-    band : (nb,) int64
+    band_vertices : (nb,) int64
         Vertices updated.
     support : (ns,) int64
-        ``band`` followed by the one-ring vertices outside it that the band reads.
+        ``band_vertices`` followed by the one-ring vertices outside it that the band reads.
     S : (nb, ns) CSR
         One Jacobi step on the band in support order: rows are the normalised weights.
     iterations : int
@@ -175,7 +175,7 @@ class SeamSmoothing:
         (``None`` in ``positions`` mode).
     """
 
-    band: np.ndarray
+    band_vertices: np.ndarray
     support: np.ndarray
     S: sp.csr_matrix
     iterations: int
@@ -186,7 +186,7 @@ class SeamSmoothing:
 
     def iterate(self, Xs: np.ndarray) -> np.ndarray:
         """Run the iterations on values at the support (ns, k), in place; returns ``Xs``."""
-        nb = self.band.shape[0]
+        nb = self.band_vertices.shape[0]
         for _ in range(self.iterations):
             Xs[:nb] = self.S @ Xs
         return Xs
@@ -204,19 +204,19 @@ class SeamSmoothing:
         -------
         (m, 3) float array
         """
-        nb = self.band.shape[0]
+        nb = self.band_vertices.shape[0]
         X = V + D
         if nb == 0 or self.iterations == 0:
             return X
         if self.mode == "positions":
-            X[self.band] = self.iterate(X[self.support])[:nb]
+            X[self.band_vertices] = self.iterate(X[self.support])[:nb]
             return X
         SD = self.iterate(D[self.support])[:nb]
         if self.mode == "displacements":
             if U is None or self._G is None:
                 raise ValueError("displacement smoothing needs the centre displacements U and centres at precompute")
             SD -= self._M @ (self._G @ U)
-        X[self.band] = V[self.band] + SD
+        X[self.band_vertices] = V[self.band_vertices] + SD
         return X
 
 
@@ -245,7 +245,7 @@ def _group_fits(C: np.ndarray, groups: np.ndarray, ng: int) -> tuple[np.ndarray,
 def seam_smoothing_precompute(
     V: np.ndarray,
     F: np.ndarray,
-    band: np.ndarray,
+    band_vertices: np.ndarray,
     *,
     iterations: int = 5,
     mode: str = "displacements",
@@ -263,8 +263,8 @@ def seam_smoothing_precompute(
     V : (m, 3) float array
         Rest positions (the weights are those of the rest surface, fixed over frames).
     F : (f, 3) int array
-    band : (m,) bool array or (nb,) int array
-        Vertices to smooth.
+    band_vertices : (m,) bool array or (nb,) int array
+        Vertices to smooth (a mask or their indices).
     iterations : int
         Laplacian iterations per frame (the paper: 3 to 5).
     mode : {"positions", "rest-corrected", "displacements"}
@@ -300,13 +300,13 @@ def seam_smoothing_precompute(
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if not isinstance(iterations, (int, np.integer)) or iterations < 0:
         raise ValueError(f"iterations must be a non-negative integer, got {iterations}")
-    band = np.asarray(band)
-    if band.dtype == bool:
-        if band.shape != (m,):
-            raise ValueError(f"band mask must have shape ({m},), got {band.shape}")
-        band_idx = np.flatnonzero(band)
+    band_vertices = np.asarray(band_vertices)
+    if band_vertices.dtype == bool:
+        if band_vertices.shape != (m,):
+            raise ValueError(f"band mask must have shape ({m},), got {band_vertices.shape}")
+        band_idx = np.flatnonzero(band_vertices)
     else:
-        band_idx = np.unique(band.astype(np.int64))
+        band_idx = np.unique(band_vertices.astype(np.int64))
         if band_idx.size and (band_idx[0] < 0 or band_idx[-1] >= m):
             raise ValueError(f"band indexes vertices outside 0..{m - 1}")
     # only faces touching the band carry weights the band rows need
@@ -330,7 +330,7 @@ def seam_smoothing_precompute(
         bad = int(band_idx[np.flatnonzero(~(bdeg > 0))[0]])
         raise ValueError(f"band vertex {bad} has no positive-weight neighbour; pass clamp to keep weights positive")
     support, S = band_rows(rows, band_idx, inband)
-    sm = SeamSmoothing(band=band_idx, support=support, S=S, iterations=int(iterations), mode=mode)
+    sm = SeamSmoothing(band_vertices=band_idx, support=support, S=S, iterations=int(iterations), mode=mode)
     if mode == "positions":
         return sm
     sm.delta = sm.iterate(V[support].copy())[: band_idx.size] - V[band_idx]
@@ -361,11 +361,12 @@ def seam_smoothing_precompute(
 
 
 def laplacian_smooth(
-    V: np.ndarray, F: np.ndarray, X: np.ndarray, band: np.ndarray, *, iterations: int = 5, clamp: float | None = 1e-3
+    V: np.ndarray, F: np.ndarray, X: np.ndarray, band_vertices: np.ndarray, *, iterations: int = 5,
+    clamp: float | None = 1e-3
 ) -> np.ndarray:
-    """Smooth per-vertex values ``X`` (m, k) on ``band`` with cotangent weights of the rest surface ``V``; one-off use."""
-    sm = seam_smoothing_precompute(V, F, band, iterations=iterations, mode="positions", clamp=clamp)
+    """Smooth per-vertex values ``X`` (m, k) on ``band_vertices`` (mask or indices) with cotangent weights of the rest surface ``V``; one-off use."""
+    sm = seam_smoothing_precompute(V, F, band_vertices, iterations=iterations, mode="positions", clamp=clamp)
     X = np.array(X, dtype=float, copy=True)
-    if sm.band.size:
-        X[sm.band] = sm.iterate(X[sm.support])[: sm.band.size]
+    if sm.band_vertices.size:
+        X[sm.band_vertices] = sm.iterate(X[sm.support])[: sm.band_vertices.size]
     return X

@@ -12,7 +12,7 @@ from primo import PrimoSolver, cells_in_box, rigid_handle_motion, rigid_transfor
 
 V, F = uv_sphere(16)
 V = V * [3.0, 0.6, 0.6]                                # a closed bar along x, 6 long
-cage = voxelize(V, F, n_cells=16)                      # cubic cells, face-connected
+cage = voxelize(V, F, cells_per_axis=16)                      # cubic cells, face-connected
 left = cells_in_box(cage, hi=[-2.2, np.inf, np.inf])   # cells with centre x < -2.2
 right = cells_in_box(cage, lo=[2.2, -np.inf, -np.inf])
 handles = np.concatenate([left, right])

@@ -26,14 +26,14 @@ _inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
 
 
 @_jit
-def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets, sscale, want_grad, geometric):
+def value_gradient(R, t, centres, a, idx_i, idx_j, mass, scale, sc, sq, targets, sscale, want_grad, geometric):
     """Energy and, on request, gradient and geometric stiffness of cell motions.
 
     Parameters
     ----------
     R : (n, 3, 3) float64
     t : (n, 3) float64
-    centers : (n, 3) float64
+    centres : (n, 3) float64
         Rest cell centres.
     a : (8, 3) float64
         Corner offsets from a cell centre.
@@ -69,7 +69,7 @@ def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets,
             for r in range(3):
                 v = R[i, r, 0] * a[c, 0] + R[i, r, 1] * a[c, 1] + R[i, r, 2] * a[c, 2]
                 b[8 * i + c, r] = v
-                X[8 * i + c, r] = v + centers[i, r] + t[i, r]
+                X[8 * i + c, r] = v + centres[i, r] + t[i, r]
     U = np.zeros((8 * n, 3))
     d = np.empty((4, 3))
     E = 0.0
@@ -119,7 +119,7 @@ def value_gradient(R, t, centers, a, idx_i, idx_j, mass, scale, sc, sq, targets,
         rr = np.empty(3)
         for r in range(3):
             bs[r] = R[i, r, 0] * sq[k, 0] + R[i, r, 1] * sq[k, 1] + R[i, r, 2] * sq[k, 2]
-            rr[r] = bs[r] + centers[i, r] + t[i, r] - targets[k, r]
+            rr[r] = bs[r] + centres[i, r] + t[i, r] - targets[k, r]
         E += sscale[k] * (rr[0] * rr[0] + rr[1] * rr[1] + rr[2] * rr[2])
         if want_grad:
             tw = 2.0 * sscale[k]

@@ -63,18 +63,18 @@ def load_armadillo() -> tuple[np.ndarray, np.ndarray, str]:
     return np.asarray(m.V, float), np.asarray(m.F, np.int64), "armadillo_like (built-in)"
 
 
-def arm_scene(V: np.ndarray, F: np.ndarray, n_cells: int, n_frames: int = 60, angle_deg: float = 90.0,
+def arm_scene(V: np.ndarray, F: np.ndarray, cells_per_axis: int, n_frames: int = 60, angle_deg: float = 90.0,
               feet_frac: float = 0.08, arm_frac: float = 0.55) -> Scene:
-    """The arm-raise scene (module doc) on a cage of ``n_cells`` cells along the longest axis."""
-    cage = voxelize(V, F, n_cells=n_cells)
+    """The arm-raise scene (module doc) on a cage of ``cells_per_axis`` cells along the longest axis."""
+    cage = voxelize(V, F, cells_per_axis=cells_per_axis)
     lo, hi = V.min(axis=0), V.max(axis=0)
-    x, y = cage.centers[:, 0], cage.centers[:, 1]
+    x, y = cage.centres[:, 0], cage.centres[:, 1]
     feet = np.flatnonzero(y < lo[1] + feet_frac * (hi[1] - lo[1]))
     arm = np.flatnonzero((x > arm_frac * hi[0]) & (y > lo[1] + 0.3 * (hi[1] - lo[1])))
     arm = np.setdiff1d(arm, feet)
     if len(feet) == 0 or len(arm) == 0:
-        raise InputError(f"--cells/--scaling: {n_cells} cells select no feet or no arm cells; use more cells")
-    shoulder = np.array([arm_frac * hi[0], cage.centers[arm, 1].mean(), cage.centers[arm, 2].mean()])
+        raise InputError(f"--cells/--scaling: {cells_per_axis} cells select no feet or no arm cells; use more cells")
+    shoulder = np.array([arm_frac * hi[0], cage.centres[arm, 1].mean(), cage.centres[arm, 2].mean()])
     frames = []
     for f in range(1, n_frames + 1):
         Ra = rodrigues(np.array([0.0, 0.0, np.deg2rad(angle_deg) * f / n_frames]))
@@ -132,7 +132,7 @@ def arap_animation(V: np.ndarray, F: np.ndarray, scene: Scene, iterations: int =
     slot[scene.handles] = np.arange(len(scene.handles))
     b = np.flatnonzero(slot[cells] >= 0)  # unique by construction (arap_precomputation needs that)
     hb = slot[cells[b]]
-    cb = scene.cage.centers[cells[b]]
+    cb = scene.cage.centres[cells[b]]
     data = igl.ARAPData()
     data.max_iter = int(iterations)
     V = np.ascontiguousarray(V, np.float64)

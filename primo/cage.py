@@ -82,7 +82,7 @@ class Cage:
         Grid cells along x, y, z.
     ijk : (n, 3) int64
         Grid index of every kept cell.
-    centers : (n, 3) float64
+    centres : (n, 3) float64
         Rest centre of every kept cell.
     faces : (m, 2) int64
         Coupled cell pairs (i, j); cell j is cell i's neighbour in the +axis direction.
@@ -110,7 +110,7 @@ class Cage:
     origin: np.ndarray
     shape: np.ndarray
     ijk: np.ndarray
-    centers: np.ndarray
+    centres: np.ndarray
     faces: np.ndarray
     face_axis: np.ndarray
     grid: np.ndarray = field(repr=False)
@@ -121,12 +121,13 @@ class Cage:
 
     @property
     def n_cells(self) -> int:
+        """Cells the cage keeps (a split voxel counts one per piece)."""
         return int(self.ijk.shape[0])
 
     @property
     def anchors(self) -> np.ndarray:
         """(n, 3) centroid of every cell's piece of solid; the cube centre for a cell that is a whole voxel."""
-        return self.centers if self.piece_centres is None else self.piece_centres
+        return self.centres if self.piece_centres is None else self.piece_centres
 
     @property
     def n_faces(self) -> int:
@@ -234,7 +235,7 @@ def _inside(V, F, P):
     return occ > 0.5
 
 
-def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int | None = None, *,
+def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, cells_per_axis: int | None = None, *,
              max_grid_cells: int = DEFAULT_MAX_GRID_CELLS, disconnected: str = "error", split: bool = True,
              sub: int = DEFAULT_SUB) -> Cage:
     """Voxelise a closed triangle mesh into a face-connected cage of cubic cells.
@@ -246,9 +247,10 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
     F : (f, 3) int
         Triangles of a closed, edge-manifold surface.
     h : float, optional
-        Cell edge length. Give exactly one of ``h`` and ``n_cells``.
-    n_cells : int, optional
-        Cells along the longest axis of the bounding box (``h = extent / n_cells``).
+        Cell edge length. Give exactly one of ``h`` and ``cells_per_axis``.
+    cells_per_axis : int, optional
+        Cells along the longest axis of the bounding box (``h = extent / cells_per_axis``);
+        the cage keeps fewer (:attr:`Cage.n_cells`).
     max_grid_cells : int
         Memory bound on the bounding grid; a larger grid is an error.
     disconnected : {"error", "largest", "keep"}
@@ -268,18 +270,19 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
     """
     V, F = _check_mesh(V, F)
     check_closed(F)
-    if (h is None) == (n_cells is None):
-        raise ValueError("h, n_cells: give exactly one of the cell size h and the cell count n_cells")
+    if (h is None) == (cells_per_axis is None):
+        raise ValueError("h, cells_per_axis: give exactly one of the cell size h and the cells along the longest "
+                         "axis cells_per_axis")
     if disconnected not in ("error", "largest", "keep"):
         raise ValueError(f"disconnected: expected 'error', 'largest' or 'keep', got {disconnected!r}")
     if isinstance(sub, bool) or int(sub) != sub or not 2 <= sub <= 64:
         raise ValueError(f"sub: expected an integer number of samples per cell edge in [2, 64], got {sub!r}")
     bmin, bmax = V.min(axis=0), V.max(axis=0)
     extent = bmax - bmin
-    if n_cells is not None:
-        if int(n_cells) != n_cells or n_cells < 1:
-            raise ValueError(f"n_cells: expected a positive integer, got {n_cells!r}")
-        h = float(extent.max()) / int(n_cells)
+    if cells_per_axis is not None:
+        if int(cells_per_axis) != cells_per_axis or cells_per_axis < 1:
+            raise ValueError(f"cells_per_axis: expected a positive integer, got {cells_per_axis!r}")
+        h = float(extent.max()) / int(cells_per_axis)
     h = float(h)
     if not np.isfinite(h) or h <= 0:
         raise ValueError(f"h: expected a positive finite cell size, got {h!r}")
@@ -302,7 +305,7 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, n_cells: int 
         big = int(np.argmax(sizes))
         if disconnected == "error":
             stray = int(np.flatnonzero(labels != big)[0])
-            c = cage.centers[stray]
+            c = cage.centres[stray]
             raise ValueError(
                 f"V, F: cage has {ncomp} face-connected groups; cell {stray} at centre "
                 f"({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) is not face-connected to the largest "
@@ -336,7 +339,7 @@ def _build(origin, h, shape, flat) -> Cage:
     ijk = np.stack(np.unravel_index(flat, tuple(shape)), axis=1).astype(np.int64)
     grid = np.full(tuple(shape), -1, dtype=np.int32)
     grid.reshape(-1)[flat] = np.arange(flat.size, dtype=np.int32)
-    centers = origin + (ijk + 0.5) * h
+    centres = origin + (ijk + 0.5) * h
     pairs, axes = [], []
     for a in range(3):  # three axes, not a per-cell loop
         nb = ijk.copy()
@@ -349,7 +352,7 @@ def _build(origin, h, shape, flat) -> Cage:
         axes.append(np.full(ok.sum(), a, dtype=np.int64))
     faces = np.concatenate(pairs).astype(np.int64)
     return Cage(h=h, origin=np.asarray(origin, float), shape=np.asarray(shape, np.int64), ijk=ijk,
-                centers=centers, faces=faces, face_axis=np.concatenate(axes), grid=grid)
+                centres=centres, faces=faces, face_axis=np.concatenate(axes), grid=grid)
 
 
 def _adjacency(cage: Cage) -> sp.csr_matrix:
@@ -432,7 +435,7 @@ def _split_cage(c0: Cage, vp, sub: int) -> Cage:
                                  for a in range(3)], 1) / w[:, None]
             sizes[k] = w
             merged += len(bad) - (0 if len(good) else 1)
-            merged_at.append(tuple(round(float(x), 4) for x in c0.centers[v]))
+            merged_at.append(tuple(round(float(x), 4) for x in c0.centres[v]))
             changed = True
         still = [k for k in range(len(split_cells)) if len(sizes[k]) >= 2]
         split_cells = split_cells[still]
@@ -480,8 +483,8 @@ def _assemble(c0: Cage, vflat, npc, split_cells, labels, nearest, cents, sub, la
     n0 = c0.n_cells
     first = np.concatenate([[0], np.cumsum(npc)[:-1]])
     ijk = np.repeat(c0.ijk, npc, axis=0)
-    centers = np.repeat(c0.centers, npc, axis=0)
-    pc = centers.copy()
+    centres = np.repeat(c0.centres, npc, axis=0)
+    pc = centres.copy()
     for k, v in enumerate(split_cells):
         pc[first[v]:first[v] + len(cents[k])] = c0.origin + (c0.ijk[v] * sub + cents[k] + 0.5) * (h / sub)
     grid = np.full(tuple(shape), -1, dtype=np.int32)
@@ -521,7 +524,7 @@ def _assemble(c0: Cage, vflat, npc, split_cells, labels, nearest, cents, sub, la
     faces = np.concatenate(pairs).astype(np.int64)
     face_axis = np.concatenate(axes).astype(np.int64)
     order = np.lexsort((faces[:, 1], faces[:, 0], face_axis))
-    return Cage(h=h, origin=c0.origin, shape=shape, ijk=ijk, centers=centers, faces=faces[order],
+    return Cage(h=h, origin=c0.origin, shape=shape, ijk=ijk, centres=centres, faces=faces[order],
                 face_axis=face_axis[order], grid=grid, piece_centres=pc, report=dict(c0.report))
 
 
@@ -787,7 +790,7 @@ def cells_in_box(cage: Cage, lo=None, hi=None) -> np.ndarray:
     """Indices of cells whose centre lies in the axis-aligned box ``[lo, hi]`` (None: unbounded)."""
     lo = np.full(3, -np.inf) if lo is None else np.asarray(lo, float)
     hi = np.full(3, np.inf) if hi is None else np.asarray(hi, float)
-    return np.flatnonzero(((cage.centers >= lo) & (cage.centers <= hi)).all(axis=1))
+    return np.flatnonzero(((cage.centres >= lo) & (cage.centres <= hi)).all(axis=1))
 
 
 # ----------------------------------------------------------------------------- moving points
@@ -815,14 +818,14 @@ def rigid_transform_points(cage: Cage, R: np.ndarray, t: np.ndarray, P: np.ndarr
     P = np.asarray(P, dtype=np.float64)
     if cells is None:
         cells = point_cells(cage, P)
-    c = cage.centers[cells]
+    c = cage.centres[cells]
     return np.einsum("pij,pj->pi", R[cells], P - c) + c + t[cells]
 
 
 def cell_corners(cage: Cage, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Deformed corners of every cell, (n, 8, 3), corner order :data:`CORNERS`."""
     a = (CORNERS - 0.5) * cage.h  # rest corner offsets from the centre
-    return np.einsum("nij,kj->nki", R, a) + (cage.centers + t)[:, None, :]
+    return np.einsum("nij,kj->nki", R, a) + (cage.centres + t)[:, None, :]
 
 
 def _corner_nodes(cage: Cage) -> tuple[np.ndarray, np.ndarray]:

@@ -84,6 +84,6 @@ def rigid_handle_motion(cage: Cage, cells, R=None, t=None, pivot=None) -> tuple[
     R = np.eye(3) if R is None else check_rotations(R, 1, "R")[0]
     t = np.zeros(3) if t is None else check_vectors(t, 1, "t")[0]
     pivot = np.zeros(3) if pivot is None else check_vectors(pivot, 1, "pivot")[0]
-    c = cage.centers[cells]
+    c = cage.centres[cells]
     ti = (c - pivot) @ R.T + pivot + t - c
     return np.repeat(R[None], k, axis=0), ti

@@ -129,7 +129,7 @@ class CouplingEnergy:
             if not (np.isfinite(lam).all() and (lam > 0).all()):
                 raise ValueError(f"soft_weight: expected positive finite weights, got {soft_weight!r}")
             self.sc = point_cells(cage, soft_points) if soft_cells is None else np.asarray(soft_cells, np.int64)
-            self.sq = soft_points - cage.centers[self.sc]  # lever arms from the cell centre
+            self.sq = soft_points - cage.centres[self.sc]  # lever arms from the cell centre
             # per-point factor lambda_q / (s h^2), (s,)
             self.sscale = np.ascontiguousarray(np.broadcast_to(lam, (len(soft_points),)) / (len(soft_points) * h * h))
         s = len(self.sc)
@@ -140,7 +140,7 @@ class CouplingEnergy:
 
             self._asm = assembly
             c64 = lambda x, dt=np.float64: np.ascontiguousarray(x, dtype=dt)  # one signature: no recompiles
-            self._cdata = dict(centers=c64(cage.centers), a=c64(self.a), idx_i=c64(self.idx_i, np.int64),
+            self._cdata = dict(centres=c64(cage.centres), a=c64(self.a), idx_i=c64(self.idx_i, np.int64),
                                idx_j=c64(self.idx_j, np.int64), mass=c64(MASS), sc=c64(self.sc, np.int64),
                                sq=c64(self.sq), fi=c64(self.fi, np.int64), fj=c64(self.fj, np.int64),
                                Kij=c64(self.Kij), abar_i=c64(self.abar_i), abar_j=c64(self.abar_j),
@@ -150,7 +150,7 @@ class CouplingEnergy:
         c = self._cdata
         y = np.zeros((0, 3)) if targets is None or not len(self.sc) else np.ascontiguousarray(targets, np.float64)
         return self._asm.value_gradient(np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64),
-                                        c["centers"], c["a"], c["idx_i"], c["idx_j"], c["mass"], self.scale,
+                                        c["centres"], c["a"], c["idx_i"], c["idx_j"], c["mass"], self.scale,
                                         c["sc"], c["sq"], y, self.sscale, want_grad, geometric)
 
     # ------------------------------------------------------------------ values
@@ -162,12 +162,12 @@ class CouplingEnergy:
         """Corner gaps ``d_k = T_i(x_k) - T_j(x_k)`` of every face, (m, 4, 3)."""
         if b is None:
             b = self._levers(R)
-        X = (b + (self.cage.centers + t)[:, None, :]).reshape(-1, 3)
+        X = (b + (self.cage.centres + t)[:, None, :]).reshape(-1, 3)
         return (X[self.idx_i] - X[self.idx_j]).reshape(-1, 4, 3)
 
     def soft_residuals(self, R, t, targets) -> np.ndarray:
         """``T_c(q) - y`` of every soft point, (s, 3)."""
-        c = self.cage.centers[self.sc]
+        c = self.cage.centres[self.sc]
         return np.einsum("sab,sb->sa", R[self.sc], self.sq) + c + t[self.sc] - targets
 
     def value(self, R: np.ndarray, t: np.ndarray, targets: np.ndarray | None = None) -> float:

@@ -169,7 +169,7 @@ def _check_indices(idx: np.ndarray, n_vertices: int, where: str) -> np.ndarray:
 
 def _cell_positions(cage) -> np.ndarray:
     # a cell that is one piece of a split voxel is placed at its piece's centroid
-    return getattr(cage, "anchors", cage.centers)
+    return getattr(cage, "anchors", cage.centres)
 
 
 def _vertex_cells(cage, V: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -164,7 +164,7 @@ class Pipeline:
         t0 = time.perf_counter()
         Rb = self.pose_R[f][self.handle_bone]
         tb = self.pose_t[f][self.handle_bone]
-        centres = self.cage.centers[self.handle_cells]
+        centres = self.cage.centres[self.handle_cells]
         hR = Rb
         ht = np.einsum("kij,kj->ki", Rb, centres) + tb - centres
         soft = None if self.soft_targets is None else self.soft_targets[f]
@@ -466,12 +466,12 @@ def _build_cage(scene: Scene, model: Model):
     try:
         if c["cell_size"]:
             return voxelize(model.V, model.F, h=c["cell_size"])
-        return voxelize(model.V, model.F, n_cells=c["cells"])
+        return voxelize(model.V, model.F, cells_per_axis=c["cells"])
     except ValueError as exc:
-        # The cage's own messages name its arguments (h, n_cells, V, F) and
+        # The cage's own messages name its arguments (h, cells_per_axis, V, F) and
         # options a scene does not have; keep the reason only.
         reason = re.sub(r"\s*\((pass|use) [^)]*\)", "", str(exc).split("\n")[0])
-        reason = re.sub(r"^(h|n_cells|V, F|V|F): ", "", reason)
+        reason = re.sub(r"^(h|cells_per_axis|V, F|V|F): ", "", reason)
         advice = ("the cage must be one connected piece: if the mesh is in several parts, join them; "
                   "else use smaller cells" if "connected" in reason else "try other cells or cell_size")
         raise InputError(f"{scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); {advice}") from None
@@ -501,7 +501,7 @@ def build_embedding(model: Model, centres, e: dict):
     # as the multi-domain method would, so that the comparison is like for like.
     from embedding.domains import seam_band
 
-    band = seam_band(model.F, model.W, e["band"])
+    band_mask = seam_band(model.F, model.W, e["band"])
     # the local linear parts of displacement smoothing, fitted per domain (merged as the multi-domain method would)
     from embedding.domains import partition_domains
 
@@ -512,8 +512,8 @@ def build_embedding(model: Model, centres, e: dict):
     if e["method"] == "single":
         from embedding.baselines import single_rbf_precompute
 
-        return single_rbf_precompute(model.V, centres.C, F=model.F, band=band, sigma=sigma, **common)
+        return single_rbf_precompute(model.V, centres.C, F=model.F, band_mask=band_mask, sigma=sigma, **common)
     from embedding.baselines import geodesic_rbf_precompute
 
-    return geodesic_rbf_precompute(model.V, model.F, centres.C, centres.fid, centres.B, band=band, sigma=sigma,
+    return geodesic_rbf_precompute(model.V, model.F, centres.C, centres.fid, centres.B, band_mask=band_mask, sigma=sigma,
                                    geodesics=e.get("geodesics", "heat"), progress=True, **common)

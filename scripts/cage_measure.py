@@ -60,7 +60,7 @@ def median_time(f, repeats):
 def solve(c, fixed, drive, R, pivot):
     hc = np.concatenate([fixed, drive])
     hR = np.concatenate([np.tile(np.eye(3), (len(fixed), 1, 1)), np.tile(R, (len(drive), 1, 1))])
-    cc = c.centers[drive]
+    cc = c.centres[drive]
     ht = np.concatenate([np.zeros((len(fixed), 3)), (cc - pivot) @ R.T + pivot - cc])
     return PrimoSolver(c, hc).solve(hR, ht)
 
@@ -97,7 +97,7 @@ def u_tube(gap):
 # ----------------------------------------------------------------------------- experiments
 
 def limbs_comb(V, F, ys, split):
-    c = voxelize(V, F, split, n_cells=24)
+    c = voxelize(V, F, split, cells_per_axis=24)
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     lab = np.argmin(np.abs(V[:, 1:2] - ys[None]), axis=1)
     lab[V[:, 0] < 0.3] = -1
@@ -116,7 +116,7 @@ def limbs_comb(V, F, ys, split):
 
 def limbs_u(gap, split):
     V, F = u_tube(gap)
-    c = voxelize(V, F, split, n_cells=24)
+    c = voxelize(V, F, split, cells_per_axis=24)
     x, y = c.anchors[:, 0], c.anchors[:, 1]
     drive = np.flatnonzero((x > 0.5) & (y > 0))
     res = solve(c, np.flatnonzero(x < 0.3), drive, rodrigues(np.array([0.0, 0.0, np.pi / 2])),
@@ -138,7 +138,7 @@ def hand_cage(split, web_cells):
     diag = float(np.linalg.norm(m.V.max(0) - m.V.min(0)))
     knuckle = m.C[m.BE[names.index("middle_1"), 0]]
     vb = nearest_bone(m.V, m.C, m.BE)
-    c = voxelize(m.V, m.F, split, n_cells=24)
+    c = voxelize(m.V, m.F, split, cells_per_axis=24)
     D, _ = point_segment_distances(c.anchors, m.C[m.BE[:, 0]], m.C[m.BE[:, 1]])
     y = c.anchors[:, 1]
     web = knuckle[1] + web_cells * c.h
@@ -189,8 +189,8 @@ def counts(models, sizes, repeats):
     rows = []
     for name, (V, F) in models.items():
         for n in sizes:
-            t0, c0 = median_time(lambda: voxelize(V, F, False, n_cells=n), repeats)
-            t1, c1 = median_time(lambda: voxelize(V, F, True, n_cells=n), repeats)
+            t0, c0 = median_time(lambda: voxelize(V, F, False, cells_per_axis=n), repeats)
+            t1, c1 = median_time(lambda: voxelize(V, F, True, cells_per_axis=n), repeats)
             r = c1.report
             rows.append({"model": name, "vertices": len(V), "cells_along": n, "cells_before": c0.n_cells,
                          "cells_after": c1.n_cells, "split_voxels": r["split_voxels"],

@@ -31,7 +31,7 @@ def test_box_voxelisation_counts_and_faces():
     # every face joins neighbours one cell apart along its axis
     d = c.ijk[c.faces[:, 1]] - c.ijk[c.faces[:, 0]]
     assert np.array_equal(d, np.eye(3, dtype=int)[c.face_axis])
-    assert np.allclose(np.linalg.norm(c.centers[c.faces[:, 1]] - c.centers[c.faces[:, 0]], axis=1), c.h)
+    assert np.allclose(np.linalg.norm(c.centres[c.faces[:, 1]] - c.centres[c.faces[:, 0]], axis=1), c.h)
 
 
 @pytest.mark.parametrize("h", [0.37, 0.7, 1.3])
@@ -44,9 +44,9 @@ def test_every_surface_point_lies_in_a_kept_cell(h):
     assert ((P >= lo - 1e-9) & (P <= lo + c.h + 1e-9)).all()
 
 
-def test_cell_count_by_n_cells_and_inside_cells_kept():
+def test_cell_count_by_cells_per_axis_and_inside_cells_kept():
     V, F = l_shape()
-    c = voxelize(V, F, n_cells=12)
+    c = voxelize(V, F, cells_per_axis=12)
     assert np.isclose(c.h, 4.0 / 12)
     # a point deep inside the solid part lies in a kept cell, one outside the L's notch does not
     assert point_cells(c, np.array([[0.6, 0.2, 1.2]]))[0] >= 0
@@ -74,7 +74,7 @@ def test_cell_size_too_large_and_too_small():
         voxelize(V, F, h=5.0)
     with pytest.raises(ValueError, match="h: .*memory bound"):
         voxelize(V, F, h=1e-3)
-    with pytest.raises(ValueError, match="h, n_cells"):
+    with pytest.raises(ValueError, match="h, cells_per_axis"):
         voxelize(V, F)
 
 
@@ -101,7 +101,7 @@ def test_rigid_and_trilinear_point_motion():
     # one global rigid motion: both embeddings reproduce it exactly
     Rg = rodrigues(np.array([0.3, -0.5, 0.9]))
     tg = np.array([1.0, 2.0, -3.0])
-    t = c.centers @ Rg.T + tg - c.centers
+    t = c.centres @ Rg.T + tg - c.centres
     R = np.tile(Rg, (n, 1, 1))
     want = P @ Rg.T + tg
     assert np.allclose(rigid_transform_points(c, R, t, P), want, atol=1e-12)

@@ -65,7 +65,7 @@ def bend_one_arm(cage, V, length=2.0, root=0.3, bend_from=0.5):
     pivot = np.array([bend_from, y[drive].mean(), 0.0])
     hc = np.concatenate([fixed, drive])
     hR = np.concatenate([np.tile(np.eye(3), (len(fixed), 1, 1)), np.tile(R, (len(drive), 1, 1))])
-    c = cage.centers[drive]
+    c = cage.centres[drive]
     ht = np.concatenate([np.zeros((len(fixed), 3)), (c - pivot) @ R.T + pivot - c])
     res = PrimoSolver(cage, hc).solve(hR, ht)
     assert res.converged
@@ -76,7 +76,7 @@ def bend_one_arm(cage, V, length=2.0, root=0.3, bend_from=0.5):
 def test_parallel_arms_a_fraction_of_a_cell_apart_stay_apart(gap_in_widths):
     r = 0.12
     V, F = u_tube(radius=r, gap=2 * r * gap_in_widths)
-    c = quiet_voxelize(V, F, n_cells=24)
+    c = quiet_voxelize(V, F, cells_per_axis=24)
     assert 2 * r * gap_in_widths < 0.3 * c.h  # the gap is a fraction of a cell
     assert c.pieces is not None and c.report["split_voxels"] > 10
     held = np.flatnonzero((V[:, 1] < 0) & (V[:, 0] > 0.3))
@@ -89,7 +89,7 @@ def test_parallel_arms_a_fraction_of_a_cell_apart_stay_apart(gap_in_widths):
         tip = np.flatnonzero((V[:, 1] > 0) & (V[:, 0] > 1.9))
         assert np.linalg.norm(W[tip] - V[tip], axis=1).min() > 1.0
     # one cell per voxel glues the arms: the held one is dragged along (the test can fail)
-    c0 = quiet_voxelize(V, F, n_cells=24, split=False)
+    c0 = quiet_voxelize(V, F, cells_per_axis=24, split=False)
     res0 = bend_one_arm(c0, V)
     W0 = rigid_transform_points(c0, res0.R, res0.t, V, c0.vertex_cells)
     assert np.linalg.norm(W0[held] - V[held], axis=1).max() > 0.1 * 2.0
@@ -98,22 +98,22 @@ def test_parallel_arms_a_fraction_of_a_cell_apart_stay_apart(gap_in_widths):
 def test_glued_arms_are_reported_with_where():
     V, F = u_tube(gap=0.012)
     with pytest.warns(CageWarning, match=r"cell \d+ at \(-?\d"):
-        c0 = voxelize(V, F, n_cells=24, split=False)
+        c0 = voxelize(V, F, cells_per_axis=24, split=False)
     assert len(c0.report["glued"]) > 5
     # a gap below the sample spacing (h / 12) cannot be resolved either: said, not hidden
     Vt, Ft = u_tube(gap=1e-4)
     with pytest.warns(CageWarning, match="cannot resolve.*samples 0.00"):
-        c = voxelize(Vt, Ft, n_cells=24)
+        c = voxelize(Vt, Ft, cells_per_axis=24)
     assert c.report["glued"]
     with warnings.catch_warnings():
         warnings.simplefilter("error", CageWarning)
-        c = voxelize(V, F, n_cells=24)
+        c = voxelize(V, F, cells_per_axis=24)
     assert c.report["glued"] == []
 
 
 def test_no_arm_vertex_shares_a_cell_with_the_other_arm():
     V, F = u_tube(gap=0.012)
-    c = quiet_voxelize(V, F, n_cells=24)
+    c = quiet_voxelize(V, F, cells_per_axis=24)
     arm = np.where(V[:, 0] > 0.2, np.sign(V[:, 1]), 0)
     vc = c.vertex_cells
     assert not np.intersect1d(vc[arm > 0], vc[arm < 0]).size
@@ -140,7 +140,7 @@ def test_hand_middle_finger_bent_leaves_the_neighbouring_fingers_still():
     finger = {f: np.isin(vb, [names.index(f"{f}_{i}") for i in (1, 2, 3)]) for f in ("index", "ring", "middle")}
     drift = {}
     for split in (True, False):
-        c = quiet_voxelize(m.V, m.F, n_cells=24, split=split)
+        c = quiet_voxelize(m.V, m.F, cells_per_axis=24, split=split)
         D, _ = point_segment_distances(c.anchors, m.C[m.BE[:, 0]], m.C[m.BE[:, 1]])
         y = c.anchors[:, 1]
         web = knuckle[1] + 2 * c.h  # the palm: everything below the webs between the fingers
@@ -149,7 +149,7 @@ def test_hand_middle_finger_bent_leaves_the_neighbouring_fingers_still():
         R = rodrigues(np.array([np.pi / 3, 0.0, 0.0]))
         hc = np.concatenate([fixed, drive])
         hR = np.concatenate([np.tile(np.eye(3), (len(fixed), 1, 1)), np.tile(R, (len(drive), 1, 1))])
-        cc = c.centers[drive]
+        cc = c.centres[drive]
         ht = np.concatenate([np.zeros((len(fixed), 3)), (cc - knuckle) @ R.T + knuckle - cc])
         res = PrimoSolver(c, hc).solve(hR, ht)
         assert res.converged
@@ -174,12 +174,12 @@ def test_a_model_without_close_parts_gets_the_same_cage_bit_for_bit(make):
         s = trimesh.creation.icosphere(2)
         V, F = np.asarray(s.vertices), np.asarray(s.faces)
     for n in (8, 17):
-        a = voxelize(V, F, n_cells=n)
-        b = voxelize(V, F, n_cells=n, split=False)
+        a = voxelize(V, F, cells_per_axis=n)
+        b = voxelize(V, F, cells_per_axis=n, split=False)
         assert a.pieces is None and a.report["split_voxels"] == 0
-        for k in ("ijk", "centers", "faces", "face_axis", "grid", "vertex_cells"):
+        for k in ("ijk", "centres", "faces", "face_axis", "grid", "vertex_cells"):
             assert np.array_equal(getattr(a, k), getattr(b, k)), k
-        assert a.anchors is a.centers
+        assert a.anchors is a.centres
         ea, eb = TrilinearEmbedding(a, V), TrilinearEmbedding(b, V)
         assert np.array_equal(ea.WA.toarray(), eb.WA.toarray())
 
@@ -206,7 +206,7 @@ def test_small_split_cage_pieces_and_rigid_exactness(cage):
     n = c.n_cells
     Rg = rodrigues(np.array([0.3, -0.5, 0.9]))
     tg = np.array([1.0, 2.0, -3.0])
-    t = c.centers @ Rg.T + tg - c.centers
+    t = c.centres @ Rg.T + tg - c.centres
     R = np.tile(Rg, (n, 1, 1))
     emb = TrilinearEmbedding(c, V, cells=c.vertex_cells)
     assert np.allclose(emb(np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))), V, atol=1e-12)
@@ -221,7 +221,7 @@ def test_small_split_cage_pieces_and_rigid_exactness(cage):
 
 def test_trilinear_nodes_are_shared_only_between_joined_pieces():
     V, F = u_tube(gap=0.012)
-    c = quiet_voxelize(V, F, n_cells=24)
+    c = quiet_voxelize(V, F, cells_per_axis=24)
     emb = TrilinearEmbedding(c, V, cells=c.vertex_cells)
     arms = 0
     for k0, k in zip(c.pieces.first, c.pieces.count):
@@ -238,14 +238,14 @@ def test_trilinear_nodes_are_shared_only_between_joined_pieces():
 
 def test_surface_points_follow_their_triangles_corner():
     V, F = u_tube(gap=0.012)
-    c = quiet_voxelize(V, F, n_cells=24)
+    c = quiet_voxelize(V, F, cells_per_axis=24)
     rng = np.random.default_rng(0)
     fid = rng.integers(0, len(F), 500)
     B = rng.dirichlet(np.ones(3), 500)
     P = np.einsum("pk,pkd->pd", B, V[F[fid]])
     cells = surface_point_cells(c, P, F, fid, B)
     assert np.array_equal(cells, c.vertex_cells[F[fid, B.argmax(1)]])
-    c0 = quiet_voxelize(V, F, n_cells=24, split=False)
+    c0 = quiet_voxelize(V, F, cells_per_axis=24, split=False)
     assert np.array_equal(surface_point_cells(c0, P, F, fid, B), point_cells(c0, P))
 
 
@@ -287,7 +287,7 @@ def test_bad_sub_is_a_clear_error():
     V, F = capsule_bar()
     for bad in (1, 0, 2.5, True, 100):
         with pytest.raises(ValueError, match="sub:"):
-            voxelize(V, F, n_cells=8, sub=bad)
+            voxelize(V, F, cells_per_axis=8, sub=bad)
 
 
 def test_pipeline_results_unchanged_without_close_parts(tmp_path, monkeypatch):
@@ -342,9 +342,9 @@ def test_a_sliver_across_a_voxel_boundary_does_not_glue():
     # at 64 cells a voxel boundary runs 0.0002 inside one arm: no voxel holds two sampled pieces,
     # but one cell per voxel couples that sliver's voxel (the other arm's) to the arm itself
     V, F = u_tube(gap=0.012)
-    c0 = quiet_voxelize(V, F, n_cells=64, split=False)
+    c0 = quiet_voxelize(V, F, cells_per_axis=64, split=False)
     assert c0.report["glued"]
-    c = quiet_voxelize(V, F, n_cells=64)
+    c = quiet_voxelize(V, F, cells_per_axis=64)
     assert c.pieces is not None and c.report["glued"] == []
     # no coupled face and no cell joins the arms (so bending one cannot move the other)
     side = np.sign(c.anchors[:, 1]) * (c.anchors[:, 0] > 0.3)

@@ -21,8 +21,8 @@ def test_partition_follows_dominant_bone(model):
     assert np.array_equal(p.vertex_domain, dominant_bone(W))
     assert p.centres_per_domain.sum() == 120 and (p.centres_per_domain >= 10).all()
     # the seam is exactly where neighbours disagree; the band contains it and its ring
-    assert p.seam.any() and (p.band >= p.seam).all() and p.band.sum() > p.seam.sum()
-    assert np.array_equal(p.band, grow_rings(F, seam_vertices(F, p.vertex_domain), 1))
+    assert p.seam.any() and (p.band_mask >= p.seam).all() and p.band_mask.sum() > p.seam.sum()
+    assert np.array_equal(p.band_mask, grow_rings(F, seam_vertices(F, p.vertex_domain), 1))
 
 
 def test_small_domain_is_merged_across_the_longest_seam(model):

@@ -72,13 +72,13 @@ def test_surface_rows_give_the_same_band_operator():
     V, F, W = capsule_model(12)
     s = poisson_disk_centres(V, F, 80, seed=0)
     e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="positions")
-    band = e.partition.band
+    band = e.partition.band_mask
     surf = surface_precompute(V, F)
     fast = seam_smoothing_precompute(V, F, band, mode="positions", surface=surf)
     slow = seam_smoothing_precompute(V, F, band, mode="positions", weights=cotangent_weights(V, F))
     local = seam_smoothing_precompute(V, F, band, mode="positions")
     for other in (slow, local):
-        assert np.array_equal(fast.band, other.band) and np.array_equal(np.sort(fast.support), np.sort(other.support))
+        assert np.array_equal(fast.band_vertices, other.band_vertices) and np.array_equal(np.sort(fast.support), np.sort(other.support))
         X = np.random.default_rng(5).normal(size=V.shape)
         assert np.abs(fast.apply(X, np.zeros_like(X)) - other.apply(X, np.zeros_like(X))).max() < 1e-13
     assert np.allclose(np.asarray(fast.S.sum(axis=1)).ravel(), 1.0)

@@ -42,11 +42,11 @@ def test_single_interpolates_every_centre(model):
 
 
 def _methods(V, F, W, s, smooth):
-    band = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth=None).partition.band
+    band = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth=None).partition.band_mask
     kw = dict(smooth=smooth, smoothing_iterations=5)
     yield multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, band=2, **kw)
-    yield single_rbf_precompute(V, s.C, F=F, band=band if smooth else None, **kw)
-    yield geodesic_rbf_precompute(V, F, s.C, s.fid, s.B, band=band if smooth else None, **kw)
+    yield single_rbf_precompute(V, s.C, F=F, band_mask=band if smooth else None, **kw)
+    yield geodesic_rbf_precompute(V, F, s.C, s.fid, s.B, band_mask=band if smooth else None, **kw)
 
 
 @pytest.mark.parametrize("smooth", [None, "displacements"])
@@ -57,14 +57,14 @@ def test_affine_precision(model, smooth):
         err = np.abs(r.V - (V + _affine(V))).max()
         assert err < 1e-9, (e.method, smooth, err)
         if smooth:
-            assert e.smoothing is not None and e.smoothing.band.size > 0
+            assert e.smoothing is not None and e.smoothing.band_vertices.size > 0
 
 
 def test_position_smoothing_moves_only_the_band(model):
     V, F, W, s = model
     e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="positions")
     r = e.deform(_affine(s.C))
-    out = ~e.partition.band
+    out = ~e.partition.band_mask
     assert np.abs(r.V[out] - (V + _affine(V))[out]).max() < 1e-9
     # positions smoothing shrinks the curved band slightly: the paper's behaviour
     assert np.abs(r.V[~out] - (V + _affine(V))[~out]).max() > 1e-6
@@ -82,10 +82,10 @@ def test_locality(model, smooth):
     other = p.vertex_domain != 2
     assert np.abs(r.D[other]).max() == 0.0
     assert np.abs(r.D[~other]).max() > 0.1
-    far = other & ~p.band
+    far = other & ~p.band_mask
     assert np.abs(r.V[far] - V[far]).max() == 0.0
     if smooth:
-        assert np.abs(r.V[other & p.band] - V[other & p.band]).max() > 0  # the band does feel it
+        assert np.abs(r.V[other & p.band_mask] - V[other & p.band_mask]).max() > 0  # the band does feel it
 
 
 def test_single_agrees_with_scipy(model):

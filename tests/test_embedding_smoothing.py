@@ -118,7 +118,7 @@ def test_moving_one_domain_moves_no_seam_between_other_domains(chain, mode):
     else:
         assert np.array_equal(X[still], V[still])
         # while the moved seam is smoothed
-        assert np.abs(X[p.band & (p.vertex_domain == end)] - (V + e.displacements(U))[p.band & (p.vertex_domain == end)]).max() > 1e-3
+        assert np.abs(X[p.band_mask & (p.vertex_domain == end)] - (V + e.displacements(U))[p.band_mask & (p.vertex_domain == end)]).max() > 1e-3
 
 
 @pytest.mark.parametrize("mode", ["displacements", "rest-corrected", "positions"])
@@ -149,7 +149,7 @@ def test_displacement_mode_matches_an_independent_formula():
     m = len(V)
     Wt = cotangent_weights(V, F).toarray()
     T = np.eye(m)
-    band = p.band
+    band = p.band_mask
     T[band] = Wt[band] / Wt[band].sum(1, keepdims=True)
     Sk = np.linalg.matrix_power(T, 3)
     delta = (Sk @ V - V)[band]

@@ -36,12 +36,12 @@ def test_face_integral_matches_quadrature(cage):
         u, v = (ax + 1) % 3, (ax + 2) % 3
         for a, wa in zip(g, w):
             for b, wb in zip(g, w):
-                x = cage.centers[i].copy()
+                x = cage.centres[i].copy()
                 x[ax] += h / 2
                 x[u] += (a - 0.5) * h
                 x[v] += (b - 0.5) * h
-                Ti = R[i] @ (x - cage.centers[i]) + cage.centers[i] + t[i]
-                Tj = R[j] @ (x - cage.centers[j]) + cage.centers[j] + t[j]
+                Ti = R[i] @ (x - cage.centres[i]) + cage.centres[i] + t[i]
+                Tj = R[j] @ (x - cage.centres[j]) + cage.centres[j] + t[j]
                 total += wa * wb * h * h * np.sum((Ti - Tj) ** 2)
     E = coupling_energy(cage, R, t)
     assert np.isclose(E, total / (h * h * cage.n_faces * h * h), rtol=1e-12)
@@ -49,7 +49,7 @@ def test_face_integral_matches_quadrature(cage):
 
 
 def test_gradient_matches_finite_differences(cage):
-    P = cage.centers[[0, 4, 7]] + 0.1
+    P = cage.centres[[0, 4, 7]] + 0.1
     en = CouplingEnergy(cage, soft_points=P, soft_weight=3.0)
     R, t = random_state(cage.n_cells, 2)
     y = P + np.random.default_rng(3).normal(size=P.shape)
@@ -66,7 +66,7 @@ def test_gradient_matches_finite_differences(cage):
 
 
 def test_gauss_newton_blocks_are_2_JtWJ(cage):
-    P = cage.centers[[1, 5]] - 0.05
+    P = cage.centres[[1, 5]] - 0.05
     en = CouplingEnergy(cage, soft_points=P, soft_weight=2.0)
     n = cage.n_cells
     R, t = random_state(n, 4)
@@ -97,7 +97,7 @@ def test_gauss_newton_blocks_are_2_JtWJ(cage):
 def test_global_rigid_motion_has_zero_energy(cage):
     Rg = rodrigues(np.array([1.0, -2.0, 0.5]))
     tg = np.array([3.0, 1.0, -2.0])
-    t = cage.centers @ Rg.T + tg - cage.centers
+    t = cage.centres @ Rg.T + tg - cage.centres
     assert coupling_energy(cage, np.tile(Rg, (cage.n_cells, 1, 1)), t) < 1e-28
 
 
@@ -112,7 +112,7 @@ def test_energy_is_scale_invariant(cage, s):
 def test_gauss_newton_plus_geometric_stiffness_is_the_exact_hessian(cage):
     n = cage.n_cells
     R, t = random_state(n, 3, ang=0.6)
-    q = cage.centers[[1, 4]] + 0.1
+    q = cage.centres[[1, 4]] + 0.1
     y = q + np.array([[0.3, -0.2, 0.5], [0.0, 0.4, 0.1]])
     en = CouplingEnergy(cage, q, 0.7)
     E, g, K = en.value_and_gradient(R, t, y, geometric=True)
@@ -145,7 +145,7 @@ def test_compiled_assembly_matches_the_numpy_reference(cage, soft):
     # irregular face set, at a large deformation
     kw = {}
     if soft:
-        kw = dict(soft_points=cage.centers[[0, 3, 3, 7]] + np.array([0.1, -0.2, 0.05]), soft_weight=3.0)
+        kw = dict(soft_points=cage.centres[[0, 3, 3, 7]] + np.array([0.1, -0.2, 0.05]), soft_weight=3.0)
     ref = CouplingEnergy(cage, compiled=False, **kw)
     fast = CouplingEnergy(cage, compiled=True, **kw)
     assert fast.compiled and not ref.compiled

@@ -63,7 +63,7 @@ def bar(tmp_path):
 
 def _cell_motion(pipe, r, cells):
     """The solved rigid motion of ``cells`` applied to their rest centres."""
-    c = pipe.cage.centers[cells]
+    c = pipe.cage.centres[cells]
     return np.einsum("kij,kj->ki", r.R[cells], c - c) + c + r.t[cells]
 
 
@@ -98,7 +98,7 @@ def test_keyframes_give_the_motion_they_say_on_hard_handles(bar, kind):
     tip = pipe.regions.handles[0]
     pivot = np.array([3.5, 0, 0]) if kind == "rigid" else np.array([4.0, 0, 0])
     np.testing.assert_array_equal(tip.pivot, pivot)
-    c = pipe.cage.centers[tip.cells]
+    c = pipe.cage.centres[tip.cells]
     for f in range(4):
         r = pipe.frame(f)
         s = f / 3
@@ -128,7 +128,7 @@ def test_first_absolute_target_away_from_rest_is_refused_unless_it_jumps(bar):
     pipe = pipeline_precompute(load_scene(bar(TIP + "targets = [[4, 0.2, 0], [4, 0.5, 0]]\njump = true\n", ROOT,
                                               name="j.toml")))
     np.testing.assert_allclose(_cell_motion(pipe, pipe.frame(0), pipe.regions.handles[0].cells)[:, 1]
-                               - pipe.cage.centers[pipe.regions.handles[0].cells][:, 1], 0.2, atol=1e-12)
+                               - pipe.cage.centres[pipe.regions.handles[0].cells][:, 1], 0.2, atol=1e-12)
 
 
 def test_first_drag_target_is_checked_and_drags_take_offsets(bar):
@@ -164,7 +164,7 @@ def test_stiffer_handle_lands_closer_to_its_target(bar):
 def test_soft_term_with_mixed_weights_matches_its_formula_and_finite_differences():
     cage = box_cage((3, 3, 2), h=0.7)
     rng = np.random.default_rng(0)
-    P = cage.centers[[0, 4, 7, 9]] + 0.1
+    P = cage.centres[[0, 4, 7, 9]] + 0.1
     lam = np.array([0.5, 20.0, 1.0, 3.0])
     en = CouplingEnergy(cage, soft_points=P, soft_weight=lam)
     n = cage.n_cells

@@ -94,11 +94,11 @@ def test_other_backends_ignore_single_and_solve_in_double():
 
 def bent_bar(nx=12, angle=120.0):
     c = box_cage((nx, 2, 2), h=1.0, origin=(-nx / 2, -1.0, -1.0))
-    x = c.centers[:, 0]
+    x = c.centres[:, 0]
     a, b = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
     R = rodrigues(np.array([0.0, 0.0, np.deg2rad(angle)]))
     ra, ta = rigid_handle_motion(c, a, np.eye(3))
-    rb, tb = rigid_handle_motion(c, b, R, pivot=c.centers[b].mean(0))
+    rb, tb = rigid_handle_motion(c, b, R, pivot=c.centres[b].mean(0))
     return c, np.r_[a, b], np.concatenate([ra, rb]), np.concatenate([ta, tb])
 
 
@@ -142,7 +142,7 @@ def test_refresh_schedule_is_deterministic():
         prev, seq = None, []
         for f in (0.25, 0.5, 0.75, 1.0):
             ang = rodrigues(np.array([0.0, 0.0, np.deg2rad(120 * f)]))
-            rb, tb = rigid_handle_motion(c, hc[len(hc) // 2:], ang, pivot=c.centers[hc[len(hc) // 2:]].mean(0))
+            rb, tb = rigid_handle_motion(c, hc[len(hc) // 2:], ang, pivot=c.centres[hc[len(hc) // 2:]].mean(0))
             prev = s.solve(np.concatenate([Rh[:len(hc) // 2], rb]), np.concatenate([th[:len(hc) // 2], tb]),
                            init=prev)
             seq.append((prev.iterations, prev.inner_iterations, s.prec_stats["refreshes"], prev.energy))
@@ -173,8 +173,8 @@ def test_single_precision_falls_back_to_double_when_too_ill_conditioned():
     # a stiff soft point (weight 1e6) on a 12-cell bar: single precision's Cholesky of the rest matrix
     # meets a non-positive pivot; the factor must switch to double, not fail
     c = box_cage((12, 3, 3), h=1.0, origin=(-6, -1.5, -1.5))
-    x = c.centers[:, 0]
-    s = PrimoSolver(c, np.flatnonzero(x == x.min()), soft_points=c.centers[[np.argmax(x)]] + 0.3,
+    x = c.centres[:, 0]
+    s = PrimoSolver(c, np.flatnonzero(x == x.min()), soft_points=c.centres[[np.argmax(x)]] + 0.3,
                     soft_weight=1e6, backend="pardiso")
     assert s.fac.dtype == np.float64
     I = np.broadcast_to(np.eye(3), (c.n_cells, 3, 3))

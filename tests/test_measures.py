@@ -5,7 +5,8 @@ from scipy.spatial.transform import Rotation
 
 from primo.errors import InputError
 from primo.pipeline import FrameResult
-from primo.reproduce.measures import (edge_dihedrals, frame_stats, interplay, markdown_table, seam_band,
+from embedding.domains import seam_band
+from primo.reproduce.measures import (edge_dihedrals, frame_stats, interplay, markdown_table,
                                       seam_measure, static_vertices, volume, volume_change, write_table)
 
 
@@ -105,9 +106,11 @@ def test_seam_band_between_two_domains():
     W = np.zeros((len(V), 2))
     W[V[:, 2] >= 0, 0] = 1
     W[V[:, 2] < 0, 1] = 1
-    band0 = seam_band(F, W, [0], [1], rings=0)
+    band0 = seam_band(F, W, 0, between=([0], [1]))
     assert band0.any() and np.abs(V[band0, 2]).max() < 0.3
-    assert seam_band(F, W, [0], [1], rings=2).sum() > band0.sum()
+    assert seam_band(F, W, 2, between=([0], [1])).sum() > band0.sum()
+    with pytest.raises(ValueError, match="share no seam"):
+        seam_band(F, np.ones((len(V), 2)) * [1, 0], 1, between=([0], [1]))
 
 
 def test_frame_stats_and_tables(tmp_path):

@@ -15,7 +15,7 @@ def bar(nx=8, ny=2, nz=2, h=1.0):
 
 
 def ends(c):
-    x = c.centers[:, 0]
+    x = c.centres[:, 0]
     return np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
 
 
@@ -40,7 +40,7 @@ def test_same_rigid_motion_on_every_handle_moves_every_cell_rigidly(linear):
     r = s.solve(Rh, th, max_iter=50)
     assert r.energy < 1e-10
     assert np.abs(r.R - Rg).max() < 1e-6
-    assert np.allclose(r.t, c.centers @ Rg.T + tg - c.centers, atol=1e-6)
+    assert np.allclose(r.t, c.centres @ Rg.T + tg - c.centres, atol=1e-6)
 
 
 def test_energy_never_increases_and_hard_constraints_hold_exactly():
@@ -48,7 +48,7 @@ def test_energy_never_increases_and_hard_constraints_hold_exactly():
     a, b = ends(c)
     s = PrimoSolver(c, np.r_[a, b])
     R = rodrigues(np.array([0, 0, np.deg2rad(100)]))
-    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centers[b].mean(0)])
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centres[b].mean(0)])
     r = s.solve(Rh, th, rel_tol=1e-12)
     assert r.converged and r.iterations > 1
     assert (np.diff(r.energies) <= 0).all()
@@ -60,7 +60,7 @@ def test_energy_never_increases_and_hard_constraints_hold_exactly():
 def test_soft_constraints_pull_to_their_weight():
     c = bar(8, 2, 2)
     a, b = ends(c)
-    q = c.centers[b].mean(0)[None] + np.array([[0.4, 0.0, 0.0]])
+    q = c.centres[b].mean(0)[None] + np.array([[0.4, 0.0, 0.0]])
     y = q + np.array([[0.0, 2.5, 0.0]])
     gaps = []
     for w in (1e-6, 1e-2, 1e0, 1e3):
@@ -75,7 +75,7 @@ def test_soft_constraints_pull_to_their_weight():
 
 def test_soft_constraints_alone_are_enough():
     c = bar(5, 2, 2)
-    q = c.centers[[0, 3, 7, 12, 19]]
+    q = c.centres[[0, 3, 7, 12, 19]]
     y = q + np.array([0.3, 0.0, 0.0])
     r = PrimoSolver(c, [], soft_points=q).solve(None, None, soft_targets=y, rel_tol=1e-12)
     assert r.energy < 1e-12
@@ -85,10 +85,10 @@ def test_soft_constraints_alone_are_enough():
 def test_gauss_newton_and_lbfgs_reach_the_same_minimum():
     c = bar(6, 2, 2)
     a, b = ends(c)
-    s = PrimoSolver(c, np.r_[a, b], soft_points=c.centers[[10]] + 0.2, soft_weight=0.5)
+    s = PrimoSolver(c, np.r_[a, b], soft_points=c.centres[[10]] + 0.2, soft_weight=0.5)
     R = rodrigues(np.array([0.5, 0.3, 0.8]))
-    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centers[b].mean(0)])
-    y = c.centers[[10]] + np.array([[0.5, 1.0, -0.3]])
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centres[b].mean(0)])
+    y = c.centres[[10]] + np.array([[0.5, 1.0, -0.3]])
     gn = s.solve(Rh, th, soft_targets=y, rel_tol=1e-14, grad_tol=1e-14, max_iter=500)
     lb = s.solve(Rh, th, soft_targets=y, method="lbfgs", rel_tol=1e-15, max_iter=2000)
     assert lb.linear == "lbfgs"
@@ -114,8 +114,8 @@ def large_deformation(kind, **solver_kw):
     a, b = ends(c)
     axis = np.array([0, 0, 1.0]) if kind == "bend150" else np.array([1.0, 0, 0])
     total = np.deg2rad(150 if kind == "bend150" else 180)
-    pivot = c.centers[b].mean(0)
-    x0 = c.centers[a, 0].max() + c.h / 2  # where the fixed end meets the free cells
+    pivot = c.centres[b].mean(0)
+    x0 = c.centres[a, 0].max() + c.h / 2  # where the fixed end meets the free cells
     L = pivot[0] - x0
     s = PrimoSolver(c, np.r_[a, b], **solver_kw)
     prev = prev2 = None
@@ -145,7 +145,7 @@ def test_large_deformation_converges_fast_without_inversion(kind, linear):
     r = out[-1]
     assert s.is_local_minimum(r)
     assert (np.linalg.det(r.R) > 0.999999).all()
-    emb = TrilinearEmbedding(c, c.centers)
+    emb = TrilinearEmbedding(c, c.centres)
     assert (emb.corner_jacobian_dets(r.R, r.t) > 0).all()
     if kind == "twist180":  # the far end really turned over
         assert np.allclose(r.R[b[0]], rodrigues(axis * np.pi), atol=1e-9)
@@ -155,7 +155,7 @@ def test_backends_agree():
     c = bar(6, 3, 2)
     a, b = ends(c)
     R = rodrigues(np.array([0.2, 0.9, 0.1]))
-    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centers[b].mean(0)])
+    Rh, th = motion(c, [a, b], [np.eye(3), R], [None, c.centres[b].mean(0)])
     Es = {}
     for be in available_backends():
         for lin in ("pcg", "direct"):
@@ -172,7 +172,7 @@ def test_warm_start_from_previous_frame_takes_fewer_iterations():
     a, b = ends(c)
     s = PrimoSolver(c, np.r_[a, b], linear="direct")
     frames = [motion(c, [a, b], [np.eye(3), rodrigues(np.array([0, 0, np.deg2rad(5 * f)]))],
-                     [None, c.centers[b].mean(0)]) for f in (1, 2)]
+                     [None, c.centres[b].mean(0)]) for f in (1, 2)]
     r1 = s.solve(*frames[0], rel_tol=1e-8)
     cold = s.solve(*frames[1], rel_tol=1e-8)
     warm = s.solve(*frames[1], init=r1, rel_tol=1e-8)
@@ -190,21 +190,21 @@ def test_bad_input_is_a_clear_error():
         PrimoSolver(c, [0, 999])
     with pytest.raises(ValueError, match="handle_cells: names no cell"):
         rigid_handle_motion(c, cells_in_box(c, lo=(100, 100, 100)), np.eye(3))
-    s = PrimoSolver(c, a, soft_points=c.centers[[5]])
+    s = PrimoSolver(c, a, soft_points=c.centres[[5]])
     bad = np.eye(3)
     bad[0, 0] = 1.01
     with pytest.raises(ValueError, match="handle_R: matrix 0 is not a rotation"):
-        s.solve(bad, np.zeros(3), soft_targets=c.centers[[5]])
+        s.solve(bad, np.zeros(3), soft_targets=c.centres[[5]])
     with pytest.raises(ValueError, match="handle_R: .*not a rotation"):
-        s.solve(-np.eye(3), np.zeros(3), soft_targets=c.centers[[5]])  # orthogonal, det -1
+        s.solve(-np.eye(3), np.zeros(3), soft_targets=c.centres[[5]])  # orthogonal, det -1
     with pytest.raises(ValueError, match="soft_targets: contains NaN"):
         s.solve(np.eye(3), np.zeros(3), soft_targets=np.full((1, 3), np.nan))
     with pytest.raises(ValueError, match="handle_t: contains NaN"):
-        s.solve(np.eye(3), np.array([0, np.nan, 0]), soft_targets=c.centers[[5]])
+        s.solve(np.eye(3), np.array([0, np.nan, 0]), soft_targets=c.centres[[5]])
     with pytest.raises(ValueError, match="soft_targets: required"):
         s.solve(np.eye(3), np.zeros(3))
     with pytest.raises(ValueError, match="method"):
-        s.solve(np.eye(3), np.zeros(3), soft_targets=c.centers[[5]], method="newton")
+        s.solve(np.eye(3), np.zeros(3), soft_targets=c.centres[[5]], method="newton")
     with pytest.raises(ValueError, match="backend"):
         PrimoSolver(c, a, backend="umfpack")
 
@@ -247,9 +247,9 @@ def crawl_case():
     # Hessian is indefinite almost everywhere on the way and Newton-CG crawls; a relative-decrease rule
     # would call many of those tiny steps "converged"
     c = box_cage((12, 3, 3), h=1.0, origin=(-6, -1.5, -1.5))
-    x = c.centers[:, 0]
+    x = c.centres[:, 0]
     a = np.flatnonzero(x == x.min())
-    q = c.centers[[np.argmax(x)]] + 0.3
+    q = c.centres[[np.argmax(x)]] + 0.3
     return c, a, q, q + np.array([[20.0, 6.0, 0.0]])
 
 
@@ -281,7 +281,7 @@ def test_projected_steps_walk_where_newton_cg_crawls():
 def test_converged_means_a_first_order_criterion_holds():
     c = bar(10, 2, 2)
     a, b = ends(c)
-    Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(np.array([0, 0, 1.2]))], [None, c.centers[b].mean(0)])
+    Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(np.array([0, 0, 1.2]))], [None, c.centres[b].mean(0)])
     for linear in ("pcg", "direct"):
         s = PrimoSolver(c, np.r_[a, b], linear=linear)
         r = s.solve(Rh, th, rel_tol=1e-8)
@@ -305,7 +305,7 @@ def test_lbfgs_honours_max_iter_and_reports_its_real_stop():
     c = bar(6, 2, 2)
     a, b = ends(c)
     s = PrimoSolver(c, np.r_[a, b])
-    Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(np.array([0.5, 0.3, 0.8]))], [None, c.centers[b].mean(0)])
+    Rh, th = motion(c, [a, b], [np.eye(3), rodrigues(np.array([0.5, 0.3, 0.8]))], [None, c.centres[b].mean(0)])
     for cap in (1, 5):
         r = s.solve(Rh, th, method="lbfgs", max_iter=cap)
         assert r.iterations <= cap and r.stop_reason == "max_iter" and not r.converged
@@ -320,8 +320,8 @@ def test_non_finite_energy_is_an_error_never_a_result():
 
     c = bar(4, 2, 2)
     a, _ = ends(c)
-    s = PrimoSolver(c, a, soft_points=c.centers[[5]], soft_weight=1.0)
-    huge = c.centers[[5]] + 1e200  # finite input whose squared distance overflows
+    s = PrimoSolver(c, a, soft_points=c.centres[[5]], soft_weight=1.0)
+    huge = c.centres[[5]] + 1e200  # finite input whose squared distance overflows
     for method in ("gn", "lbfgs"):
         with pytest.raises(NonFiniteEnergyError, match="energy"):
             s.solve(np.eye(3), np.zeros(3), soft_targets=huge, method=method)
@@ -361,7 +361,7 @@ def test_big_drag_on_the_armadillo_converges_or_says_not(tmp_path):
     assert frames[0].converged and frames[0].energy < 1e-20
     fr = frames[1]
     Rb = P.pose_R[1][P.handle_bone]
-    cc = P.cage.centers[P.handle_cells]
+    cc = P.cage.centres[P.handle_cells]
     ht = np.einsum("kij,kj->ki", Rb, cc) + P.pose_t[1][P.handle_bone] - cc
     bound = P.solver.solve(Rb, ht, P.soft_targets[1], method="lbfgs", rel_tol=1e-12, max_iter=1000).energy
     assert np.isfinite(fr.energy) and bound < 10.0

@@ -37,10 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
 from primo.reproduce.common import (centre_displacements, closeup, displacement_colors, load_reproduction_scene,
                                     machine, say, solve_frames)
-from primo.reproduce.measures import (frame_stats, interplay, markdown_table, seam_band, seam_measure,
+from primo.reproduce.measures import (frame_stats, interplay, markdown_table, seam_measure,
                                       static_vertices, volume_change, write_table)
 
 #: Built-in hand (16 bones, no files) when ../shared/data is absent.
@@ -104,7 +105,7 @@ def _unclamped(pipe):
     emb = multi_domain_rbf_precompute(m.V, m.F, m.W, c.C, c.fid, c.B, surface=raw, band=e["band"],
                                       smoothing_iterations=e["smoothing_iterations"], smooth=e["smoothing"], **kw)
     setup = (time.perf_counter() - t) * 1e3
-    band = emb.partition.band
+    band = emb.partition.band_mask
     idx = np.flatnonzero(band)
     W = raw.cot[idx][:, idx]
     return emb, setup, f"{int((W.data < 1e-3).sum())} of {W.nnz}"
@@ -149,7 +150,7 @@ def _bend_measures(V, F, W, c, emb):
     U = lbs_centre_frames(V, F, W, c.C, c.fid, c.B, 1)[0]
     r = emb.deform(U)
     others = [b for b in range(W.shape[1]) if b != bone]
-    band = seam_band(F, W, [bone], others, rings=3)
+    band = seam_band(F, W, 3, between=([bone], others))
     still = W[:, bone] < 1e-3
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     return {"seam_p99_deg": seam_measure(V, r.V, F, band)["p99_deg"],
@@ -257,7 +258,7 @@ def run(out_dir: Path) -> dict:
     own = _ancestors(pipe.parents, moving)
     dom = m.W.argmax(1)
     others = static & ~np.isin(dom, list(own))
-    band = seam_band(m.F, m.W, moving, [b for b in range(m.n_bones) if b not in moving], rings=3)
+    band = seam_band(m.F, m.W, 3, between=(moving, [b for b in range(m.n_bones) if b not in moving]))
     # centres that the skeleton keeps still: how much interplay the cage itself brings
     from embedding.sampling import barycentric_interpolate
 

@@ -34,11 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
 from primo.reproduce.common import (closeup, load_reproduction_scene, machine, say, solve_frames,
                                     centre_displacements, trilinear)
 from primo.reproduce.fig2 import embedding_variant, quota_centres
-from primo.reproduce.measures import edge_dihedrals, frame_stats, seam_band, seam_measure, volume_change, write_table
+from primo.reproduce.measures import edge_dihedrals, frame_stats, seam_measure, volume_change, write_table
 
 # The built-in Armadillo-like character's right forearm runs elbow (0.68, 1.585, -0.165) ->
 # wrist (0.88, 1.70, -0.40): unit axis (0.608, 0.350, -0.714); 150 degrees about it.
@@ -114,7 +115,7 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
     last = results[-1]
     U = centre_displacements(pipe, last)
     R, t = pipe.pose_R[-1], pipe.pose_t[-1]
-    band = seam_band(m.F, m.W, moving, [b for b in range(m.n_bones) if b not in moving], rings=3)
+    band = seam_band(m.F, m.W, 3, between=(moving, [b for b in range(m.n_bones) if b not in moving]))
 
     variants = []  # (method, iterations, label, V, setup_ms, deform_ms, uses_cage, extra measures)
     runs = [("multi", {"smoothing_iterations": it}) for it in SMOOTHING]

@@ -32,7 +32,7 @@ from primo.errors import InputError
 from primo.output import atomic_write_text
 
 __all__ = ["volume", "volume_change", "edge_dihedrals", "seam_measure", "interplay", "static_vertices",
-           "seam_band", "frame_stats", "write_table", "markdown_table"]
+           "frame_stats", "write_table", "markdown_table"]
 
 
 def _check_pair(V0, V, F):
@@ -163,24 +163,6 @@ def static_vertices(W: np.ndarray, moving: list[int] | np.ndarray, tol: float = 
     if moving.size and (moving.min() < 0 or moving.max() >= W.shape[1]):
         raise InputError(f"measures: moving bones must lie in 0..{W.shape[1] - 1}")
     return W[:, moving].sum(axis=1) < tol if moving.size else np.ones(len(W), dtype=bool)
-
-
-def seam_band(F: np.ndarray, W: np.ndarray, bones_a, bones_b, rings: int = 3) -> np.ndarray:
-    """Vertices within ``rings`` edge rings of the seam between the domains of ``bones_a`` and ``bones_b``.
-
-    Domains are by the largest skinning weight, as in the embedding.
-    """
-    from embedding.domains import adjacency, dominant_bone, grow_rings
-
-    F = np.asarray(F, dtype=np.int64)
-    lab = dominant_bone(np.asarray(W))
-    in_a = np.isin(lab, list(bones_a))
-    in_b = np.isin(lab, list(bones_b))
-    A = adjacency(F, len(lab)).astype(np.float64)
-    seam = (in_a & (A @ in_b.astype(float) > 0)) | (in_b & (A @ in_a.astype(float) > 0))
-    if not seam.any():
-        raise InputError("measures: the two groups of bones share no seam")
-    return grow_rings(F, seam, rings)
 
 
 def frame_stats(results) -> dict:

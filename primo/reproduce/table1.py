@@ -172,7 +172,7 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
         "report": multi.partition.report(),
         "sigmas": multi.sigmas.copy(),
         "conds": multi.conds.copy(),
-        "band_vertices": int(multi.partition.band.sum()),
+        "band_vertices": int(multi.partition.band_mask.sum()),
         "n_domains": multi.partition.n_domains,
         "load": (load0, os.getloadavg()[0]),
     }
@@ -236,7 +236,7 @@ def smoothing_figure(
     Fc, idx = _crop(F, keep)
     local = np.zeros(V.shape[0], dtype=bool)
     local[idx] = True
-    bandc = e0.partition.band[idx].astype(float)
+    bandc = e0.partition.band_mask[idx].astype(float)
     slim = (0.0, float(max(np.percentile(st["none"][idx], 99.5), 1e-12)))
     mlim = (0.0, float(max(moved["positions"][idx].max(), moved["displacements"][idx].max(), 1e-12)))
     items = [
@@ -252,7 +252,7 @@ def smoothing_figure(
         title=f"{n} centres, bend {np.degrees(max_angle):.0f} deg: seam close-up, strain clim {slim[1]:.3f}, "
         f"moved clim {mlim[1]:.3g}",
     )
-    inb = e0.partition.band
+    inb = e0.partition.band_mask
     return {
         "strain_p99_band": {k: float(np.percentile(v[inb & local], 99)) for k, v in st.items()},
         "strain_max_band": {k: float(v[inb & local].max()) for k, v in st.items()},
