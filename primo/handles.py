@@ -126,7 +126,8 @@ def bone_handle_cells(anchors: np.ndarray, h: float, C: np.ndarray, BE: np.ndarr
     (bones neither of which descends from the other: the web between two
     fingers, a crotch) belongs to their common ancestor (the palm, the pelvis),
     so that bending one limb does not carry its neighbour through the flesh
-    they share; with no common ancestor no bone holds it. A *fixed* bone holds every cell that belongs to it, so
+    they share (with none, to the nearest of their chains' roots: limbs fanning
+    out of one joint). A *fixed* bone holds every cell that belongs to it, so
     that what the scene calls fixed does not move; any other driving bone holds
     the cells that belong to it within ``radius`` cell sizes of its segment,
     leaving the flesh near its joints free for the solve. A short bone with no
@@ -173,15 +174,14 @@ def bone_handle_cells(anchors: np.ndarray, h: float, C: np.ndarray, BE: np.ndarr
     nearest = D.argmin(axis=1)
     d_near = D[np.arange(n), nearest]
     moving = np.setdiff1d(driving, np.asarray(list(fixed), dtype=np.int64))
-    free = np.zeros(n, bool)
     if vertex_cells is not None:
         for cell, bones in _shared_cells(vertex_cells, vertex_bones, n, parents):
             lca = _common_ancestor(bones, parents)
-            if lca < 0:  # limbs of different trees meet here: no bone may claim it
-                free[cell] = True
-            else:
-                nearest[cell], d_near[cell] = lca, D[cell, lca]
-    is_handle = ~free & (np.isin(nearest, fixed) | ((d_near <= radius * h) & np.isin(nearest, moving)))
+            if lca < 0:  # limbs of different trees (roots fanning from one joint): the nearest of their roots
+                roots = np.unique([_chain(b, parents)[-1] for b in bones])
+                lca = roots[D[cell, roots].argmin()]
+            nearest[cell], d_near[cell] = lca, D[cell, lca]
+    is_handle = np.isin(nearest, fixed) | ((d_near <= radius * h) & np.isin(nearest, moving))
     for b in moving:
         if is_handle[nearest == b].any():
             continue
@@ -204,18 +204,20 @@ def _shared_cells(vertex_cells: np.ndarray, vertex_bones: np.ndarray, n_cells: i
             yield int(cell), bones
 
 
+def _chain(b: int, parents: np.ndarray) -> list[int]:
+    """``b`` and its ancestors, up to its root."""
+    out = []
+    while b >= 0:
+        out.append(int(b))
+        b = parents[b]
+    return out
+
+
 def _common_ancestor(bones, parents: np.ndarray) -> int:
     """The deepest bone that is an ancestor of (or equal to) every bone of ``bones``; -1 if none."""
-    def chain(b):
-        out = []
-        while b >= 0:
-            out.append(int(b))
-            b = parents[b]
-        return out
-
     common = None
     for b in bones:
-        c = chain(b)
+        c = _chain(b, parents)
         common = c if common is None else [x for x in common if x in set(c)]
     return common[0] if common else -1
 

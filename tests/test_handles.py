@@ -378,6 +378,10 @@ def test_bone_handle_cells_rules():
     assert got[0] == 0 and got[1] == 0  # behind the child's root: the (fixed) parent holds it, all of its domain
     assert got[2] == 1 and 4 not in got  # a moving bone holds only what is within its reach
     assert got[3] == 0  # the cell two sibling limbs share goes to their common ancestor
+    # two roots fanning from one joint: the shared cell goes to the nearer root
+    cells, bone = bone_handle_cells(A, 0.25, C, BE, np.array([-1, -1, 0]), np.array([0, 1]), [0, 1], 1.0,
+                                    ["r", "a", "b"], "x", vertex_cells=np.array([3, 3, 2]), vertex_bones=np.array([1, 2, 1]))
+    assert dict(zip(cells.tolist(), bone.tolist())).get(3) == 1
 
 
 def test_bending_the_middle_finger_leaves_the_held_palm_and_the_other_fingers_still():
@@ -414,3 +418,36 @@ def test_bending_the_middle_finger_leaves_the_held_palm_and_the_other_fingers_st
     low = palm & (m.V[:, 1] < knuckle_y - c.h)
     assert np.linalg.norm(rigid[low] - m.V[low], axis=1).max() < 1e-9 * diag  # the held palm's cells stay
     assert np.linalg.norm(r.V[palm] - m.V[palm], axis=1).max() <= 0.015 * diag
+
+
+def test_two_arms_a_fraction_of_a_cell_apart_one_bent_the_other_held_at_its_root(tmp_path):
+    """Issue 11's capsule case through a scene with a skeleton: arm A bent 90 degrees out of the plane, arm B
+    free but for its root (both roots fixed, fanning from one joint at the bend): B moves < 1e-3 of its length."""
+    from test_cage_split import u_tube
+
+    from primo.cage import rigid_transform_points
+    from primo.scene import scene_from_dict
+
+    length, radius, gap = 2.0, 0.12, 0.012
+    V, F = u_tube(length=length, radius=radius, gap=gap)
+    write_mesh(tmp_path / "u.obj", V, F)
+    R = radius + gap / 2
+    joints = [[-R, 0, 0], [0, R, 0], [0.95 * length, R, 0], [0, -R, 0], [0.95 * length, -R, 0]]
+    bones = [[0, 1], [1, 2], [0, 3], [3, 4]]
+    d = {"scene": {"name": "u"}, "model": {"mesh": "u.obj", "joints": joints, "bones": bones,
+                                           "bone_names": ["root_a", "arm_a", "root_b", "arm_b"]},
+         "cage": {"cells": 24}, "embedding": {"method": "multi", "centres": 200},
+         "animation": {"frames": 2, "fixed": ["root_a", "root_b"],
+                       "keys": [{"bone": "arm_a", "frames": [0, 1], "rotations": [[0, 0, 0], [0, -90, 0]]}]},
+         "output": {"meshes": "none"}}
+    pipe = pipeline_precompute(scene_from_dict(d, base_dir=tmp_path))
+    assert pipe.cage.report["split_voxels"] > 0
+    r = pipe.frame(1)
+    assert r.converged
+    arm_b = (V[:, 1] < 0) & (V[:, 0] > 0.1)
+    arm_a = (V[:, 1] > 0) & (V[:, 0] > 0.1)
+    assert np.linalg.norm(r.V[arm_b] - V[arm_b], axis=1).max() < 1e-3 * length
+    c = pipe.cage  # B's cells themselves do not move at all
+    rigid = rigid_transform_points(c, r.R, r.t, V, c.vertex_cells)
+    assert np.linalg.norm(rigid[arm_b] - V[arm_b], axis=1).max() < 1e-9 * length
+    assert np.linalg.norm(r.V[arm_a] - V[arm_a], axis=1).max() > 0.5 * length  # A did bend
