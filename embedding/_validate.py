@@ -1,4 +1,9 @@
-"""Input checks shared by the public functions; each raises a one-line ValueError naming the argument."""
+"""Input checks shared by the public functions; each raises a one-line ValueError naming the argument.
+
+One style for every message: the argument (``V``, ``F``, or ``mesh.obj: vertices`` when a file
+is named), then what is wrong with it and what was given. :func:`as_mesh` is the one mesh
+validator; ``primo`` (cage, pictures, model files) uses it too, since ``embedding`` cannot import ``primo``.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -11,7 +16,8 @@ def as_points(X, name: str, dim: int = 3) -> np.ndarray:
     if X.shape[0] == 0:
         raise ValueError(f"{name} is empty")
     if not np.isfinite(X).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
+        bad = int(np.flatnonzero(~np.isfinite(X).all(axis=1))[0])
+        raise ValueError(f"{name} contains NaN or infinite values (first: row {bad})")
     return np.ascontiguousarray(X)
 
 
@@ -24,8 +30,42 @@ def as_faces(F, n_vertices: int, name: str = "F") -> np.ndarray:
     if not np.issubdtype(F.dtype, np.integer):
         raise ValueError(f"{name} must be an integer array, got dtype {F.dtype}")
     if F.min() < 0 or F.max() >= n_vertices:
-        raise ValueError(f"{name} indexes vertices outside 0..{n_vertices - 1}")
+        raise ValueError(f"{name} indices must lie in 0..{n_vertices - 1}, got {int(F.min())}..{int(F.max())}")
     return np.ascontiguousarray(F, dtype=np.int64)
+
+
+def as_mesh(V, F, *, name: str | None = None, min_vertices: int = 1,
+            min_faces: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """A triangle mesh checked: finite (m, 3) float64 vertices and (f, 3) int64 triangles indexing them.
+
+    Parameters
+    ----------
+    V : (m, 3) array_like
+    F : (f, 3) array_like of int
+    name : str, optional
+        The mesh's name in messages (e.g. its file): ``"{name}: vertices ..."``; default ``V`` and ``F``.
+    min_vertices, min_faces : int
+        Least sizes the caller needs.
+
+    Returns
+    -------
+    V : (m, 3) float64, C-contiguous
+    F : (f, 3) int64, C-contiguous
+    """
+    vname, fname = ("V", "F") if name is None else (f"{name}: vertices", f"{name}: faces")
+    V, F = np.asarray(V), np.asarray(F)
+    if V.size == 0 or F.size == 0:
+        nv, nf = (len(X) if X.ndim else X.size for X in (V, F))
+        raise ValueError(f"{'V, F' if name is None else name + ': mesh'} is empty ({nv} vertices, {nf} triangles)")
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise ValueError(f"{fname} must have shape (f, 3) (a triangle mesh), got {F.shape}")
+    V = as_points(V, vname)
+    F = as_faces(F, V.shape[0], fname)
+    if V.shape[0] < min_vertices:
+        raise ValueError(f"{vname} must have at least {min_vertices} rows, got {V.shape[0]}")
+    if F.shape[0] < min_faces:
+        raise ValueError(f"{fname} must have at least {min_faces} rows, got {F.shape[0]}")
+    return V, F
 
 
 def as_weights(W, n_vertices: int, name: str = "W") -> np.ndarray:

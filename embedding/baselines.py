@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ._validate import as_faces, as_points, as_surface_points
+from ._validate import as_faces, as_mesh, as_points, as_surface_points
 from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances, vertex_values
 from .rbf import RBFEmbedding, _assemble
 from .sigma import GEODESIC_SIGMA_FACTOR, SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_distances, sigma_rule
@@ -292,8 +292,7 @@ def geodesic_rbf_precompute(
     RBFEmbedding
     """
     t0 = time.perf_counter()
-    V = as_points(V, "V")
-    F = as_faces(F, V.shape[0])
+    V, F = as_mesh(V, F)
     C = as_points(C, "C")
     fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
     n = C.shape[0]

@@ -6,8 +6,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ._validate import as_faces, as_points, as_surface_points, as_weights
+from ._validate import as_mesh, as_points, as_surface_points, as_weights
 from .sampling import barycentric_interpolate
+from .surface import adjacency, unique_edges
 
 #: Default least number of centres a domain keeps before it is merged into a neighbour.
 #: Four affinely independent centres determine the linear part alone and leave the
@@ -127,26 +128,6 @@ def dominant_bone(W: np.ndarray) -> np.ndarray:
     (m,) int64
     """
     return np.asarray(W).argmax(axis=1).astype(np.int64)
-
-
-def unique_edges(F: np.ndarray) -> np.ndarray:
-    """Undirected edges of a triangle mesh, (e, 2) int64 with ``E[:, 0] < E[:, 1]``."""
-    F = np.asarray(F, dtype=np.int64)
-    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
-    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    # one int64 key per edge: np.unique(axis=0) sorts rows as void records, ~50x slower
-    n = int(hi.max()) + 1 if hi.size else 1
-    key = np.sort(lo * n + hi)  # sort + diff: np.unique's hashing is slower here
-    key = key[np.r_[True, key[1:] != key[:-1]]]
-    return np.column_stack([key // n, key % n])
-
-
-def adjacency(F: np.ndarray, m: int, E: np.ndarray | None = None) -> sp.csr_matrix:
-    """Symmetric vertex adjacency of a triangle mesh, (m, m) bool CSR (``E``: its edges, if known)."""
-    E = unique_edges(F) if E is None else E
-    A = sp.coo_matrix((np.ones(2 * len(E), dtype=bool), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(m, m))
-    return A.tocsr()
 
 
 def seam_vertices(F: np.ndarray, labels: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
@@ -330,9 +311,8 @@ def partition_domains(
         On malformed input, a centre outside every domain, or a domain that has
         vertices but too few centres and no neighbour to merge with.
     """
-    V = as_points(V, "V")
+    V, F = as_mesh(V, F)
     m = V.shape[0]
-    F = as_faces(F, m)
     W = as_weights(W, m)
     C = as_points(C, "C")
     fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])

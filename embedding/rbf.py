@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._validate import as_displacements, as_faces, as_points, as_surface_points, as_weights
+from ._validate import as_displacements, as_mesh, as_points, as_surface_points, as_weights
 from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
 from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
@@ -407,9 +407,8 @@ def multi_domain_rbf_precompute(
         domain, its sigma and the estimate).
     """
     t0 = time.perf_counter()
-    V = as_points(V, "V")
+    V, F = as_mesh(V, F)
     m = V.shape[0]
-    F = as_faces(F, m)
     W = as_weights(W, m)
     C = as_points(C, "C")
     n = C.shape[0]

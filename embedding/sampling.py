@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import as_faces, as_points
+from ._validate import as_mesh
 
 
 @dataclass(frozen=True)
@@ -98,8 +98,7 @@ def poisson_disk_centres(
 
     o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
-    V = as_points(V, "V")
-    F = as_faces(F, V.shape[0], "F")
+    V, F = as_mesh(V, F)
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool):
         raise ValueError(f"n must be an integer, got {type(n).__name__}")
     n = int(n)
@@ -225,8 +224,7 @@ def poisson_disk_quota_centres(
         With ``bone`` (n,): the bone each centre was sampled for; pass it as the
         partition's ``centre_bone`` so that every domain keeps its quota.
     """
-    V = as_points(V, "V")
-    F = as_faces(F, V.shape[0], "F")
+    V, F = as_mesh(V, F)
     W = np.asarray(W, dtype=float)
     if W.ndim != 2 or W.shape[0] != V.shape[0]:
         raise ValueError(f"W must have one row per vertex ({V.shape[0]}), got shape {W.shape}")

@@ -49,73 +49,14 @@ centres, which equals smoothing ``D - (A x + b)`` and adding ``A x + b`` back.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
 import numpy as np
 import scipy.sparse as sp
 
-from ._validate import as_faces, as_points
+from ._validate import as_mesh, as_points
 from .kernels import PolyFrame
-
-if TYPE_CHECKING:
-    from .surface import Surface
+from .surface import Surface, cotangent_weights, normalise_rows
 
 MODES = ("positions", "rest-corrected", "displacements")
-
-
-def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: float | None = 1e-3) -> sp.csr_matrix:
-    """Symmetric cotangent edge weights, clamped away from zero and negative values.
-
-    Parameters
-    ----------
-    V : (m, 3) float array
-    F : (f, 3) int array
-    clamp : float or None
-        Weights below ``clamp`` are raised to it (weights are dimensionless);
-        ``None`` returns the raw (possibly negative) weights.
-
-    Returns
-    -------
-    (m, m) CSR, zero diagonal, ``w_ij = (cot a_ij + cot b_ij) / 2``.
-    """
-    import igl
-
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    # half-cotangents per triangle, column k for the edge opposite corner k
-    H = igl.cotmatrix_entries(V, F)
-    i = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
-    j = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
-    h = np.nan_to_num(H.T.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
-    m = V.shape[0]
-    lo, hi = np.minimum(i, j), np.maximum(i, j)
-    # summing both triangles' halves per undirected edge keeps an edge whose weight is exactly 0
-    Wu = sp.csr_matrix((h, (lo, hi)), shape=(m, m))
-    Wu.sum_duplicates()
-    w = Wu.data
-    if clamp is not None:
-        # cotangents are dimensionless, so an absolute floor means the same on every mesh and
-        # does not depend on which faces were passed
-        Wu.data = np.maximum(w, clamp)
-    Wt = (Wu + Wu.T).tocsr()
-    return Wt
-
-
-def normalise_rows(Wt: sp.csr_matrix) -> tuple[sp.csr_matrix, np.ndarray]:
-    """Rows of a weight matrix divided by their sums, and the sums (rows summing to <= 0 are left as zeros).
-
-    Returns
-    -------
-    rows : CSR with the sparsity of ``Wt``
-    degree : (m,) float64
-    """
-    Wt = sp.csr_matrix(Wt)
-    m = Wt.shape[0]
-    row = np.repeat(np.arange(m), np.diff(Wt.indptr))
-    deg = np.bincount(row, weights=Wt.data, minlength=m).astype(np.float64)
-    inv = np.where(deg > 0, 1.0 / np.where(deg > 0, deg, 1.0), 0.0)
-    rows = sp.csr_matrix((Wt.data * inv[row], Wt.indices.copy(), Wt.indptr.copy()), shape=Wt.shape)
-    return rows, deg
 
 
 def band_rows(rows: sp.csr_matrix, band_idx: np.ndarray, inband: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
@@ -254,7 +195,7 @@ def seam_smoothing_precompute(
     centre_groups: np.ndarray | None = None,
     clamp: float | None = 1e-3,
     weights: sp.csr_matrix | None = None,
-    surface: "Surface | None" = None,
+    surface: Surface | None = None,
 ) -> SeamSmoothing:
     """Build the band-restricted smoothing operator.
 
@@ -293,9 +234,8 @@ def seam_smoothing_precompute(
     -------
     SeamSmoothing
     """
-    V = as_points(V, "V")
+    V, F = as_mesh(V, F)
     m = V.shape[0]
-    F = as_faces(F, m)
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if not isinstance(iterations, (int, np.integer)) or iterations < 0:

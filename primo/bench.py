@@ -232,9 +232,8 @@ def bench_main(argv: list[str] | None = None) -> int:
         if argv is not None or len(sys.argv) <= 1 else "python -m primo.bench " + " ".join(sys.argv[1:])
     T_start = time.perf_counter()
     os.environ.setdefault("IGL_NUM_THREADS", "1")  # libigl's own thread pool, read on first use
-    from threadpoolctl import threadpool_limits
-
     from .linalg import mkl_library
+    from .threads import thread_limit
 
     try:  # threadpoolctl limits only the libraries loaded when it is called: load MKL first
         mkl_library()
@@ -242,7 +241,7 @@ def bench_main(argv: list[str] | None = None) -> int:
         pass
     from tqdm import tqdm
 
-    with threadpool_limits(1):
+    with thread_limit(1):
         return _bench(a, command, T_start, tqdm)
 
 

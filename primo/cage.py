@@ -26,6 +26,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from embedding._validate import as_mesh
+from embedding.surface import edge_use_counts, half_edges
+
 DEFAULT_MAX_GRID_CELLS = 4_000_000
 #: Sub-voxel samples per cell edge for finding the pieces of solid in a voxel: gaps wider
 #: than h / DEFAULT_SUB separate (results/cage/README.md has the measurements behind 12).
@@ -136,21 +139,6 @@ class Cage:
 
 # ----------------------------------------------------------------------------- validation
 
-def _check_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F)
-    if V.ndim != 2 or V.shape[1] != 3 or V.shape[0] < 4:
-        raise ValueError(f"V: expected (m, 3) vertex positions with m >= 4, got shape {V.shape}")
-    if not np.all(np.isfinite(V)):
-        raise ValueError("V: contains NaN or infinite coordinates")
-    if F.ndim != 2 or F.shape[1] != 3 or F.shape[0] < 4 or not np.issubdtype(F.dtype, np.integer):
-        raise ValueError(f"F: expected (f, 3) integer triangles with f >= 4, got shape {F.shape} dtype {F.dtype}")
-    F = F.astype(np.int64)
-    if F.min() < 0 or F.max() >= V.shape[0]:
-        raise ValueError(f"F: vertex index out of range [0, {V.shape[0]})")
-    return V, F
-
-
 def check_closed(F: np.ndarray) -> None:
     """Raise ``ValueError`` unless every edge of ``F`` is used by exactly two triangles.
 
@@ -159,14 +147,12 @@ def check_closed(F: np.ndarray) -> None:
     F : (f, 3) int
         Triangles.
     """
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, inv, counts = np.unique(E[:, 0] * (int(F.max()) + 1) + E[:, 1], return_inverse=True, return_counts=True)
+    E, counts, _ = edge_use_counts(F, int(F.max()) + 1)
     bad = np.flatnonzero(counts != 2)
     if bad.size:
-        k = int(np.flatnonzero(inv == bad[0])[0])
         raise ValueError(
             f"F: mesh is not closed and edge-manifold: {bad.size} edges are not shared by exactly two "
-            f"triangles (e.g. edge {tuple(int(v) for v in E[k])} used {int(counts[bad[0]])} times)")
+            f"triangles (e.g. edge {tuple(int(v) for v in E[bad[0]])} used {int(counts[bad[0]])} times)")
 
 
 # ----------------------------------------------------------------------------- voxelisation
@@ -268,7 +254,7 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, cells_per_axi
     -------
     Cage
     """
-    V, F = _check_mesh(V, F)
+    V, F = as_mesh(V, F, min_vertices=4, min_faces=4)
     check_closed(F)
     if (h is None) == (cells_per_axis is None):
         raise ValueError("h, cells_per_axis: give exactly one of the cell size h and the cells along the longest "
@@ -545,7 +531,7 @@ def _bind_vertices(cage: Cage, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     voxel = np.ravel_multi_index(np.floor((V - cage.origin) / cage.h).astype(np.int64).clip(0, cage.shape - 1).T,
                                  tuple(cage.shape))
     in_split = own
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = half_edges(F)
     E = E[in_split[E[:, 0]] & (voxel[E[:, 0]] == voxel[E[:, 1]])]
     n = len(V)
     _, patch = connected_components(sp.csr_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)),
@@ -597,7 +583,7 @@ def _find_glued(cage: Cage, V: np.ndarray, F: np.ndarray) -> list:
         return []
     # joined nearby: both in one connected piece of the surface within the cell's 3x3x3 block of voxels
     vox = np.floor((V - cage.origin) / cage.h).astype(np.int64)
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = half_edges(F)
     glued = []
     for c in np.unique(vc[a]):
         sel = vc[a] == c

@@ -41,6 +41,7 @@ from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib import colormaps  # noqa: E402
 
+from embedding._validate import as_mesh  # noqa: E402
 from primo.output import atomic_write_bytes  # noqa: E402
 
 __all__ = ["render_mesh", "render_meshes_grid", "render_frame_image", "label_colors", "view_basis", "view_title",
@@ -237,26 +238,6 @@ def cage_lines(cage, R: np.ndarray | None = None, t: np.ndarray | None = None) -
 
 
 # --------------------------------------------------------------------------- validation
-def _check_mesh(V, F):
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F)
-    if V.ndim != 2 or V.shape[1] != 3 or V.shape[0] == 0:
-        raise ValueError(f"V must have shape (m, 3) with m > 0, got {V.shape}")
-    if not np.all(np.isfinite(V)):
-        raise ValueError("V contains non-finite coordinates")
-    if F.ndim != 2 or F.shape[1] != 3 or F.shape[0] == 0:
-        raise ValueError(f"F must have shape (f, 3) with f > 0, got {F.shape}")
-    if not np.issubdtype(F.dtype, np.integer):
-        if not np.all(np.mod(F, 1) == 0):
-            raise ValueError("F must hold integer vertex indices")
-        F = F.astype(np.int64)
-    F = F.astype(np.int64, copy=False)
-    lo, hi = int(F.min()), int(F.max())
-    if lo < 0 or hi >= V.shape[0]:
-        raise ValueError(f"F indices must lie in [0, {V.shape[0] - 1}], got range [{lo}, {hi}]")
-    return V, F
-
-
 def _per_vertex(name, arr, m, ncols=None):
     arr = np.asarray(arr)
     if arr.shape[0] != m:
@@ -467,7 +448,7 @@ def _check_size(size):
 
 def _prepare(V, F, vertex_labels=None, vertex_colors=None, scalars=None, points=None,
              point_colors=None, skeleton=None, cmap="viridis", clim=None, color=None, ghost=None, lines=None):
-    V, F = _check_mesh(V, F)
+    V, F = as_mesh(V, F)  # the one mesh validator (embedding._validate)
     paint, lim = _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, color)
     points, skeleton = _check_overlays(points, point_colors, skeleton)
     if ghost is not None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from primo.models.io import connected_components, edge_use_counts
+from embedding.surface import edge_use_counts, vertex_components
 from primo.models.model import Model
 from primo.output import atomic_dir, atomic_write_json, atomic_write_text
 
@@ -15,7 +15,7 @@ def model_facts(model: Model) -> dict:
     """Counts and topology of a rigged model, as plain JSON-able values."""
     V, F = model.V, model.F
     _, count, _ = edge_use_counts(F, len(V))
-    n_comp, _ = connected_components(F, len(V))
+    n_comp, _ = vertex_components(F, len(V))
     euler = len(V) - len(count) + len(F)
     facts = {
         "name": model.name,

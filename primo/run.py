@@ -47,15 +47,11 @@ def stats(x) -> dict:
 def frame_threads(scene: Scene):
     """BLAS/MKL thread limit for the frame loop (``[scene] threads``; 0 leaves the libraries' default).
 
-    A frame's systems are small: on a shared laptop-class CPU, one thread ran
-    the default scene's frames 2 to 5 times faster than the default pool.
+    See :mod:`primo.threads`.
     """
-    import contextlib
+    from primo.threads import thread_limit
 
-    from threadpoolctl import threadpool_limits
-
-    n = scene.scene["threads"]
-    return contextlib.nullcontext() if n == 0 else threadpool_limits(n)
+    return thread_limit(scene.scene["threads"])
 
 
 def picture_frames(n_frames: int, wanted: list[int] | None) -> list[int]:

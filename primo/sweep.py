@@ -281,16 +281,15 @@ def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int, slot_
     """Solve every frame of one combination; the run's facts and one row per frame (JSON-able)."""
     from types import SimpleNamespace
 
-    from threadpoolctl import threadpool_limits
-
     from primo.pipeline import pipeline_precompute
     from primo.reproduce.measures import seam_measure, volume_change
     from primo.run import TIMING_COLUMNS, _run_frame, frame_threads
     from primo.scene import load_scene
+    from primo.threads import thread_limit
 
     scene = load_scene(scene_path, overrides)
     slot = host_slot(per_host, base=slot_dir) if timing else contextlib.nullcontext(0.0)
-    threads = threadpool_limits(1) if timing else frame_threads(scene)
+    threads = thread_limit(1) if timing else frame_threads(scene)
     with slot as waited, threads:
         load_start = os.getloadavg()[0]
         started = time.time()

@@ -2,13 +2,13 @@
 import numpy as np
 import scipy.linalg as sla
 
-from embedding.domains import _affine_rank_ok, _affine_rank_ok_groups, adjacency, grow_rings, unique_edges
+from embedding.domains import _affine_rank_ok, _affine_rank_ok_groups, grow_rings
 from embedding.kernels import EXP_FLOOR, PolyFrame, gaussian, squared_distances, vertex_values
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import poisson_disk_centres
 from embedding.sigma import mean_nn_distance, spacing_from_sq_distances
-from embedding.smoothing import cotangent_weights, seam_smoothing_precompute
-from embedding.surface import surface_precompute
+from embedding.smoothing import seam_smoothing_precompute
+from embedding.surface import adjacency, cotangent_weights, surface_precompute, unique_edges
 from embedding.synthetic import capsule_model
 
 

@@ -50,7 +50,7 @@ def test_too_many_centres_is_an_error(mesh):
         poisson_disk_centres(V, F, 0)
     with pytest.raises(ValueError, match="integer"):
         poisson_disk_centres(V, F, 10.5)
-    with pytest.raises(ValueError, match="F indexes"):
+    with pytest.raises(ValueError, match="F indices must lie in"):
         poisson_disk_centres(V, F + len(V), 10)
 
 

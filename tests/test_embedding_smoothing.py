@@ -3,7 +3,8 @@ import igl
 import numpy as np
 import pytest
 
-from embedding.smoothing import cotangent_weights, laplacian_smooth, seam_smoothing_precompute
+from embedding.smoothing import laplacian_smooth, seam_smoothing_precompute
+from embedding.surface import cotangent_weights
 from embedding.synthetic import uv_sphere
 
 

@@ -86,14 +86,14 @@ def test_quads_are_not_a_triangle_mesh(tmp_path):
 def test_empty_mesh(tmp_path):
     path = tmp_path / "empty.obj"
     path.write_text("v 0 0 0\nv 1 0 0\n")
-    with pytest.raises(InputError, match=r"empty\.obj: empty mesh"):
+    with pytest.raises(InputError, match=r"empty\.obj: mesh is empty \(2 vertices, 0 triangles\)"):
         io.read_mesh(path)
 
 
 def test_nan_coordinates():
     V, F = tetrahedron()
     V[2, 1] = np.nan
-    with pytest.raises(InputError, match="NaN or infinite coordinates.*vertex 2"):
+    with pytest.raises(InputError, match=r"^t\.obj: vertices contains NaN or infinite values \(first: row 2\)$"):
         io.check_mesh(V, F, name="t.obj")
     V[2, 1] = np.inf
     with pytest.raises(InputError, match="NaN or infinite"):
@@ -103,7 +103,7 @@ def test_nan_coordinates():
 def test_index_out_of_range():
     V, F = tetrahedron()
     F[0, 0] = 7
-    with pytest.raises(InputError, match="out of range"):
+    with pytest.raises(InputError, match=r"^mesh: faces indices must lie in 0\.\.3, got 0\.\.7$"):
         io.check_mesh(V, F)
 
 

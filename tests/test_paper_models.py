@@ -8,7 +8,8 @@ import pytest
 from primo.data import shared_file
 from primo.errors import InputError
 from primo.models import paper
-from primo.models.io import check_mesh, connected_components
+from embedding.surface import vertex_components
+from primo.models.io import check_mesh
 
 needs_armadillo = pytest.mark.skipif(
     shared_file("armadillo.obj") is None or shared_file("armadillo_5k.obj") is None,
@@ -22,7 +23,7 @@ def test_paper_armadillo_sizes_topology_and_domains(n, faces):
     m = paper.paper_armadillo(n, bones="paper")
     assert m.F.shape == (faces, 3) and m.V.shape == ((faces + 4) // 2, 3)
     check_mesh(m.V, m.F)  # closed, manifold, consistently oriented
-    assert connected_components(m.F, len(m.V))[0] == 1
+    assert vertex_components(m.F, len(m.V))[0] == 1
     assert m.bone_names == paper.PAPER_BONES and m.W.shape == (len(m.V), 6)
     assert m.W.min() >= 0 and np.allclose(m.W.sum(1), 1, atol=1e-12)
     sizes = np.bincount(m.W.argmax(1), minlength=6)

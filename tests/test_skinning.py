@@ -4,7 +4,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from primo.errors import InputError
-from primo.models.io import signed_volume
+from embedding.surface import signed_volume
 from primo.skinning import dqs, lbs
 
 

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from embedding.surface import crop_faces, edge_use_counts, half_edges, signed_volume, vertex_components
+
 # Distances are clamped to this cap outside a primitive's padded box; it must
 # exceed every blend radius plus a few grid cells.
 _CAP = 0.15
@@ -267,29 +269,13 @@ def polygonize(node, h: float):
     return V.astype(np.float64), F
 
 
-def signed_volume(V, F) -> float:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
 def largest_component(V, F):
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
-    m = len(V)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(m, m))
-    n, lab = connected_components(A, directed=False)
+    n, lab = vertex_components(F, len(V))
     if n == 1:
         return V, F
     counts = np.bincount(lab[F[:, 0]], minlength=n)
-    keep_lab = int(np.argmax(counts))
-    fk = lab[F[:, 0]] == keep_lab
-    F = F[fk]
-    used = np.unique(F)
-    remap = -np.ones(m, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return V[used], remap[F]
+    Fk, used = crop_faces(F, lab == int(np.argmax(counts)))
+    return V[used], Fk
 
 
 def to_vertex_count(V, F, n_vertices: int, *, remesh_factor: float = 1.25, iterations: int = 5):
@@ -336,20 +322,14 @@ def _area(V, F):
 
 def topology_report(V, F) -> dict:
     """Closedness, manifoldness, components, Euler characteristic, volume, min area."""
-    import igl
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
+    import igl  # libigl: heavy, loaded on first use
 
     F = np.asarray(F, dtype=np.int64)
-    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, cnt = np.unique(e, axis=0, return_counts=True)
     m = len(V)
-    ee = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(ee)), (ee[:, 0], ee[:, 1])), shape=(m, m))
-    ncomp, _ = connected_components(A, directed=False)
+    _, cnt, _ = edge_use_counts(F, m)
+    ncomp, _ = vertex_components(F, m)
     # directed edges must be unique for consistent orientation
-    de = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    _, dcnt = np.unique(de, axis=0, return_counts=True)
+    _, dcnt = np.unique(half_edges(F), axis=0, return_counts=True)
     areas = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1) / 2
     vm = igl.is_vertex_manifold(F)
     vm = vm[0] if isinstance(vm, tuple) else vm

@@ -27,6 +27,7 @@ import numpy as np
 from . import _implicit as im
 from ._implicit import Ellipsoid, Fan, RoundCone, Union, frame
 from .model import Model
+from .weights import point_segment_distances
 
 __all__ = [
     "armadillo_like",
@@ -369,13 +370,8 @@ def bone_parents(model: Model) -> np.ndarray:
 
 def nearest_bone(V, C, BE) -> np.ndarray:
     """Index of the Euclidean-nearest bone segment per point (for pictures)."""
-    V = np.asarray(V, float)
-    A = C[BE[:, 0]]
-    B = C[BE[:, 1]]
-    AB = B - A
-    t = np.clip(((V[:, None, :] - A[None]) * AB[None]).sum(-1) / (AB * AB).sum(-1)[None], 0, 1)
-    Q = A[None] + t[..., None] * AB[None]
-    return np.argmin(((V[:, None, :] - Q) ** 2).sum(-1), axis=1)
+    D, _ = point_segment_distances(np.asarray(V, float), C[BE[:, 0]], C[BE[:, 1]])
+    return np.argmin(D, axis=1)
 
 
 def write_model_pictures(out_dir="results/models") -> list[Path]:

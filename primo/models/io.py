@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import scipy.sparse as sp
 
+from embedding._validate import as_mesh
+from embedding.surface import edge_use_counts, signed_volume
 from primo.errors import InputError
 from primo.limits import (MAX_BONES, MAX_COORDINATE, MAX_DMAT_ENTRIES, MAX_FILE_BYTES, MAX_VERTICES, MIN_EXTENT,
                           MIN_RELATIVE_EXTENT)
@@ -461,25 +462,15 @@ def check_mesh(
     """
     if defects not in ("refuse", "clean"):
         raise InputError(f"{name}: defects must be 'refuse' or 'clean', not {defects!r}")
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise InputError(f"{name}: vertices must have shape (m, 3), got {V.shape}")
-    if F.size == 0 or V.size == 0:
-        raise InputError(f"{name}: empty mesh ({len(V)} vertices, {len(F)} triangles)")
-    if F.ndim != 2 or F.shape[1] != 3:
-        raise InputError(f"{name}: not a triangle mesh (faces have shape {F.shape})")
-    if len(V) > MAX_VERTICES or len(F) > 2 * MAX_VERTICES + 4:
-        raise InputError(f"{name}: {len(V)} vertices and {len(F)} triangles; primo handles at most {MAX_VERTICES} "
+    V, F = np.asarray(V), np.asarray(F)
+    nv, nf = (X.shape[0] if X.ndim else 0 for X in (V, F))
+    if nv > MAX_VERTICES or nf > 2 * MAX_VERTICES + 4:  # before any pass over the arrays
+        raise InputError(f"{name}: {nv} vertices and {nf} triangles; primo handles at most {MAX_VERTICES} "
                          f"vertices (decimate the mesh)")
-    if not np.issubdtype(F.dtype, np.integer):
-        raise InputError(f"{name}: face indices must be integers, got {F.dtype}")
-    F = F.astype(np.int64)
-    bad = ~np.isfinite(V).all(axis=1)
-    if bad.any():
-        raise InputError(
-            f"{name}: {int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {int(np.flatnonzero(bad)[0])})"
-        )
+    try:
+        V, F = as_mesh(V, F, name=name)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     big = np.abs(V).max(axis=1) > MAX_COORDINATE
     if big.any():
         k = int(np.flatnonzero(big)[0])
@@ -492,10 +483,6 @@ def check_mesh(
     if extent < MIN_EXTENT or extent <= MIN_RELATIVE_EXTENT * size:
         raise InputError(f"{name}: the vertices span only {extent:.3g} (at coordinates up to {size:.3g}); "
                          f"a model must span at least {MIN_EXTENT:g} and a billionth of its coordinates; rescale it")
-    if F.min() < 0 or F.max() >= len(V):
-        raise InputError(
-            f"{name}: face indices out of range [0, {len(V)}) (min {int(F.min())}, max {int(F.max())})"
-        )
     report = MeshReport(n_vertices_in=len(V), n_faces_in=len(F))
 
     # Degenerate triangles: a repeated index or zero area.
@@ -552,35 +539,6 @@ def check_mesh(
     return np.ascontiguousarray(V), np.ascontiguousarray(F), report
 
 
-def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    """Volume enclosed by a closed triangle surface; negative when it faces inward."""
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
-def edge_use_counts(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Undirected edges of a triangle list, how often each is used, and its orientation balance.
-
-    Returns
-    -------
-    E : (e, 2) int64
-        Unique undirected edges, smaller index first.
-    count : (e,) int64
-        Number of triangles using each edge (2 on a closed manifold).
-    balance : (e,) int64
-        Uses as (i, j) minus uses as (j, i) with i < j (0 when consistently oriented).
-    """
-    directed = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    lo = directed.min(axis=1)
-    hi = directed.max(axis=1)
-    key = lo * n_vertices + hi
-    uniq, inv, count = np.unique(key, return_inverse=True, return_counts=True)
-    sign = np.where(directed[:, 0] < directed[:, 1], 1, -1)
-    balance = np.bincount(inv.reshape(-1), weights=sign, minlength=len(uniq)).astype(np.int64)
-    E = np.stack([uniq // n_vertices, uniq % n_vertices], axis=1)
-    return E, count, balance
-
-
 def _check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str) -> None:
     E, count, balance = edge_use_counts(F, len(V))
     if (count == 1).any():
@@ -606,13 +564,6 @@ def _check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str) -> None:
     if ok.size and not ok.all():
         bad = np.flatnonzero(~ok.astype(bool))
         raise InputError(f"{name}: not manifold at {len(bad)} vertices (first: vertex {int(bad[0])})")
-
-
-def connected_components(F: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
-    """Number of vertex-connected components and each vertex's component label."""
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n_vertices, n_vertices))
-    return sp.csgraph.connected_components(A, directed=False)
 
 
 # --------------------------------------------------------------------------- skeletons

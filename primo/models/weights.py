@@ -159,9 +159,9 @@ def bone_heat_weights(
     # A surface component on which no vertex sees a bone gets no heat at all:
     # its block of the system is the bare Laplacian, singular, and its
     # weights would come out NaN. Say which component instead.
-    from primo.models.io import connected_components
+    from embedding.surface import vertex_components
 
-    n_comp, label = connected_components(F, len(V))
+    n_comp, label = vertex_components(F, len(V))
     reached = np.bincount(label, weights=~hidden, minlength=n_comp) > 0
     if not reached.all():
         k = int(np.flatnonzero(~reached)[0])

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.surface import crop_faces
 from primo.data import scenes_dir
 from primo.errors import InputError
 
@@ -143,14 +144,10 @@ def closeup(V, F, centre, radius):
     """The faces whose three corners lie within ``radius`` of ``centre``, re-indexed: (V_sub, F_sub, vertex ids)."""
     V = np.asarray(V)
     near = np.linalg.norm(V - np.asarray(centre), axis=1) <= radius
-    keep = near[F].all(axis=1)
-    if not keep.any():
+    Fs, ids = crop_faces(F, near)
+    if not len(Fs):
         raise InputError("close-up: no face near the given centre")
-    Fs = F[keep]
-    ids = np.unique(Fs)
-    remap = -np.ones(len(V), dtype=np.int64)
-    remap[ids] = np.arange(len(ids))
-    return ids, remap[Fs]
+    return ids, Fs
 
 
 def displacement_colors(d: np.ndarray, vmax: float, grey_mask=None, cmap: str = "magma_r") -> np.ndarray:
@@ -161,17 +158,6 @@ def displacement_colors(d: np.ndarray, vmax: float, grey_mask=None, cmap: str = 
     if grey_mask is not None:
         c[np.asarray(grey_mask, dtype=bool)] = (0.78, 0.78, 0.76)
     return c
-
-
-def numpy_blas_one_thread():
-    """numpy's OpenBLAS limited to one thread (a context manager); MKL (the Pardiso solve) keeps its threads.
-
-    The embedding's products are small: on a 2-core machine shared with other work, BLAS threads hand
-    work back and forth for longer than the product takes (we saw 1.7 ms become 60 ms under load).
-    """
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits={"openblas": 1})
 
 
 def machine() -> str:

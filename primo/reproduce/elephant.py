@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import numpy_blas_one_thread, load_reproduction_scene, machine, say, solve_frames
+from primo.reproduce.common import load_reproduction_scene, machine, say, solve_frames
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
+from primo.threads import thread_limit
 
 #: Built-in Armadillo-like character with a keyframed animation when ../shared/data is absent.
 FALLBACK = {
@@ -86,8 +87,8 @@ def _embed_with(pipe, results, n_centres):
 
 
 def run(out_dir: Path) -> dict:
-    """Run the reproduction into ``out_dir`` (numpy's BLAS on one thread, see :func:`numpy_blas_one_thread`)."""
-    with numpy_blas_one_thread():
+    """Run the reproduction into ``out_dir`` (one thread per BLAS/OpenMP pool, see :mod:`primo.threads`)."""
+    with thread_limit(1):
         return _run(out_dir)
 
 

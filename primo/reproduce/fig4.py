@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import numpy_blas_one_thread, load_reproduction_scene, machine, say, trilinear
+from primo.reproduce.common import load_reproduction_scene, machine, say, trilinear
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
+from primo.threads import thread_limit
 
 PAPER_PRIMO_MS = 1640.0
 PAPER_EMBED_MS = 70.0
@@ -32,8 +33,8 @@ COLUMNS = ["method", "primo_ms_mean", "primo_ms_median", "embed_ms_mean", "embed
 
 
 def run(out_dir: Path) -> dict:
-    """Run the reproduction into ``out_dir`` (numpy's BLAS on one thread, see :func:`numpy_blas_one_thread`)."""
-    with numpy_blas_one_thread():
+    """Run the reproduction into ``out_dir`` (one thread per BLAS/OpenMP pool, see :mod:`primo.threads`)."""
+    with thread_limit(1):
         return _run(out_dir)
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.surface import half_edges, signed_volume
 from primo.errors import InputError
 from primo.output import atomic_write_text
 
@@ -48,9 +49,7 @@ def _check_pair(V0, V, F):
 
 def volume(V: np.ndarray, F: np.ndarray) -> float:
     """Signed volume enclosed by a closed, outward-oriented triangle surface."""
-    V = np.asarray(V, dtype=np.float64)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+    return signed_volume(np.asarray(V, dtype=np.float64), F)
 
 
 def volume_change(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
@@ -64,7 +63,7 @@ def volume_change(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
 
 def _edge_faces(F: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Interior edges (e, 2) as (a, b) of their first face, and the two faces of each."""
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    he = half_edges(F)
     hf = np.tile(np.arange(len(F)), 3)
     key = he[:, 0] * m + he[:, 1]
     twin = he[:, 1] * m + he[:, 0]

@@ -33,8 +33,9 @@ from embedding.domains import dominant_bone, seam_vertices
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import barycentric_interpolate, poisson_disk_centres
 from embedding.sigma import SIGMA_FACTOR
-from embedding.surface import surface_precompute
+from embedding.surface import crop_faces, surface_precompute
 from primo.output import check_files_into, write_into
+from primo.threads import thread_limit
 
 SAMPLES = (50, 100, 150, 200, 250, 300, 350)
 
@@ -101,16 +102,6 @@ def lbs_centre_frames(
         R = _rotation(axis, max_angle * (t + 1) / frames)
         out[t] = wc * ((C - pivot) @ R.T + pivot - C)
     return out
-
-
-def _blas_one_thread():
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # timing still works, only noisier
-        import contextlib
-
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, sigma_factor, smooth, init_repeats,
@@ -189,15 +180,6 @@ def edge_strain(V0: np.ndarray, V1: np.ndarray, E: np.ndarray) -> np.ndarray:
     return out
 
 
-def _crop(F: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Faces with all three corners in ``keep``, reindexed; and the kept vertex indices."""
-    Fk = F[keep[F].all(axis=1)]
-    idx = np.unique(Fk)
-    remap = np.full(keep.shape[0], -1, dtype=np.int64)
-    remap[idx] = np.arange(idx.size)
-    return remap[Fk], idx
-
-
 def smoothing_figure(
     path: str | os.PathLike, V: np.ndarray, F: np.ndarray, W: np.ndarray, *, n: int = 350, seed: int = 0,
     iterations: int = 5, band: int = 2, sigma_factor: float = SIGMA_FACTOR, max_angle: float = np.pi / 3,
@@ -233,7 +215,7 @@ def smoothing_figure(
     if radius is None:
         radius = 2.0 * float(np.linalg.norm(V[seam & (vb == bent_dom)] - pivot, axis=1).max())
     keep = np.linalg.norm(V - pivot, axis=1) <= radius
-    Fc, idx = _crop(F, keep)
+    Fc, idx = crop_faces(F, keep)
     local = np.zeros(V.shape[0], dtype=bool)
     local[idx] = True
     bandc = e0.partition.band_mask[idx].astype(float)
@@ -324,7 +306,7 @@ def table1(
         raise ValueError(f"frames and init_repeats must be >= 1, got {frames} and {init_repeats}")
     out = check_files_into(out_dir, TABLE1_FILES if figure else TABLE1_FILES[:3])  # before the measurements
     results = {}
-    with _blas_one_thread():
+    with thread_limit(1):
         surface = surface_precompute(V, F)
         settings_surface_ms = surface.init_ms
         for n in samples:
