@@ -5,12 +5,13 @@ A bar (a stretched sphere) is held at its left end while its right end turns
 40 degrees about z and rises; the cells between bend as rigidly as they can.
 """
 import numpy as np
+import open3d as o3d
 from scipy.spatial.transform import Rotation
 
-from embedding.synthetic import uv_sphere
 from primo import PrimoSolver, cells_in_box, rigid_handle_motion, rigid_transform_points, voxelize
 
-V, F = uv_sphere(16)
+sphere = o3d.geometry.TriangleMesh.create_sphere(resolution=16)
+V, F = np.asarray(sphere.vertices), np.asarray(sphere.triangles)
 V = V * [3.0, 0.6, 0.6]                                # a closed bar along x, 6 long
 cage = voxelize(V, F, cells_per_axis=16)                      # cubic cells, face-connected
 left = cells_in_box(cage, hi=[-2.2, np.inf, np.inf])   # cells with centre x < -2.2

@@ -6,12 +6,13 @@ Output: the deformed surface. Here the upper half of a sphere (bone 1) is lifted
 turned while the lower half (bone 0) stays; any deformation of the centres works.
 """
 import numpy as np
+import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from embedding import multi_domain_rbf_precompute, poisson_disk_centres
-from embedding.synthetic import uv_sphere
 
-V, F = uv_sphere(16)                                   # rest surface: (482, 3), (960, 3)
+sphere = o3d.geometry.TriangleMesh.create_sphere(resolution=16)
+V, F = np.asarray(sphere.vertices), np.asarray(sphere.triangles)  # rest surface: (482, 3), (960, 3)
 W = np.stack([V[:, 2] < 0, V[:, 2] >= 0], axis=1).astype(float)  # (m, 2): lower and upper bone
 S = poisson_disk_centres(V, F, 80, seed=0)             # centres S.C on triangles S.fid, barycentrics S.B
 emb = multi_domain_rbf_precompute(V, F, W, S.C, S.fid, S.B)   # once per surface and centres

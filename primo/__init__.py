@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 #: public name -> module that defines it
 _EXPORTS: dict[str, str] = {
     # the cage
-    "Cage": "primo.cage", "voxelize": "primo.cage", "box_cage": "primo.cage", "point_cells": "primo.cage",
+    "Cage": "primo.cage", "voxelize": "primo.cage", "point_cells": "primo.cage",
     "cells_in_box": "primo.cage", "rigid_transform_points": "primo.cage", "cell_corners": "primo.cage",
     "TrilinearEmbedding": "primo.cage",
     # handles and the solver
@@ -21,7 +21,7 @@ _EXPORTS: dict[str, str] = {
     "PrimoSolver": "primo.solver", "PrimoResult": "primo.solver", "primo_solve": "primo.solver",
     "STOP_RULES": "primo.solver",
     # models
-    "Model": "primo.models", "armadillo_like": "primo.models", "hand_like": "primo.models",
+    "Model": "primo.models", "armadillo_like": "primo.models.characters", "hand_like": "primo.models.characters",
     # scenes and their run
     "Scene": "primo.scene", "load_scene": "primo.scene", "scene_from_dict": "primo.scene",
     "parse_override": "primo.scene", "bundled_scenes": "primo.scene",

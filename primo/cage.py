@@ -20,14 +20,20 @@ Cell motions use the convention ``T_i(x) = R_i (x - c_i) + c_i + t_i`` with
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
+from embedding._open3d import open3d_core
 from embedding._validate import as_mesh
 from embedding.surface import edge_use_counts, half_edges
+
+from .pieces import voxel_pieces
 
 DEFAULT_MAX_GRID_CELLS = 4_000_000
 #: Sub-voxel samples per cell edge for finding the pieces of solid in a voxel: gaps wider
@@ -207,8 +213,6 @@ def _surface_cells(V, F, origin, h, shape, chunk=400_000):
 
 
 def _inside(V, F, P):
-    from embedding._open3d import open3d_core
-
     o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
     mesh = o3d.t.geometry.TriangleMesh()
@@ -305,8 +309,6 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, cells_per_axi
     cage.vertex_cells = _bind_vertices(cage, V, F)
     glued = _find_glued(cage, V, F)
     if split:
-        from .pieces import voxel_pieces
-
         keep_flat = np.ravel_multi_index(cage.ijk.T, tuple(shape))
         vp = voxel_pieces(V, F, origin, h, shape, np.intersect1d(surf, keep_flat), int(sub))
         # split where a voxel holds two pieces, or where one cell per voxel glues parts together
@@ -442,8 +444,6 @@ def _split_cage(c0: Cage, vp, sub: int) -> Cage:
 def _warn_merged(where: list, h: float, limit: int = 5) -> None:
     if not where:
         return
-    import warnings
-
     at = "; ".join(f"voxel at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})" for p in where[:limit])
     warnings.warn(CageWarning(
         f"cage: {len(where)} voxel(s) hold a piece whose link to the rest is thinner than the sub-voxel samples; "
@@ -453,8 +453,6 @@ def _warn_merged(where: list, h: float, limit: int = 5) -> None:
 
 def ndimage_dilate(mask: np.ndarray) -> np.ndarray:
     """Grid cells with a true cell among their 26 neighbours or themselves."""
-    from scipy import ndimage
-
     return ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool))
 
 
@@ -563,8 +561,6 @@ def _find_glued(cage: Cage, V: np.ndarray, F: np.ndarray) -> list:
     Such a cell moves both sides of the gap rigidly together: the parts are glued.
     Returns ``[(cell, (x, y, z)), ...]``, a point in the gap for each.
     """
-    from scipy.spatial import cKDTree
-
     vc = cage.vertex_cells
     N = _vertex_normals(V, F)
     # vertices b inside the ball of radius h/2 touching the surface at a from outside: in front of a
@@ -602,8 +598,6 @@ def _find_glued(cage: Cage, V: np.ndarray, F: np.ndarray) -> list:
 
 def _warn_glued(cage: Cage, glued: list, limit: int = 5) -> None:
     """Record ``glued`` in ``cage.report`` and say it once as a :class:`CageWarning`."""
-    import warnings
-
     cage.report["glued"] = glued
     if glued:
         sub = cage.report.get("sub") or 0
@@ -614,31 +608,6 @@ def _warn_glued(cage: Cage, glued: list, limit: int = 5) -> None:
             f"cage cannot resolve at cell size {cage.h:.4g} ({how}); those parts move together: "
             f"{where}{' ...' if len(glued) > limit else ''}; use smaller cells{'' if sub else ' or split=True'}"),
             stacklevel=3)
-
-
-def box_cage(shape: tuple[int, int, int], h: float = 1.0, origin=(0.0, 0.0, 0.0), mask: np.ndarray | None = None) -> Cage:
-    """A cage of grid cells directly (no mesh): all cells of ``shape``, or those where ``mask`` is true.
-
-    Parameters
-    ----------
-    shape : (3,) int
-        Grid cells along x, y, z.
-    h : float
-        Cell edge length.
-    origin : (3,) float
-        Minimum corner.
-    mask : bool array of ``shape``, optional
-        Which grid cells to keep.
-    """
-    shape = np.asarray(shape, np.int64)
-    if shape.shape != (3,) or (shape < 1).any():
-        raise ValueError(f"shape: expected three positive cell counts, got {shape}")
-    if mask is None:
-        mask = np.ones(tuple(shape), bool)
-    flat = np.flatnonzero(np.asarray(mask, bool).reshape(-1))
-    if flat.size < 2:
-        raise ValueError("mask: the cage needs at least two cells")
-    return _build(np.asarray(origin, float), float(h), shape, flat)
 
 
 # ----------------------------------------------------------------------------- point lookup
@@ -909,53 +878,3 @@ class TrilinearEmbedding:
                 cols.append(sgn * (X[:, idx[tuple(o)]] - X[:, k]))
             dets[:, k] = np.linalg.det(np.stack(cols, axis=-1))
         return dets / self.cage.h ** 3
-
-
-def grid_surface(mask: np.ndarray, h: float = 1.0, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """Closed triangle surface bounding a set of grid cells (synthetic test shapes: boxes, bars, L-shapes).
-
-    Parameters
-    ----------
-    mask : (a, b, c) bool
-        Solid cells.
-    h : float
-        Cell edge length.
-    origin : (3,) float
-        Minimum corner of cell (0, 0, 0).
-
-    Returns
-    -------
-    V : (m, 3) float64
-    F : (f, 3) int64
-        Outward-facing triangles; closed and edge-manifold when no two solid cells touch along an edge only.
-    """
-    mask = np.asarray(mask, bool)
-    if mask.ndim != 3 or not mask.any():
-        raise ValueError("mask: expected a 3-D boolean array with at least one solid cell")
-    P = np.pad(mask, 1)
-    quads = []
-    for a in range(3):  # boundary faces normal to each axis, both orientations
-        u, v = (a + 1) % 3, (a + 2) % 3
-        diff = P[tuple(slice(1, None) if k == a else slice(None) for k in range(3))].astype(np.int8) - \
-            P[tuple(slice(None, -1) if k == a else slice(None) for k in range(3))].astype(np.int8)
-        for sgn in (-1, 1):  # -1: solid below the face (normal +a); +1: solid above (normal -a)
-            idx = np.argwhere(diff == sgn) - 1  # cell index of the face's lower corner, offset by padding
-            idx[:, u] += 1
-            idx[:, v] += 1
-            idx[:, a] += 1
-            c = np.zeros((len(idx), 4, 3), np.int64)
-            eu, ev = np.eye(3, dtype=np.int64)[u], np.eye(3, dtype=np.int64)[v]
-            base = idx.copy()
-            base[:, u] -= 1
-            base[:, v] -= 1
-            corners = [base, base + eu, base + eu + ev, base + ev]
-            if sgn == 1:
-                corners = corners[::-1]
-            c[:] = np.stack(corners, axis=1)
-            quads.append(c)
-    Q = np.concatenate(quads)  # (q,4,3) grid nodes, counter-clockwise seen from outside
-    nodes, inv = np.unique(Q.reshape(-1, 3), axis=0, return_inverse=True)
-    Qi = inv.reshape(-1, 4)
-    F = np.concatenate([Qi[:, [0, 1, 2]], Qi[:, [0, 2, 3]]]).astype(np.int64)
-    V = np.asarray(origin, float) + nodes * float(h)
-    return V, F

@@ -168,9 +168,3 @@ def read_libigl_animation(M: np.ndarray, n_bones: int, *, name: str = "animation
     if err > 1e-6:
         raise InputError(f"{name}: bone rotations are not orthonormal (error {err:.2g})")
     return R, t
-
-
-def pose_points(X: np.ndarray, W: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Linear blend skinning of points ``X`` (n, 3) with weights ``W`` (n, b) and a pose."""
-    Y = np.einsum("bij,nj->nbi", R, X) + t[None]
-    return np.einsum("nb,nbi->ni", W, Y)

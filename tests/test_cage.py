@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from primo.cage import (TrilinearEmbedding, box_cage, cells_in_box, check_closed, grid_surface, point_cells,
-                        rigid_transform_points, voxelize)
+from meshes import box_cage, grid_surface
+from primo.cage import TrilinearEmbedding, cells_in_box, check_closed, point_cells, rigid_transform_points, voxelize
 from primo.energy import rodrigues
 
 

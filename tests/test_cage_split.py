@@ -4,9 +4,9 @@ import warnings
 import numpy as np
 import pytest
 
-from meshes import capsule_bar
-from primo.cage import (CageWarning, TrilinearEmbedding, grid_surface, point_cells, rigid_transform_points,
-                        surface_point_cells, voxelize)
+from meshes import capsule_bar, grid_surface
+from primo.cage import (CageWarning, TrilinearEmbedding, point_cells, rigid_transform_points, surface_point_cells,
+                        voxelize)
 from primo.energy import CouplingEnergy, rodrigues
 from primo.pieces import column_crossings
 from primo.solver import PrimoSolver

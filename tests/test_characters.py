@@ -3,8 +3,9 @@ import igl
 import numpy as np
 import pytest
 
-from primo.models import Model, armadillo_like, bone_parents, hand_like
-from primo.models._implicit import topology_report
+from primo.models import Model
+from primo.models.characters import armadillo_like, bone_parents, hand_like
+from meshes import topology_report
 
 
 def _check_closed_genus0(m: Model):

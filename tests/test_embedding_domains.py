@@ -4,7 +4,7 @@ import pytest
 
 from embedding.domains import dominant_bone, grow_rings, partition_domains, seam_vertices
 from embedding.sampling import poisson_disk_centres
-from embedding.synthetic import capsule_model, uv_sphere
+from primo.models.characters import capsule_model, uv_sphere
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from embedding.sampling import poisson_disk_centres
 from embedding.sigma import mean_nn_distance, spacing_from_sq_distances
 from embedding.smoothing import seam_smoothing_precompute
 from embedding.surface import adjacency, cotangent_weights, surface_precompute, unique_edges
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 
 
 def test_vertex_values_are_kernel_and_polynomial():

@@ -6,7 +6,7 @@ from scipy.interpolate import RBFInterpolator
 from embedding.baselines import geodesic_rbf_precompute, single_rbf_precompute
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import poisson_disk_centres
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +144,7 @@ def test_bad_inputs_at_the_door(model):
 
 def test_heat_and_exact_geodesics_against_great_circles():
     from embedding.baselines import centre_geodesics
-    from embedding.synthetic import uv_sphere
+    from primo.models.characters import uv_sphere
 
     V, F = uv_sphere(24)
     s = poisson_disk_centres(V, F, 12, seed=2)

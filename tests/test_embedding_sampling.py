@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from embedding.sampling import barycentric_interpolate, max_poisson_samples, poisson_disk_centres
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 
 
 @pytest.fixture(scope="module")

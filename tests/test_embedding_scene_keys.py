@@ -4,7 +4,7 @@ import pytest
 
 from embedding.sampling import poisson_disk_centres
 from embedding.sigma import SIGMA_FACTOR, mean_nn_distance
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 from primo.errors import InputError
 from primo.models.model import Model
 from primo.pipeline import build_embedding

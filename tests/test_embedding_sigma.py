@@ -6,7 +6,7 @@ from embedding.kernels import PolyFrame, augmented_system, gaussian, squared_dis
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import poisson_disk_centres
 from embedding.sigma import loo_errors, loo_sigma, mean_nn_distance, sigma_rule
-from embedding.synthetic import capsule_model, uv_sphere
+from primo.models.characters import capsule_model, uv_sphere
 
 
 def _brute_loo(C, Y, sigma):

@@ -5,7 +5,7 @@ import pytest
 
 from embedding.smoothing import laplacian_smooth, seam_smoothing_precompute
 from embedding.surface import cotangent_weights
-from embedding.synthetic import uv_sphere
+from primo.models.characters import uv_sphere
 
 
 def _obtuse_fan():
@@ -79,7 +79,7 @@ def test_bad_arguments():
 
 from embedding.rbf import multi_domain_rbf_precompute  # noqa: E402
 from embedding.sampling import poisson_disk_centres  # noqa: E402
-from embedding.synthetic import capsule_model  # noqa: E402
+from primo.models.characters import capsule_model  # noqa: E402
 
 
 @pytest.fixture(scope="module")

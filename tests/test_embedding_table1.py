@@ -4,7 +4,7 @@ import csv
 import numpy as np
 
 from embedding.sampling import poisson_disk_centres
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 from primo.output import MARKER, read_marker
 from primo.reproduce.table1 import PAPER, lbs_centre_frames, table1
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from primo.cage import box_cage
+from meshes import box_cage
 from primo.energy import MASS, CouplingEnergy, coupling_energy, coupling_gradient, rodrigues
 from primo.linalg import BlockPattern
 

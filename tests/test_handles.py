@@ -6,8 +6,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from meshes import capsule_bar
-from primo.cage import box_cage
+from meshes import box_cage, capsule_bar
 from primo.energy import CouplingEnergy, rodrigues
 from primo.errors import InputError
 from primo.handles import soft_point_weights

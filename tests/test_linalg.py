@@ -5,7 +5,7 @@ import pytest
 import scipy.sparse.linalg as spla
 
 from primo import linalg
-from primo.cage import box_cage
+from meshes import box_cage
 from primo.constraints import rigid_handle_motion
 from primo.energy import rodrigues
 from primo.linalg import BlockPattern, available_backends, make_factorization

@@ -20,7 +20,7 @@ def _cube():
 
 
 def _sphere(n=16):
-    from embedding.synthetic import uv_sphere
+    from primo.models.characters import uv_sphere
 
     return uv_sphere(n)
 

@@ -14,11 +14,11 @@ from primo.pose import (
     descendants,
     forward_kinematics,
     local_rotations,
-    pose_points,
     read_libigl_animation,
     rotations_from_degrees,
     topological_order,
 )
+from primo.skinning import lbs
 
 # A chain of three bones along X: joints 0-1-2-3.
 C = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
@@ -90,13 +90,13 @@ def test_elephant_animation_moves_the_elephant():
     m = read_model(d / "elephant.obj", d / "elephant.tgf", d / "elephant-weights.dmat")
     R, t = read_libigl_animation(read_dmat(anim), m.n_bones, name=str(anim))
     assert R.shape == (457, 24, 3, 3)
-    np.testing.assert_allclose(pose_points(m.V, m.W, R[0], t[0]), m.V, atol=1e-9)  # frame 0 is rest
-    moved = np.linalg.norm(pose_points(m.V, m.W, R[150], t[150]) - m.V, axis=1)
+    np.testing.assert_allclose(lbs(m.V, m.W, R[0], t[0]), m.V, atol=1e-9)  # frame 0 is rest
+    moved = np.linalg.norm(lbs(m.V, m.W, R[150], t[150]) - m.V, axis=1)
     assert moved.max() > 5.0  # a real motion, in the model's units (height about 128)
     # Rigid per bone: edge lengths inside a dominant-bone region keep their length.
     dom = m.W.argmax(1)
     sure = m.W.max(1) > 0.999
-    V2 = pose_points(m.V, m.W, R[300], t[300])
+    V2 = lbs(m.V, m.W, R[300], t[300])
     E = np.concatenate([m.F[:, [0, 1]], m.F[:, [1, 2]]])
     keep = sure[E[:, 0]] & sure[E[:, 1]] & (dom[E[:, 0]] == dom[E[:, 1]])
     L0 = np.linalg.norm(m.V[E[keep, 0]] - m.V[E[keep, 1]], axis=1)

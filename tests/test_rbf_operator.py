@@ -7,7 +7,7 @@ import embedding.rbf as rbf
 from embedding.baselines import single_rbf_precompute
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import poisson_disk_centres
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 
 
 @pytest.fixture(scope="module")

@@ -146,7 +146,7 @@ def test_grid_has_no_blank_panels(tmp_path):
 
 
 def test_ghost_and_lines_show(tmp_path):
-    from primo.cage import box_cage
+    from meshes import box_cage
     from primo.render import cage_lines
 
     V, F = _octahedron()

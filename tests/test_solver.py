@@ -3,7 +3,8 @@ large deformations, back-ends, bad input."""
 import numpy as np
 import pytest
 
-from primo.cage import TrilinearEmbedding, box_cage, cells_in_box
+from meshes import box_cage
+from primo.cage import TrilinearEmbedding, cells_in_box
 from primo.constraints import rigid_handle_motion
 from primo.energy import rodrigues
 from primo.linalg import available_backends

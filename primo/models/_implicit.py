@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from embedding.surface import crop_faces, edge_use_counts, half_edges, signed_volume, vertex_components
+from embedding.surface import crop_faces, signed_volume, vertex_components
 
 # Distances are clamped to this cap outside a primitive's padded box; it must
 # exceed every blend radius plus a few grid cells.
@@ -139,13 +139,6 @@ class Grid:
     def axes(self):
         return [self.lo[i] + self.h * np.arange(self.shape[i]) for i in range(3)]
 
-    def box_slices(self, lo, hi, pad):
-        s = []
-        for i in range(3):
-            i0 = int(np.floor((lo[i] - pad - self.lo[i]) / self.h))
-            i1 = int(np.ceil((hi[i] + pad - self.lo[i]) / self.h)) + 1
-            s.append(slice(max(i0, 0), min(i1, self.shape[i])))
-        return tuple(s)
 
 
 def field_at(node, P: np.ndarray) -> np.ndarray:
@@ -318,32 +311,3 @@ def to_vertex_count(V, F, n_vertices: int, *, remesh_factor: float = 1.25, itera
 
 def _area(V, F):
     return float(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum() / 2)
-
-
-def topology_report(V, F) -> dict:
-    """Closedness, manifoldness, components, Euler characteristic, volume, min area."""
-    import igl  # libigl: heavy, loaded on first use
-
-    F = np.asarray(F, dtype=np.int64)
-    m = len(V)
-    _, cnt, _ = edge_use_counts(F, m)
-    ncomp, _ = vertex_components(F, m)
-    # directed edges must be unique for consistent orientation
-    _, dcnt = np.unique(half_edges(F), axis=0, return_counts=True)
-    areas = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1) / 2
-    vm = igl.is_vertex_manifold(F)
-    vm = vm[0] if isinstance(vm, tuple) else vm
-    return {
-        "n_vertices": m,
-        "n_faces": len(F),
-        "closed": bool(np.all(cnt == 2)),
-        "edge_manifold": bool(igl.is_edge_manifold(F)),
-        "vertex_manifold": bool(np.all(vm)),
-        "oriented": bool(np.all(dcnt == 1)),
-        "components": int(ncomp),
-        "euler": int(m - len(cnt) + len(F)),
-        "volume": signed_volume(V, F),
-        "min_area": float(areas.min()),
-        "mean_area": float(areas.mean()),
-        "unreferenced": int(m - len(np.unique(F))),
-    }

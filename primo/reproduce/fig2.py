@@ -196,7 +196,7 @@ def small_domain_rows(hand) -> list[dict]:
     from embedding.domains import MIN_CENTRES
     from embedding.rbf import multi_domain_rbf_precompute
     from embedding.sampling import poisson_disk_centres, poisson_disk_quota_centres
-    from embedding.synthetic import capsule_model
+    from primo.models.characters import capsule_model
 
     Vc, Fc, Wc = capsule_model(60, n_bones=32)
     cases = [(hand.name, hand.V, hand.F, hand.W, list(hand.bone_names), 300),
