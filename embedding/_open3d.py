@@ -10,7 +10,10 @@ package. Anything unexpected falls back to the full import.
 """
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import sys
+from pathlib import Path
 from types import ModuleType
 
 
@@ -20,10 +23,6 @@ def open3d_core() -> ModuleType:
         return sys.modules["open3d"]
     if "open3d.pybind" in sys.modules:
         return sys.modules["open3d.pybind"]
-    import importlib.machinery
-    import importlib.util
-    from pathlib import Path
-
     try:
         spec = importlib.util.find_spec("open3d")
     except (ImportError, ValueError):
@@ -35,7 +34,7 @@ def open3d_core() -> ModuleType:
         path = folder / f"pybind{suffix}"
         if path.is_file():
             break
-    else:  # a layout we do not know: the full import is slower but works
+    else:  # a layout we do not know: the full import (heavy: dash, plotly) is slower but works
         import open3d
 
         return open3d

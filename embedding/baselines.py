@@ -169,7 +169,7 @@ GEODESICS = ("heat", "exact")
 def _progress(total: int, progress, desc: str):
     """A tqdm bar when ``progress`` is true (lazily imported), else a no-op with the same ``update``."""
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # only for a progress bar someone asked for
 
         return tqdm(total=total, desc=desc, unit="centre", leave=False, mininterval=2.0)
 
@@ -216,7 +216,7 @@ def centre_geodesics(
     bar = _progress(n, progress, f"{geodesics} geodesics")
     try:
         if geodesics == "heat":
-            import igl
+            import igl  # heavy and optional (libigl): geodesic baselines only
 
             data = igl.HeatGeodesicsData()
             igl.heat_geodesics_precompute(V2, F2.astype(np.int64), data)
@@ -224,14 +224,14 @@ def centre_geodesics(
                 G[k] = igl.heat_geodesics_solve(data, np.array([idx[k]], dtype=np.int64))
                 bar.update()
         elif backend == "pygeodesic":
-            from pygeodesic import geodesic
+            from pygeodesic import geodesic  # heavy and optional: exact geodesics only
 
             alg = geodesic.PyGeodesicAlgorithmExact(V2, F2.astype(np.int32))
             for k in range(n):  # one propagation per source: init only
                 G[k] = alg.geodesicDistances(np.array([idx[k]], dtype=np.int32), None)[0]
                 bar.update()
         elif backend == "igl":
-            import igl
+            import igl  # heavy and optional (libigl)
 
             VT = np.arange(V2.shape[0], dtype=np.int64)
             for k in range(n):

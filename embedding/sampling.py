@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._open3d import open3d_core
 from ._validate import as_mesh
 
 
@@ -94,8 +95,6 @@ def poisson_disk_centres(
     SurfaceSamples
         ``C`` (n, 3), ``fid`` (n,), ``B`` (n, 3).
     """
-    from ._open3d import open3d_core
-
     o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
     V, F = as_mesh(V, F)

@@ -240,7 +240,7 @@ def loo_sigma(
     -------
     LooSigma
     """
-    import nlopt
+    import nlopt  # optional: only the leave-one-out choice of sigma uses it
 
     C = as_points(C, "C")
     Y = np.asarray(Y, dtype=float).reshape(C.shape[0], -1)

@@ -46,7 +46,7 @@ def write_rig_report(model: Model, out: str | Path, *, extra: dict | None = None
 
     Returns the facts written to ``report.json``.
     """
-    from primo.render import render_mesh
+    from primo.render import render_mesh  # matplotlib: only for the picture
 
     facts = model_facts(model)
     if extra:

@@ -246,7 +246,7 @@ def sample(node, grid: Grid, coarse: int = 4) -> np.ndarray:
 # --------------------------------------------------------------------------- meshing
 def polygonize(node, h: float):
     """Marching cubes of ``node`` at grid spacing ``h``; returns (V, F) outward."""
-    from skimage.measure import marching_cubes
+    from skimage.measure import marching_cubes  # scikit-image: heavy, only when a character is built
 
     lo, hi = node.bbox()
     lo = np.floor((lo - 3 * h) / h) * h
@@ -273,7 +273,7 @@ def largest_component(V, F):
 
 def to_vertex_count(V, F, n_vertices: int, *, remesh_factor: float = 1.25, iterations: int = 5):
     """Isotropic remesh to about ``remesh_factor * n`` vertices, decimate to exactly n."""
-    import pymeshlab as pml
+    import pymeshlab as pml  # heavy (MeshLab), only when a character is built
 
     ms = pml.MeshSet()
     ms.add_mesh(pml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))

@@ -18,9 +18,11 @@ import hashlib
 import io
 import json
 import os
-import sys
+import re
 import stat
+import sys
 from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -58,8 +60,6 @@ def cache_dir() -> Path | None:
 @functools.lru_cache(maxsize=1)
 def code_version() -> str:
     """SHA-256 of the model-building source files and the versions of the libraries they call."""
-    from importlib.metadata import PackageNotFoundError, version
-
     h = hashlib.sha256(f"format {_FORMAT}\n".encode())
     for p in sorted((_PRIMO / "models").glob("*.py")) + [_PRIMO / "data.py"]:
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
@@ -185,8 +185,6 @@ def prune(folder: Path, keep: int | None = None) -> list[Path]:
     Only files named like entries (``<kind>-<32 hex digits>.npz``) are
     touched; returns the deleted paths.
     """
-    import re
-
     keep = MAX_ENTRIES if keep is None else int(keep)
     pattern = re.compile(r"^[a-z0-9_-]+-[0-9a-f]{32}\.npz$")
     entries = []

@@ -11,6 +11,7 @@ CHARACTERS = ("armadillo", "armadillo-paper", "hand", "stanford-armadillo", "sta
 
 
 def _build(name: str, n_vertices: int | None) -> Model:
+    # each builder's module loads when its character is named: ``primo --help`` imports this catalogue
     bones = "paper" if name.endswith("paper") else "full"
     if name in ("armadillo", "armadillo-paper"):
         from primo.models.paper import builtin_armadillo

@@ -556,7 +556,7 @@ def _check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str) -> None:
     # On a closed edge-manifold mesh that holds iff, per vertex, the count of
     # incident triangles equals the size of the fan reachable by walking across
     # shared edges; libigl checks exactly that.
-    import igl
+    import igl  # libigl: heavy, loaded on first use
 
     with compiled_stderr():
         ok = igl.is_vertex_manifold(F)

@@ -14,7 +14,11 @@ import numpy as np
 
 from primo.data import shared_file
 from primo.errors import InputError
+from primo.models.characters import armadillo_like
+from primo.models.io import read_mesh
 from primo.models.model import Model
+from primo.models.rig import rigged
+from primo.models.weights import bone_heat_weights
 
 # Joints of the shared armadillo_5k.obj / armadillo.obj, read off slices of
 # the surface (centroids of cross-sections of each limb). Right = +X. The
@@ -101,7 +105,7 @@ def decimate(V: np.ndarray, F: np.ndarray, n_vertices: int) -> tuple[np.ndarray,
     The settings are the ones that made the shared ``armadillo_5k.obj``
     (``SOURCES.md``); a closed genus-0 mesh with V vertices has 2V - 4 faces.
     """
-    import pymeshlab
+    import pymeshlab  # heavy (MeshLab): only when a model is decimated
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
@@ -121,9 +125,6 @@ def decimate(V: np.ndarray, F: np.ndarray, n_vertices: int) -> tuple[np.ndarray,
 
 @functools.lru_cache(maxsize=8)
 def _paper_armadillo(n_vertices: int | None, bones: str) -> Model:
-    from primo.models.io import read_mesh
-    from primo.models.weights import bone_heat_weights
-
     if n_vertices is None or n_vertices == 5406:
         path = shared_file("armadillo_5k.obj")
         V, F = read_mesh(path)
@@ -173,9 +174,6 @@ def builtin_armadillo(n_vertices: int | None = None, *, bones: str = "full") -> 
     six bones (as for the Stanford model), so that the tail, the elbows and
     the knees get the domains of the torso, the arms and the legs.
     """
-    from primo.models.characters import armadillo_like
-    from primo.models.rig import rigged
-
     full = rigged(armadillo_like(n_vertices, bones="full"))
     if bones == "full":
         return full

@@ -1,8 +1,12 @@
 """Giving a model the weights it lacks."""
 from __future__ import annotations
 
+import numpy as np
+
 from primo.errors import InputError
+from primo.models.io import compiled_stderr
 from primo.models.model import Model
+from primo.models.weights import bone_heat_weights
 
 
 def rigged(model: Model, *, heat: float = 4.0) -> Model:
@@ -16,8 +20,6 @@ def rigged(model: Model, *, heat: float = 4.0) -> Model:
     where = model.source or model.name
     if model.C is None or model.BE is None:
         raise InputError(f"{where}: no skeleton, so no weights can be computed")
-    from primo.models.weights import bone_heat_weights
-
     if model.source is not None:
         # A user's mesh and skeleton may not belong together; built-in
         # characters are made with their skeletons (coarse resamplings of
@@ -46,10 +48,7 @@ def check_skeleton_fits(model: Model, *, min_inside: float = MIN_INSIDE, max_out
     tested: at least ``min_inside`` of them must lie inside the surface, and
     none further outside than ``max_outside`` times the bounding-box diagonal.
     """
-    import igl
-    import numpy as np
-
-    from primo.models.io import compiled_stderr
+    import igl  # libigl: heavy, loaded on first use
 
     where = model.source or model.name
     A, B = model.C[model.BE[:, 0]], model.C[model.BE[:, 1]]

@@ -27,6 +27,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from embedding._open3d import open3d_core
+from embedding.surface import vertex_components
 from primo.errors import InputError
 
 
@@ -75,8 +77,6 @@ def bone_visibility(V: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     -------
     visible : (m, b) bool
     """
-    from embedding._open3d import open3d_core
-
     o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
 
     m, b, _ = Q.shape
@@ -133,7 +133,7 @@ def bone_heat_weights(
     W : (m, b) float64
         Non-negative, rows summing to 1.
     """
-    import igl
+    import igl  # libigl: heavy, loaded on first use
 
     t0 = time.perf_counter()
     V = np.asarray(V, dtype=np.float64)
@@ -159,8 +159,6 @@ def bone_heat_weights(
     # A surface component on which no vertex sees a bone gets no heat at all:
     # its block of the system is the bare Laplacian, singular, and its
     # weights would come out NaN. Say which component instead.
-    from embedding.surface import vertex_components
-
     n_comp, label = vertex_components(F, len(V))
     reached = np.bincount(label, weights=~hidden, minlength=n_comp) > 0
     if not reached.all():
