@@ -33,6 +33,15 @@ def _smoother(V, F, C, band_mask, iterations, smooth, groups=None):
     return seam_smoothing_precompute(V, F, band_mask, iterations=iterations, mode=smooth, C=C, vertex_groups=vg, centre_groups=cg)
 
 
+def _one_sigma(sigma, sigma_factor: float, by_rule, over: str) -> tuple[float, str]:
+    """The one kernel width of a baseline and how it was chosen: by a rule (``by_rule(name)``) or given."""
+    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
+        return by_rule(sigma or "spacing"), describe_rule(sigma or "spacing", sigma_factor, over)
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"sigma must be positive and finite, got {sigma}")
+    return float(sigma), "sigma given"
+
+
 def single_rbf_precompute(
     V: np.ndarray,
     C: np.ndarray,
@@ -78,13 +87,7 @@ def single_rbf_precompute(
         F = as_faces(F, V.shape[0])
     if C.shape[0] < 4:
         raise ValueError(f"a linear polynomial needs at least 4 centres, got {C.shape[0]}")
-    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
-        s = sigma_rule(C, sigma_factor, sigma or "spacing")
-        rule = describe_rule(sigma or "spacing", sigma_factor, "all centres")
-    else:
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be positive and finite, got {sigma}")
-        s, rule = float(sigma), "sigma given"
+    s, rule = _one_sigma(sigma, sigma_factor, lambda r: sigma_rule(C, sigma_factor, r), "all centres")
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(squared_distances(C, C), s), frame.P(C))
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
@@ -300,13 +303,8 @@ def geodesic_rbf_precompute(
         raise ValueError(f"a linear polynomial needs at least 4 centres, got {n}")
     Dcc, Dvc = centre_geodesics(V, F, fid, B, geodesics=geodesics, backend=backend, progress=progress)
     t1 = time.perf_counter()
-    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
-        s = sigma_from_sq_distances(Dcc**2, sigma or "spacing", sigma_factor)
-        rule = describe_rule(sigma or "spacing", sigma_factor, f"the centres ({geodesics} geodesic distance)")
-    else:
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be positive and finite, got {sigma}")
-        s, rule = float(sigma), "sigma given"
+    s, rule = _one_sigma(sigma, sigma_factor, lambda r: sigma_from_sq_distances(Dcc**2, r, sigma_factor),
+                         f"the centres ({geodesics} geodesic distance)")
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(Dcc**2, s), frame.P(C))
     fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")

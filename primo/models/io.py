@@ -697,19 +697,9 @@ def read_dmat(path: str | os.PathLike) -> np.ndarray:
     """
     path = Path(path)
     data = _read_bytes(path, "DMAT file")
-    nl = data.find(b"\n")
-    first = (data if nl < 0 else data[:nl]).split()
-    if len(first) != 2 or not all(t.isdigit() for t in first):
-        raise InputError(f"{path}: not a DMAT file (the first line must be 'cols rows')")
-    cols, rows = int(first[0]), int(first[1])
-    rest = b"" if nl < 0 else data[nl + 1:]
+    cols, rows, rest = _dmat_header(data, path, "not a DMAT file (the first line must be 'cols rows')")
     if cols == 0 and rows == 0 and rest.strip():
-        nl2 = rest.find(b"\n")
-        second = (rest if nl2 < 0 else rest[:nl2]).split()
-        if len(second) != 2 or not all(t.isdigit() for t in second):
-            raise InputError(f"{path}: binary DMAT: the second line must be 'cols rows'")
-        cols, rows = int(second[0]), int(second[1])
-        body = b"" if nl2 < 0 else rest[nl2 + 1:]
+        cols, rows, body = _dmat_header(rest, path, "binary DMAT: the second line must be 'cols rows'")
         _dmat_size(path, cols, rows)
         if len(body) != 8 * cols * rows:
             raise InputError(f"{path}: binary DMAT of {rows} x {cols} needs {8 * cols * rows} bytes of values, "
@@ -730,6 +720,15 @@ def read_dmat(path: str | os.PathLike) -> np.ndarray:
             bad = next(t for t in tokens if not _is_float(t))
             raise InputError(f"{path}: DMAT value {bad[:30].decode('latin-1')!r} is not a number") from None
     return M.reshape(cols, rows).T.copy()
+
+
+def _dmat_header(data: bytes, path: Path, problem: str) -> tuple[int, int, bytes]:
+    """The ``cols rows`` line at the start of ``data``, and the bytes after it; else ``path: problem``."""
+    nl = data.find(b"\n")
+    tokens = (data if nl < 0 else data[:nl]).split()
+    if len(tokens) != 2 or not all(t.isdigit() for t in tokens):
+        raise InputError(f"{path}: {problem}")
+    return int(tokens[0]), int(tokens[1]), b"" if nl < 0 else data[nl + 1:]
 
 
 def _dmat_size(path: Path, cols: int, rows: int) -> None:
