@@ -65,6 +65,22 @@ def edge_use_counts(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndar
     return E, count, balance
 
 
+def check_closed(F: np.ndarray) -> None:
+    """Raise ``ValueError`` unless every edge of ``F`` is used by exactly two triangles.
+
+    Parameters
+    ----------
+    F : (f, 3) int
+        Triangles.
+    """
+    E, counts, _ = edge_use_counts(F, int(F.max()) + 1)
+    bad = np.flatnonzero(counts != 2)
+    if bad.size:
+        raise ValueError(
+            f"F must be a closed, edge-manifold surface: {bad.size} edges are not shared by exactly two "
+            f"triangles (e.g. edge {tuple(int(v) for v in E[bad[0]])} used {int(counts[bad[0]])} times)")
+
+
 def adjacency(F: np.ndarray, m: int, E: np.ndarray | None = None) -> sp.csr_matrix:
     """Symmetric vertex adjacency of a triangle mesh, (m, m) bool CSR (``E``: its edges, if known)."""
     E = unique_edges(F) if E is None else E

@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from embedding._open3d import open3d_core
 from embedding._validate import as_mesh
-from embedding.surface import edge_use_counts, half_edges
+from embedding.surface import check_closed, half_edges
 
 from .pieces import voxel_pieces
 
@@ -141,24 +141,6 @@ class Cage:
     @property
     def n_faces(self) -> int:
         return int(self.faces.shape[0])
-
-
-# ----------------------------------------------------------------------------- validation
-
-def check_closed(F: np.ndarray) -> None:
-    """Raise ``ValueError`` unless every edge of ``F`` is used by exactly two triangles.
-
-    Parameters
-    ----------
-    F : (f, 3) int
-        Triangles.
-    """
-    E, counts, _ = edge_use_counts(F, int(F.max()) + 1)
-    bad = np.flatnonzero(counts != 2)
-    if bad.size:
-        raise ValueError(
-            f"F: mesh is not closed and edge-manifold: {bad.size} edges are not shared by exactly two "
-            f"triangles (e.g. edge {tuple(int(v) for v in E[bad[0]])} used {int(counts[bad[0]])} times)")
 
 
 # ----------------------------------------------------------------------------- voxelisation

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
+from embedding.surface import check_closed
 from meshes import box_cage, grid_surface
-from primo.cage import TrilinearEmbedding, cells_in_box, check_closed, point_cells, rigid_transform_points, voxelize
+from primo.cage import TrilinearEmbedding, cells_in_box, point_cells, rigid_transform_points, voxelize
 from primo.energy import rodrigues
 
 
@@ -62,9 +63,9 @@ def test_point_lookup_outside_raises():
 
 def test_open_mesh_is_an_error():
     V, F = l_shape()
-    with pytest.raises(ValueError, match="F: mesh is not closed"):
+    with pytest.raises(ValueError, match="F must be a closed, edge-manifold surface"):
         voxelize(V, F[1:], h=0.5)
-    with pytest.raises(ValueError, match="not closed"):
+    with pytest.raises(ValueError, match=r"edges are not shared by exactly two triangles \(e\.g\. edge \(\d+, \d+\) used 1 times\)"):
         check_closed(F[:-3])
 
 
