@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ._validate import as_faces, as_points, as_surface_points
+from ._validate import as_faces, as_mesh, as_points, as_surface_points
 from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances, vertex_values
 from .rbf import RBFEmbedding, _assemble
 from .sigma import GEODESIC_SIGMA_FACTOR, SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_distances, sigma_rule
@@ -31,6 +31,15 @@ def _smoother(V, F, C, band_mask, iterations, smooth, groups=None):
         raise ValueError("smoothing on a band needs the faces F")
     vg, cg = (None, None) if groups is None else groups
     return seam_smoothing_precompute(V, F, band_mask, iterations=iterations, mode=smooth, C=C, vertex_groups=vg, centre_groups=cg)
+
+
+def _one_sigma(sigma, sigma_factor: float, by_rule, over: str) -> tuple[float, str]:
+    """The one kernel width of a baseline and how it was chosen: by a rule (``by_rule(name)``) or given."""
+    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
+        return by_rule(sigma or "spacing"), describe_rule(sigma or "spacing", sigma_factor, over)
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"sigma must be positive and finite, got {sigma}")
+    return float(sigma), "sigma given"
 
 
 def single_rbf_precompute(
@@ -78,13 +87,7 @@ def single_rbf_precompute(
         F = as_faces(F, V.shape[0])
     if C.shape[0] < 4:
         raise ValueError(f"a linear polynomial needs at least 4 centres, got {C.shape[0]}")
-    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
-        s = sigma_rule(C, sigma_factor, sigma or "spacing")
-        rule = describe_rule(sigma or "spacing", sigma_factor, "all centres")
-    else:
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be positive and finite, got {sigma}")
-        s, rule = float(sigma), "sigma given"
+    s, rule = _one_sigma(sigma, sigma_factor, lambda r: sigma_rule(C, sigma_factor, r), "all centres")
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(squared_distances(C, C), s), frame.P(C))
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
@@ -169,7 +172,7 @@ GEODESICS = ("heat", "exact")
 def _progress(total: int, progress, desc: str):
     """A tqdm bar when ``progress`` is true (lazily imported), else a no-op with the same ``update``."""
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # only for a progress bar someone asked for
 
         return tqdm(total=total, desc=desc, unit="centre", leave=False, mininterval=2.0)
 
@@ -216,7 +219,7 @@ def centre_geodesics(
     bar = _progress(n, progress, f"{geodesics} geodesics")
     try:
         if geodesics == "heat":
-            import igl
+            import igl  # heavy and optional (libigl): geodesic baselines only
 
             data = igl.HeatGeodesicsData()
             igl.heat_geodesics_precompute(V2, F2.astype(np.int64), data)
@@ -224,14 +227,14 @@ def centre_geodesics(
                 G[k] = igl.heat_geodesics_solve(data, np.array([idx[k]], dtype=np.int64))
                 bar.update()
         elif backend == "pygeodesic":
-            from pygeodesic import geodesic
+            from pygeodesic import geodesic  # heavy and optional: exact geodesics only
 
             alg = geodesic.PyGeodesicAlgorithmExact(V2, F2.astype(np.int32))
             for k in range(n):  # one propagation per source: init only
                 G[k] = alg.geodesicDistances(np.array([idx[k]], dtype=np.int32), None)[0]
                 bar.update()
         elif backend == "igl":
-            import igl
+            import igl  # heavy and optional (libigl)
 
             VT = np.arange(V2.shape[0], dtype=np.int64)
             for k in range(n):
@@ -292,8 +295,7 @@ def geodesic_rbf_precompute(
     RBFEmbedding
     """
     t0 = time.perf_counter()
-    V = as_points(V, "V")
-    F = as_faces(F, V.shape[0])
+    V, F = as_mesh(V, F)
     C = as_points(C, "C")
     fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
     n = C.shape[0]
@@ -301,13 +303,8 @@ def geodesic_rbf_precompute(
         raise ValueError(f"a linear polynomial needs at least 4 centres, got {n}")
     Dcc, Dvc = centre_geodesics(V, F, fid, B, geodesics=geodesics, backend=backend, progress=progress)
     t1 = time.perf_counter()
-    if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
-        s = sigma_from_sq_distances(Dcc**2, sigma or "spacing", sigma_factor)
-        rule = describe_rule(sigma or "spacing", sigma_factor, f"the centres ({geodesics} geodesic distance)")
-    else:
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be positive and finite, got {sigma}")
-        s, rule = float(sigma), "sigma given"
+    s, rule = _one_sigma(sigma, sigma_factor, lambda r: sigma_from_sq_distances(Dcc**2, r, sigma_factor),
+                         f"the centres ({geodesics} geodesic distance)")
     frame = PolyFrame.of(C)
     A = augmented_system(gaussian(Dcc**2, s), frame.P(C))
     fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")

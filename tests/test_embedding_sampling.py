@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from embedding.sampling import barycentric_interpolate, max_poisson_samples, poisson_disk_centres
-from embedding.synthetic import capsule_model
+from primo.models.characters import capsule_model
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,7 @@ def test_too_many_centres_is_an_error(mesh):
         poisson_disk_centres(V, F, 0)
     with pytest.raises(ValueError, match="integer"):
         poisson_disk_centres(V, F, 10.5)
-    with pytest.raises(ValueError, match="F indexes"):
+    with pytest.raises(ValueError, match="F indices must lie in"):
         poisson_disk_centres(V, F + len(V), 10)
 
 

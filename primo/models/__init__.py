@@ -1,5 +1,8 @@
-"""Built-in characters, model input (OBJ/PLY/OFF, TGF, DMAT) and automatic skinning weights."""
-from .model import Model
-from .characters import armadillo_like, bone_parents, hand_like
+"""Built-in characters, model input (OBJ/PLY/OFF, TGF, DMAT) and automatic skinning weights.
 
-__all__ = ["Model", "armadillo_like", "hand_like", "bone_parents"]
+The package itself loads only :class:`Model`: the characters (``primo.models.characters``)
+need scipy and scikit-image, which ``primo --help`` and the model catalogue do not.
+"""
+from .model import Model
+
+__all__ = ["Model"]

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from embedding.surface import crop_faces, signed_volume, vertex_components
+
 # Distances are clamped to this cap outside a primitive's padded box; it must
 # exceed every blend radius plus a few grid cells.
 _CAP = 0.15
@@ -137,13 +139,6 @@ class Grid:
     def axes(self):
         return [self.lo[i] + self.h * np.arange(self.shape[i]) for i in range(3)]
 
-    def box_slices(self, lo, hi, pad):
-        s = []
-        for i in range(3):
-            i0 = int(np.floor((lo[i] - pad - self.lo[i]) / self.h))
-            i1 = int(np.ceil((hi[i] + pad - self.lo[i]) / self.h)) + 1
-            s.append(slice(max(i0, 0), min(i1, self.shape[i])))
-        return tuple(s)
 
 
 def field_at(node, P: np.ndarray) -> np.ndarray:
@@ -251,7 +246,7 @@ def sample(node, grid: Grid, coarse: int = 4) -> np.ndarray:
 # --------------------------------------------------------------------------- meshing
 def polygonize(node, h: float):
     """Marching cubes of ``node`` at grid spacing ``h``; returns (V, F) outward."""
-    from skimage.measure import marching_cubes
+    from skimage.measure import marching_cubes  # scikit-image: heavy, only when a character is built
 
     lo, hi = node.bbox()
     lo = np.floor((lo - 3 * h) / h) * h
@@ -267,34 +262,18 @@ def polygonize(node, h: float):
     return V.astype(np.float64), F
 
 
-def signed_volume(V, F) -> float:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
 def largest_component(V, F):
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
-    m = len(V)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(m, m))
-    n, lab = connected_components(A, directed=False)
+    n, lab = vertex_components(F, len(V))
     if n == 1:
         return V, F
     counts = np.bincount(lab[F[:, 0]], minlength=n)
-    keep_lab = int(np.argmax(counts))
-    fk = lab[F[:, 0]] == keep_lab
-    F = F[fk]
-    used = np.unique(F)
-    remap = -np.ones(m, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return V[used], remap[F]
+    Fk, used = crop_faces(F, lab == int(np.argmax(counts)))
+    return V[used], Fk
 
 
 def to_vertex_count(V, F, n_vertices: int, *, remesh_factor: float = 1.25, iterations: int = 5):
     """Isotropic remesh to about ``remesh_factor * n`` vertices, decimate to exactly n."""
-    import pymeshlab as pml
+    import pymeshlab as pml  # heavy (MeshLab), only when a character is built
 
     ms = pml.MeshSet()
     ms.add_mesh(pml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
@@ -332,38 +311,3 @@ def to_vertex_count(V, F, n_vertices: int, *, remesh_factor: float = 1.25, itera
 
 def _area(V, F):
     return float(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum() / 2)
-
-
-def topology_report(V, F) -> dict:
-    """Closedness, manifoldness, components, Euler characteristic, volume, min area."""
-    import igl
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
-    F = np.asarray(F, dtype=np.int64)
-    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, cnt = np.unique(e, axis=0, return_counts=True)
-    m = len(V)
-    ee = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(ee)), (ee[:, 0], ee[:, 1])), shape=(m, m))
-    ncomp, _ = connected_components(A, directed=False)
-    # directed edges must be unique for consistent orientation
-    de = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    _, dcnt = np.unique(de, axis=0, return_counts=True)
-    areas = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1) / 2
-    vm = igl.is_vertex_manifold(F)
-    vm = vm[0] if isinstance(vm, tuple) else vm
-    return {
-        "n_vertices": m,
-        "n_faces": len(F),
-        "closed": bool(np.all(cnt == 2)),
-        "edge_manifold": bool(igl.is_edge_manifold(F)),
-        "vertex_manifold": bool(np.all(vm)),
-        "oriented": bool(np.all(dcnt == 1)),
-        "components": int(ncomp),
-        "euler": int(m - len(cnt) + len(F)),
-        "volume": signed_volume(V, F),
-        "min_area": float(areas.min()),
-        "mean_area": float(areas.mean()),
-        "unreferenced": int(m - len(np.unique(F))),
-    }
