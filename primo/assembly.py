@@ -261,3 +261,90 @@ def extrapolate_rotations(R1, R0):
             for c in range(3):
                 out[i, r, c] = X[r, 0] * G[0, c] + X[r, 1] * G[1, c] + X[r, 2] * G[2, c]
     return out
+
+
+@_jit
+def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale,
+           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K):
+    """The free cells' Gauss-Newton matrix written straight into BSR block data (nblocks, 6, 6).
+
+    The same blocks as :func:`gn_blocks` restricted to the free cells (``D[free]``, ``O[ff]``) and placed
+    as :meth:`primo.linalg.BlockPattern.fill_bsr` places them, without the two intermediate arrays over
+    every cell and face.
+
+    Parameters
+    ----------
+    R ... sscale
+        As :func:`gn_blocks`.
+    fmap : (n,) int64
+        Free index of every cell, -1 for a handle cell.
+    ff : (p,) int64
+        Faces whose two cells are both free, in the pattern's pair order.
+    diag_slot : (nf,) int64, off_slot, offT_slot : (p,) int64
+        Where each free cell's diagonal block, each pair's (i, j) block and its transpose land.
+    nblocks : int
+    K : (nf, 3, 3) float64
+        Added to the rotation-rotation part of the diagonal blocks when ``add_K`` (the geometric stiffness).
+    add_K : bool
+    """
+    n = R.shape[0]
+    data = np.zeros((nblocks, 6, 6))
+    C = np.empty((3, 3))
+    bp = np.empty(3)
+    bq = np.empty(3)
+    two = 2.0 * scale
+    for i in range(n):
+        k = fmap[i]
+        if k < 0:
+            continue
+        B = data[diag_slot[k]]
+        _rcrt(R[i], Ksum[i], R[i], C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * asum[i, 0] + R[i, r, 1] * asum[i, 1] + R[i, r, 2] * asum[i, 2]
+        _add_block(B, C, bp, bp, count[i], False, two)
+        if add_K:
+            for r in range(3):
+                for c in range(3):
+                    B[r, c] += K[k, r, c]
+    for q in range(ff.shape[0]):
+        f = ff[q]
+        i, j = fi[f], fj[f]
+        B = data[off_slot[q]]
+        _rcrt(R[i], Kij[f], R[j], C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
+            bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
+        _add_block(B, C, bp, bq, 1.0, True, -two)
+        BT = data[offT_slot[q]]
+        for r in range(6):
+            for c in range(6):
+                BT[c, r] = B[r, c]
+    for s in range(sc.shape[0]):
+        i = sc[s]
+        k = fmap[i]
+        if k < 0:
+            continue
+        for r in range(3):
+            bp[r] = R[i, r, 0] * sq[s, 0] + R[i, r, 1] * sq[s, 1] + R[i, r, 2] * sq[s, 2]
+        for r in range(3):
+            for c in range(3):
+                C[r, c] = bp[r] * bp[c]
+        _add_block(data[diag_slot[k]], C, bp, bp, 1.0, False, 2.0 * sscale[s])
+    return data
+
+
+@_jit
+def rotate_pairs(r, Q, transpose):
+    """Per free cell, both 3-vectors of ``r`` (6 nf,) times ``Q_k`` (``v^T Q``, i.e. ``Q^T v``) or, with
+    ``transpose``, times ``Q_k^T`` (``Q v``): the preconditioner's change of frame, (6 nf,)."""
+    nf = Q.shape[0]
+    out = np.empty(6 * nf)
+    for k in range(nf):
+        for h in range(2):
+            o = 6 * k + 3 * h
+            for c in range(3):
+                if transpose:
+                    out[o + c] = Q[k, c, 0] * r[o] + Q[k, c, 1] * r[o + 1] + Q[k, c, 2] * r[o + 2]
+                else:
+                    out[o + c] = r[o] * Q[k, 0, c] + r[o + 1] * Q[k, 1, c] + r[o + 2] * Q[k, 2, c]
+    return out

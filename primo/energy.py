@@ -263,6 +263,35 @@ class CouplingEnergy:
             D += (self.Ss @ Bs.reshape(-1, 36)).reshape(-1, 6, 6)
         return D, O
 
+    def hessian_bsr(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None
+                    ) -> np.ndarray:
+        """The free cells' Gauss-Newton matrix as BSR block data of ``pattern`` (nblocks, 6, 6).
+
+        Parameters
+        ----------
+        R : (n, 3, 3) float
+        fmap : (n,) int
+            Free index of every cell, -1 for a handle.
+        ff : (p,) int
+            Faces between two free cells, in the order of ``pattern``'s pairs.
+        pattern : primo.linalg.BlockPattern
+        K : (nf, 3, 3) float, optional
+            Added to the diagonal blocks' rotation part (the geometric stiffness: the exact Hessian).
+        """
+        if not self.compiled:
+            D, O = self.hessian_blocks(R)
+            D = D[fmap >= 0]
+            if K is not None:
+                D[:, :3, :3] += K
+            return pattern.fill_bsr(D, O[ff])
+        c = self._cdata
+        Kc = np.zeros((0, 3, 3)) if K is None else np.ascontiguousarray(K, np.float64)
+        return self._asm.gn_bsr(np.ascontiguousarray(R, np.float64), c["Ksum"], c["asum"], c["count"], c["fi"],
+                                c["fj"], c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"],
+                                self.sscale, np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64),
+                                pattern.diag_slot, pattern.off_slot, pattern.offT_slot, pattern.nblocks, Kc,
+                                K is not None)
+
 
 def _numba_available() -> bool:
     import importlib.util

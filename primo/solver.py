@@ -82,6 +82,9 @@ LINE_SEARCH_TRIALS = 30
 # CG relative residual at which an L-BFGS end point's Newton decrement is measured: tight, since it is
 # the certificate, and paid once per solve.
 CERTIFICATE_CG_TOL = 1e-6
+# Relative ridge (times the mean diagonal entry) added to a factorised preconditioner: keeps a matrix that
+# only a few soft points pin (or a semidefinite refreshed one) definite, far below any entry that matters.
+RIDGE = 1e-10
 
 #: Every ``PrimoResult.stop_reason``: whether it is convergence (a first-order criterion met), and what it means.
 STOP_REASONS = {
@@ -260,14 +263,13 @@ class PrimoSolver:
 
     # ------------------------------------------------------------------ pieces
     def _bsr(self, R, ridge=False, K=None):
-        D, O = self.energy.hessian_blocks(R)
-        D = D[self.free]
-        if K is not None:  # geometric stiffness: the exact Hessian's rotation-rotation diagonal blocks
-            D[:, :3, :3] += K
+        # K, the geometric stiffness, goes onto the rotation-rotation diagonal blocks: the exact Hessian
+        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K)
         if ridge:
             # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
-            D = D + 1e-10 * np.mean(np.trace(D, axis1=1, axis2=2)) / 6 * np.eye(6)
-        return self.pattern.fill_bsr(D, O[self.ff])
+            D = data[self.pattern.diag_slot]
+            data[self.pattern.diag_slot] = D + RIDGE * np.mean(np.trace(D, axis1=1, axis2=2)) / 6 * np.eye(6)
+        return data
 
     def _check_frame(self, handle_R, handle_t, soft_targets, init):
         k, n = len(self.handles), self.cage.n_cells
@@ -642,6 +644,16 @@ class PrimoSolver:
         fac = self.fac
         nf = len(Rf)
 
+        if self.energy.compiled:
+            from .assembly import rotate_pairs
+
+            Q = np.ascontiguousarray(Q)
+
+            def prec(r):
+                return rotate_pairs(fac.solve(rotate_pairs(r, Q, False)), Q, True)
+
+            return prec
+
         def prec(r):
             z = np.matmul(r.reshape(nf, 2, 3), Q)  # rows r_k^T Q = (Q^T r_k)^T: into the factor's frame
             z = fac.solve(z.reshape(-1)).reshape(nf, 2, 3)
@@ -660,7 +672,7 @@ class PrimoSolver:
         dg = self.pattern.diag_slot
         K = data[dg, :3, :3] - gn[dg, :3, :3]
         gn[dg, :3, :3] += _psd(0.5 * (K + K.transpose(0, 2, 1)))
-        gn[dg] += 1e-10 * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
+        gn[dg] += RIDGE * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
         self.fac.factor(gn)
         self._Rref = Rf.copy()
         self.prec_stats["refreshes"] += 1

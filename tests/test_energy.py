@@ -176,3 +176,39 @@ def test_compiled_assembly_accepts_any_array_layout(cage):
     D0, O0 = en.hessian_blocks(np.tile(np.eye(3), (n, 1, 1)))
     D1, O1 = en.hessian_blocks(I)
     assert np.array_equal(D0, D1) and np.array_equal(O0, O1)
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_compiled_bsr_fill_matches_blocks_and_pattern(cage, soft):
+    # the fused kernel (free cells' blocks written into the BSR slots, geometric stiffness on the diagonal)
+    # against the numpy blocks restricted and placed by BlockPattern.fill_bsr
+    from primo.solver import PrimoSolver
+
+    kw = {"soft_points": cage.centers[[0, 3, 5, 5]] + 0.1, "soft_weight": np.array([1.0, 2.0, 3.0, 0.5])} if soft else {}
+    handles = [1, 2]  # some faces touch a handle: their blocks must be left out, the others kept
+    s = PrimoSolver(cage, handles, **kw)
+    R, _ = random_state(cage.n_cells, 11, ang=1.2)
+    K = np.random.default_rng(5).normal(size=(len(s.free), 3, 3))
+    K = K + K.transpose(0, 2, 1)  # the geometric stiffness is symmetric
+    ref = CouplingEnergy(cage, compiled=False, **kw)
+    fast = CouplingEnergy(cage, compiled=True, **kw)
+    for k in (None, K):
+        d0 = ref.hessian_bsr(R, s.fmap, s.ff, s.pattern, k)
+        d1 = fast.hessian_bsr(R, s.fmap, s.ff, s.pattern, k)
+        D, O = ref.hessian_blocks(R)
+        D = D[s.free] + (0 if k is None else np.pad(k, ((0, 0), (0, 3), (0, 3))))
+        assert np.array_equal(d0, s.pattern.fill_bsr(D, O[s.ff]))
+        assert np.abs(d1 - d0).max() <= 1e-12 * np.abs(d0).max()
+        A = s.pattern.bsr(d1).toarray()
+        assert np.abs(A - A.T).max() <= 1e-12 * np.abs(A).max()
+
+
+def test_compiled_frame_change_matches_batched_products():
+    from primo.assembly import rotate_pairs
+
+    rng = np.random.default_rng(2)
+    Q = rodrigues(rng.normal(size=(7, 3)))
+    r = rng.normal(size=42)
+    z = np.matmul(r.reshape(7, 2, 3), Q).reshape(-1)
+    assert np.abs(rotate_pairs(r, Q, False) - z).max() <= 1e-14
+    assert np.abs(rotate_pairs(z, Q, True) - r).max() <= 1e-14  # Q Q^T = I: back to the start

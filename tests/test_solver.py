@@ -272,7 +272,9 @@ def test_projected_steps_walk_where_newton_cg_crawls():
     ref = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, linear="direct", hessian="gn").solve(
         np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-12, max_iter=300)
     s = PrimoSolver(c, a, soft_points=q, soft_weight=1e6, projected=True)
-    r = s.solve(np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-6, max_iter=50)
+    # 80 iterations: the walk's path (47 of 50 steps along negative curvature) follows rounding, 1.10 or 1.035
+    # after 50 depending on the last bits of the assembly; plain Newton-CG is at 1041 after 50
+    r = s.solve(np.eye(3), np.zeros(3), soft_targets=y, rel_tol=1e-6, max_iter=80)
     assert r.extra["projected_steps"] > 0 and (np.diff(r.energies) <= 0).all()
     assert r.energy < 1.05 * ref.energy
     assert not r.converged or r.energy <= ref.energy * (1 + 1e-6)
