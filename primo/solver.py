@@ -259,6 +259,7 @@ class PrimoSolver:
             self.fac.factor(self._bsr(I, ridge=True))
             self.time_factor_rest = time.perf_counter() - tf
         self._eta, self._mu = self.cg_tol, 0.0
+        self._dec_target, self._dec = 0.0, np.inf  # the stopping test's threshold on lambda^2 / 2, and lambda^2
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
@@ -381,15 +382,17 @@ class PrimoSolver:
             # inexact Newton forcing term: CG to cg_tol first, then tighter as the gradient falls
             # (eta ~ sqrt(|g|/|g0|): superlinear instead of the linear rate a fixed tolerance gives)
             self._eta = min(self.cg_tol, np.sqrt(gnorm / g0)) if self.forcing else self.cg_tol
+            self._dec_target = rel_tol * E
             d, k, neg = self._step(data, gf, R, Kf)
             inner += k
             n_neg += neg
             ts += time.perf_counter() - tic
             d = d.reshape(nf, 6)
             slope = float(np.dot(gf.reshape(-1), d.reshape(-1)))
-            # the Newton decrement: -g.d = g^T H^-1 g (CG: its estimate from below, exact as eta -> 0); the
-            # quadratic model loses half of it along the full step. Negative curvature certifies nothing.
-            small = (not neg) and slope < 0 and -0.5 * slope <= rel_tol * E
+            # the Newton decrement lambda^2 = g^T H^-1 g: the quadratic model loses half of it along the full
+            # step. Direct solves give it exactly (-g.d); PCG gives -g.d plus its preconditioned residual r.z
+            # (:meth:`_pcg`). Negative curvature certifies nothing.
+            small = (not neg) and slope < 0 and 0.5 * self._dec <= rel_tol * E
             tic = time.perf_counter()
             accepted, Rn, tn, En, gn, Kn = self._line_search(R, t, y, E, d, slope, neg, small, newton)
             if neg and newton and self.projected:
@@ -398,6 +401,7 @@ class PrimoSolver:
                 # further: take whichever lowers the energy more
                 tl += time.perf_counter() - tic
                 tic = time.perf_counter()
+                self._dec_target = 0.0  # a full CG solve: this step does not decide convergence
                 dp, kp, _ = self._step(self._bsr(R, K=_psd(Kf)), gf, R, None)
                 inner += kp
                 ts += time.perf_counter() - tic
@@ -496,11 +500,12 @@ class PrimoSolver:
         gf = g[free]
         Kf = None if K is None else K[free]
         eta, self._eta = self._eta, CERTIFICATE_CG_TOL
+        self._dec_target = 0.0  # the tight solve in full: its decrement is reported, not only tested
         try:
             d, _, neg = self._step(self._bsr(R, K=Kf) if self.linear != "frozen" else None, gf, R, Kf)
         finally:
             self._eta = eta
-        dec = -0.5 * float(np.dot(gf.reshape(-1), d)) / E
+        dec = 0.5 * self._dec / E
         dec = np.inf if neg or dec < 0 else dec
         if self._grad_norm(gf) <= grad_tol:
             return "gradient", dec
@@ -606,13 +611,17 @@ class PrimoSolver:
         """
         b = -gf.reshape(-1)
         if self.linear == "frozen":
-            return self._prec(R[self.free])(b), 0, False
+            d = self._prec(R[self.free])(b)
+            self._dec = float(b @ d)
+            return d, 0, False
         if self.linear == "pcg":
             return self._pcg(data, b, R[self.free])
+        self._dec = np.inf  # set below from the step, exact for a direct solve
         try:
             self.fac.factor(data)
             d = self.fac.solve(b)
             if np.isfinite(d).all() and float(b @ d) > 0:
+                self._dec = float(b @ d)
                 return d, 0, False
         except (np.linalg.LinAlgError, ValueError, RuntimeError):
             if Kf is None:
@@ -634,7 +643,9 @@ class PrimoSolver:
                 pass
             mu *= 10.0
         self.fac.factor(self._bsr(R, K=_psd(Kf)))  # last resort: Gauss-Newton plus the PSD part of K
-        return self.fac.solve(b), 0, False
+        d = self.fac.solve(b)
+        self._dec = float(b @ d)
+        return d, 0, False
 
     def _prec(self, Rf):
         # P^-1 = D Hr^-1 D^T, D = blockdiag(Q_i, Q_i), Q_i = R_i Rr_i^T: Hr is the matrix factorised at
@@ -694,13 +705,15 @@ class PrimoSolver:
         A = self.pattern.bsr(data)
         prec = self._prec(Rf)
         refresh = self.precond == "refresh"
+        target = self._dec_target
         x = np.zeros_like(b)
         r = b.copy()
         z = prec(r)
         p = z.copy()
         rz = float(r @ z)
         bn = float(np.linalg.norm(b))
-        k, neg = 0, False
+        k, neg, bx = 0, False, 0.0
+        self._dec = np.inf
         for k in range(1, self.cg_maxiter + 1):
             self._cg_waste += k > 1
             Ap = A @ p
@@ -714,7 +727,12 @@ class PrimoSolver:
             a = rz / pAp
             x += a * p
             r -= a * Ap
+            bx = float(b @ x)
             if np.linalg.norm(r) <= self._eta * bn:
+                if 0.5 * bx <= target:
+                    # the stopping test will look at this decrement: complete its estimate (below)
+                    z = prec(r)
+                    self._dec = bx + float(r @ z)
                 break
             if refresh and k >= self.cg_budget and self._cg_waste >= self.refresh_cost:
                 self._refresh(data, Rf)
@@ -726,10 +744,19 @@ class PrimoSolver:
                 continue
             z = prec(r)
             rz_new = float(r @ z)
+            if 0.5 * (bx + rz_new) <= target:
+                # converged already: lambda^2 = b.x + r^T H^-1 r exactly for a CG iterate (r is orthogonal
+                # to x), and r.z estimates the second term; further steps would only refine a bonus step
+                self._dec = bx + rz_new
+                break
             p = z + (rz_new / rz) * p
             rz = rz_new
         if not x.any():
             x = prec(b)
+        if not np.isfinite(self._dec) and not neg:
+            # CG ended on its own tolerance with b.x above the target, or on cg_maxiter: b.x plus the last
+            # r.z (above the target too, else the loop had stopped there)
+            self._dec = bx + rz
         return x, k, neg
 
     # ------------------------------------------------------------------ L-BFGS cross-check
