@@ -263,6 +263,42 @@ def extrapolate_rotations(R1, R0):
     return out
 
 
+@_inline
+def _put_block(data, s, C, bp, bq, cnt, transpose, f):
+    """``data[s] += f * [[tr(C) I - C', [bp]x], [-[bq]x, cnt I]]``, ``C' = C^T`` if ``transpose`` else ``C``
+    (:func:`_add_block` on a slot of the BSR data, written entry by entry: no views, no temporaries)."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    for r in range(3):
+        for c in range(3):
+            v = C[c, r] if transpose else C[r, c]
+            data[s, r, c] -= f * v
+        data[s, r, r] += f * tr
+        data[s, 3 + r, 3 + r] += f * cnt
+    data[s, 0, 4] -= f * bp[2]
+    data[s, 0, 5] += f * bp[1]
+    data[s, 1, 3] += f * bp[2]
+    data[s, 1, 5] -= f * bp[0]
+    data[s, 2, 3] -= f * bp[1]
+    data[s, 2, 4] += f * bp[0]
+    data[s, 4, 0] -= f * bq[2]
+    data[s, 5, 0] += f * bq[1]
+    data[s, 3, 1] += f * bq[2]
+    data[s, 5, 1] -= f * bq[0]
+    data[s, 3, 2] -= f * bq[1]
+    data[s, 4, 2] += f * bq[0]
+
+
+@_inline
+def _rcrt_into(R, i, C, k, j, tmp, out):
+    """out = R[i] C[k] R[j]^T (3x3), through the 3x3 buffer ``tmp``."""
+    for r in range(3):
+        for c in range(3):
+            tmp[r, c] = R[i, r, 0] * C[k, 0, c] + R[i, r, 1] * C[k, 1, c] + R[i, r, 2] * C[k, 2, c]
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = tmp[r, 0] * R[j, c, 0] + tmp[r, 1] * R[j, c, 1] + tmp[r, 2] * R[j, c, 2]
+
+
 @_jit
 def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale,
            fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K):
@@ -290,6 +326,7 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
     n = R.shape[0]
     data = np.zeros((nblocks, 6, 6))
     C = np.empty((3, 3))
+    tmp = np.empty((3, 3))
     bp = np.empty(3)
     bq = np.empty(3)
     two = 2.0 * scale
@@ -297,28 +334,27 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         k = fmap[i]
         if k < 0:
             continue
-        B = data[diag_slot[k]]
-        _rcrt(R[i], Ksum[i], R[i], C)
+        sd = diag_slot[k]
+        _rcrt_into(R, i, Ksum, i, i, tmp, C)
         for r in range(3):
             bp[r] = R[i, r, 0] * asum[i, 0] + R[i, r, 1] * asum[i, 1] + R[i, r, 2] * asum[i, 2]
-        _add_block(B, C, bp, bp, count[i], False, two)
+        _put_block(data, sd, C, bp, bp, count[i], False, two)
         if add_K:
             for r in range(3):
                 for c in range(3):
-                    B[r, c] += K[k, r, c]
+                    data[sd, r, c] += K[k, r, c]
     for q in range(ff.shape[0]):
         f = ff[q]
         i, j = fi[f], fj[f]
-        B = data[off_slot[q]]
-        _rcrt(R[i], Kij[f], R[j], C)
+        so, st = off_slot[q], offT_slot[q]
+        _rcrt_into(R, i, Kij, f, j, tmp, C)
         for r in range(3):
             bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
             bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
-        _add_block(B, C, bp, bq, 1.0, True, -two)
-        BT = data[offT_slot[q]]
+        _put_block(data, so, C, bp, bq, 1.0, True, -two)
         for r in range(6):
             for c in range(6):
-                BT[c, r] = B[r, c]
+                data[st, c, r] = data[so, r, c]
     for s in range(sc.shape[0]):
         i = sc[s]
         k = fmap[i]
@@ -329,7 +365,7 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         for r in range(3):
             for c in range(3):
                 C[r, c] = bp[r] * bp[c]
-        _add_block(data[diag_slot[k]], C, bp, bp, 1.0, False, 2.0 * sscale[s])
+        _put_block(data, diag_slot[k], C, bp, bp, 1.0, False, 2.0 * sscale[s])
     return data
 
 
@@ -348,3 +384,40 @@ def rotate_pairs(r, Q, transpose):
                 else:
                     out[o + c] = r[o] * Q[k, 0, c] + r[o + 1] * Q[k, 1, c] + r[o + 2] * Q[k, 2, c]
     return out
+
+
+@_jit
+def step_cells(R, t, free, d, alpha):
+    """The state moved by ``alpha d``: ``R_i <- exp([alpha w_k]_x) R_i``, ``t_i <- t_i + alpha v_k`` for the
+    free cells ``i = free[k]`` (``d[k] = (w_k, v_k)``), the others copied; new (n, 3, 3) and (n, 3) arrays.
+    The exponential is Rodrigues' formula, with its series below a rotation angle of 1e-8 as in
+    :func:`primo.energy.rodrigues`."""
+    Rn = R.copy()
+    tn = t.copy()
+    E = np.empty((3, 3))
+    for k in range(free.shape[0]):
+        i = free[k]
+        w0, w1, w2 = alpha * d[k, 0], alpha * d[k, 1], alpha * d[k, 2]
+        th2 = w0 * w0 + w1 * w1 + w2 * w2
+        th = np.sqrt(th2)
+        if th < 1e-8:
+            a = 1.0 - th2 / 6.0
+            b = 0.5 - th2 / 24.0
+        else:
+            a = np.sin(th) / th
+            b = (1.0 - np.cos(th)) / th2
+        # exp = I + a [w]x + b [w]x^2, [w]x^2 = w w^T - th2 I
+        E[0, 0] = 1.0 + b * (w0 * w0 - th2)
+        E[1, 1] = 1.0 + b * (w1 * w1 - th2)
+        E[2, 2] = 1.0 + b * (w2 * w2 - th2)
+        E[0, 1] = -a * w2 + b * w0 * w1
+        E[1, 0] = a * w2 + b * w0 * w1
+        E[0, 2] = a * w1 + b * w0 * w2
+        E[2, 0] = -a * w1 + b * w0 * w2
+        E[1, 2] = -a * w0 + b * w1 * w2
+        E[2, 1] = a * w0 + b * w1 * w2
+        for r in range(3):
+            for c in range(3):
+                Rn[i, r, c] = E[r, 0] * R[i, 0, c] + E[r, 1] * R[i, 1, c] + E[r, 2] * R[i, 2, c]
+            tn[i, r] = t[i, r] + alpha * d[k, 3 + r]
+    return Rn, tn

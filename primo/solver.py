@@ -452,14 +452,11 @@ class PrimoSolver:
 
         Returns ``(accepted, R, t, E, g, K)``; ``g`` and ``K`` are None unless the full step was taken.
         """
-        en, free = self.energy, self.free
+        en = self.energy
         alpha, accepted, gn, Kn, trial = 1.0, False, None, None, 0
-        Rf, tf_ = R[free], t[free]
         Rn, tn, En = R, t, E
         for trial in range(LINE_SEARCH_TRIALS):
-            Rn, tn = R.copy(), t.copy()
-            Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
-            tn[free] = tf_ + alpha * d[:, 3:]
+            Rn, tn = self._moved(R, t, d, alpha)
             if trial == 0:  # the full step is usually taken: get its gradient in the same pass
                 En, gn, Kn = self._eval(Rn, tn, y, newton)
             else:
@@ -473,14 +470,26 @@ class PrimoSolver:
         if accepted and neg and trial == 0:
             # along negative curvature the full step is only a guess: go further while it pays
             for _ in range(6):
-                Rx, tx = R.copy(), t.copy()
-                Rx[free] = rodrigues(2 * alpha * d[:, :3]) @ Rf
-                tx[free] = tf_ + 2 * alpha * d[:, 3:]
+                Rx, tx = self._moved(R, t, d, 2 * alpha)
                 Ex = en.value(Rx, tx, y)
                 if not Ex < En:
                     break
                 alpha, Rn, tn, En, gn, Kn = 2 * alpha, Rx, tx, Ex, None, None
         return accepted, Rn, tn, En, gn, Kn
+
+    def _moved(self, R, t, d, alpha):
+        """``(R, t)`` moved by ``alpha d`` along the chart ``R_i -> exp([w_i]_x) R_i``, ``t_i -> t_i + v_i``
+        of the free cells; new arrays."""
+        if self.energy.compiled:
+            from .assembly import step_cells
+
+            return step_cells(np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64),
+                              self.free, np.ascontiguousarray(d, np.float64), float(alpha))
+        free = self.free
+        Rn, tn = R.copy(), t.copy()
+        Rn[free] = rodrigues(alpha * d[:, :3]) @ R[free]
+        tn[free] = t[free] + alpha * d[:, 3:]
+        return Rn, tn
 
     def first_order_test(self, R: np.ndarray, t: np.ndarray, soft_targets: np.ndarray | None = None, *,
                          rel_tol: float = DEFAULT_REL_TOL, grad_tol: float = DEFAULT_GRAD_TOL,

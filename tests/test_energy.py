@@ -212,3 +212,21 @@ def test_compiled_frame_change_matches_batched_products():
     z = np.matmul(r.reshape(7, 2, 3), Q).reshape(-1)
     assert np.abs(rotate_pairs(r, Q, False) - z).max() <= 1e-14
     assert np.abs(rotate_pairs(z, Q, True) - r).max() <= 1e-14  # Q Q^T = I: back to the start
+
+
+def test_compiled_cell_step_matches_rodrigues():
+    from primo.assembly import step_cells
+
+    rng = np.random.default_rng(4)
+    n = 9
+    R, t = random_state(n, 3, ang=1.0)
+    free = np.array([0, 2, 3, 7, 8])
+    d = rng.normal(size=(len(free), 6))
+    d[1, :3] = 1e-10  # below the series threshold
+    for alpha in (1.0, 0.25, 3.0):
+        Rn, tn = step_cells(R, t, free, d, alpha)
+        R0, t0 = R.copy(), t.copy()
+        R0[free] = rodrigues(alpha * d[:, :3]) @ R[free]
+        t0[free] = t[free] + alpha * d[:, 3:]
+        assert np.abs(Rn - R0).max() <= 1e-14 and np.abs(tn - t0).max() <= 1e-14
+    assert np.array_equal(step_cells(R, t, free, d, 1.0)[0][[1, 4, 5, 6]], R[[1, 4, 5, 6]])
