@@ -41,12 +41,14 @@ minimum) runs on to ``max_iter`` and says ``"max_iter"``. An optional saddle pro
 off by default) first runs a
 few warm-started LOBPCG steps for the exact Hessian's softest mode (tracked from
 frame to frame) and steps along it when its curvature is negative or the energy
-left along it exceeds the tolerance. Measured on the Armadillo arm raise at 40
-cells/axis it never fired, at about 30 % more time per frame: the frames there
-that stop short of the reference (up to 4e-4) end at points with a positive
-definite Hessian and a small gradient, at the head of a long, flat, curved valley
-next to the arm's snap (Gauss-Newton needs 237 iterations to follow one of them
-down), which no local test sees; a tighter ``rel_tol`` is the remedy.
+left along it exceeds the tolerance. It earns its place where a solve starts on a
+symmetric saddle: a bar pushed together from the exactly straight state has no
+bending component in its gradient, CG's Krylov space never meets the buckling mode,
+and Newton-CG stops at the saddle (energy 0.0083 against the buckled 0.0041,
+``tests/test_solver.py``); the probe finds it. It stays off by default: on the
+Armadillo arm raise at 40 cells/axis it never fired, at about 30 % more time per
+frame (the frames there that stopped short of the reference ended at points with a
+positive definite Hessian, which no local test questions).
 
 Every accepted step passes a backtracking (Armijo) line search, so the energy
 never increases.

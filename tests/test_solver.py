@@ -240,6 +240,21 @@ def test_indefinite_hessian_is_escaped_downhill():
         assert r.energy < 0.02 * straight.energy
 
 
+def test_saddle_probe_leaves_a_symmetric_saddle_that_pcg_alone_stops_at():
+    # the bar pushed together from the exactly straight state: the gradient has no bending component, so
+    # CG's Krylov space never meets the buckling mode and Newton-CG stops at the saddle on its decrement
+    # test; the probe (LOBPCG on the exact Hessian from a random start) finds the negative curvature
+    c = bar(12, 1, 1)
+    a, b = ends(c)
+    Rh = np.tile(np.eye(3), (len(a) + len(b), 1, 1))
+    th = np.r_[np.zeros((len(a), 3)), np.tile([-1.0, 0, 0], (len(b), 1))]
+    plain = PrimoSolver(c, np.r_[a, b]).solve(Rh, th, rel_tol=1e-6, grad_tol=1e-14)
+    probed = PrimoSolver(c, np.r_[a, b], probe=True).solve(Rh, th, rel_tol=1e-6, grad_tol=1e-14)
+    assert plain.extra["saddle_escapes"] == 0 and probed.extra["saddle_escapes"] >= 1
+    assert probed.converged and (np.diff(probed.energies) <= 0).all()
+    assert probed.energy < 0.6 * plain.energy
+
+
 # ----------------------------------------------------------------------- honest convergence (issue 9)
 
 def crawl_case():
