@@ -29,12 +29,14 @@ rotations leave large residuals); ``"gn"`` is plain Gauss-Newton. The exact
 Hessian can be indefinite near a saddle (a deformation about to snap to a lower
 branch): PCG then returns the negative-curvature direction it met (Newton-CG),
 the direct path shifts the matrix until it factorises (Levenberg-Marquardt).
-PCG's tolerance is a forcing term ``min(cg_tol, sqrt(|g| / |g0|))``.
+PCG's tolerance is a forcing term ``min(cg_tol, (|g| / |g0|)^FORCING_EXPONENT)``.
 
 Stopping. A frame counts as converged only on a first-order criterion (:data:`STOP_REASONS`):
-the Newton decrement, ``lambda^2 = g^T H^-1 g`` of the step just computed (CG returns it as
-``-g . d``), says that the quadratic model's decrease still to come, ``lambda^2 / 2``, is below
-``rel_tol`` times the energy along a direction of positive curvature; or the scaled gradient's
+the Newton decrement, ``lambda^2 = g^T H^-1 g`` of the step just computed, says that the quadratic
+model's decrease still to come, ``lambda^2 / 2``, is below ``rel_tol`` times the energy along a direction
+of positive curvature (a direct solve gives ``lambda^2 = -g . d`` exactly; for a CG iterate ``x`` with
+residual ``r``, ``lambda^2 = b . x + r^T H^-1 r`` exactly, estimated as ``b . x + r . z`` with ``z`` the
+preconditioned residual, and CG stops as soon as that estimate meets the target); or the scaled gradient's
 largest entry is below ``grad_tol``; or the energy is (numerically) zero. A small relative decrease
 alone ends nothing: a solve crawling down a long valley with tiny steps (the energy far above its
 minimum) runs on to ``max_iter`` and says ``"max_iter"``. An optional saddle probe (``probe=True``,
@@ -78,6 +80,9 @@ DEFAULT_MAX_ITER = 50
 DEFAULT_GRAD_TOL = 1e-10
 # Energies below this are the rounding of an exactly rigid solution (cells' gaps of 1e-12 cell sizes).
 DEFAULT_ZERO_TOL = 1e-24
+# Inexact Newton forcing term: CG's relative residual at most cg_tol, and at most (|g| / |g0|)^FORCING_EXPONENT
+# with g0 the frame's first gradient (0.5: superlinear convergence; 1 would be quadratic at more CG steps).
+FORCING_EXPONENT = 0.5
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
@@ -382,8 +387,8 @@ class PrimoSolver:
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))
             # inexact Newton forcing term: CG to cg_tol first, then tighter as the gradient falls
-            # (eta ~ sqrt(|g|/|g0|): superlinear instead of the linear rate a fixed tolerance gives)
-            self._eta = min(self.cg_tol, np.sqrt(gnorm / g0)) if self.forcing else self.cg_tol
+            # (superlinear instead of the linear rate a fixed tolerance gives)
+            self._eta = min(self.cg_tol, (gnorm / g0) ** FORCING_EXPONENT) if self.forcing else self.cg_tol
             self._dec_target = rel_tol * E
             d, k, neg = self._step(data, gf, R, Kf)
             inner += k
@@ -459,7 +464,7 @@ class PrimoSolver:
         Rn, tn, En = R, t, E
         for trial in range(LINE_SEARCH_TRIALS):
             Rn, tn = self._moved(R, t, d, alpha)
-            if trial == 0:  # the full step is usually taken: get its gradient in the same pass
+            if trial == 0 and not small:  # the full step is usually taken: get its gradient in the same pass
                 En, gn, Kn = self._eval(Rn, tn, y, newton)
             else:
                 En, gn, Kn = en.value(Rn, tn, y), None, None
