@@ -89,6 +89,28 @@ LINE_SEARCH_TRIALS = 30
 # CG relative residual at which an L-BFGS end point's Newton decrement is measured: tight, since it is
 # the certificate, and paid once per solve.
 CERTIFICATE_CG_TOL = 1e-6
+# Line search along negative curvature: the full step is only a guess, so it is doubled while the energy
+# falls, at most this many times (a factor 64).
+NEG_CURVATURE_DOUBLINGS = 6
+# CG meets negative (or no) curvature when p^T A p <= CG_CURVATURE_TOL * r^T z; its step along p then assumes
+# a curvature of at least NEG_CURVATURE_FLOOR * r^T z (the step's length where a curvature of that size would
+# put the model's minimum: no infinite step).
+CG_CURVATURE_TOL = 1e-12
+NEG_CURVATURE_FLOOR = 1e-2
+# Levenberg-Marquardt shift of the direct path where the exact Hessian does not factorise: first
+# LM_SHIFT_START times the mean diagonal entry (or LM_SHIFT_MEMORY times the last shift that worked in this
+# solve, if larger), then times LM_SHIFT_GROWTH, at most LM_SHIFT_TRIALS times (to 1e8 of the diagonal).
+LM_SHIFT_START = 1e-4
+LM_SHIFT_MEMORY = 0.1
+LM_SHIFT_GROWTH = 10.0
+LM_SHIFT_TRIALS = 12
+# Saddle probe (probe=True): LOBPCG's tolerance on the softest mode, the curvature below which (relative to the
+# mean scaled diagonal) it counts as negative, the decrease the first trial step along a negative mode aims
+# at (relative to E), and the doubling/halving trials of that step.
+PROBE_LOBPCG_TOL = 1e-3
+PROBE_NEG_CURVATURE = 1e-6
+PROBE_STEP_DECREASE = 1e-3
+PROBE_STEP_TRIALS = 16
 # Relative ridge (times the mean diagonal entry) added to a factorised preconditioner: keeps a matrix that
 # only a few soft points pin (or a semidefinite refreshed one) definite, far below any entry that matters.
 RIDGE = 1e-10
@@ -476,7 +498,7 @@ class PrimoSolver:
                 break
         if accepted and neg and trial == 0:
             # along negative curvature the full step is only a guess: go further while it pays
-            for _ in range(6):
+            for _ in range(NEG_CURVATURE_DOUBLINGS):
                 Rx, tx = self._moved(R, t, d, 2 * alpha)
                 Ex = en.value(Rx, tx, y)
                 if not Ex < En:
@@ -567,14 +589,14 @@ class PrimoSolver:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            lam, U = spla.lobpcg(Hs, u0[:, None], M=Ps, largest=False, maxiter=self.probe_iter, tol=1e-3)
+            lam, U = spla.lobpcg(Hs, u0[:, None], M=Ps, largest=False, maxiter=self.probe_iter, tol=PROBE_LOBPCG_TOL)
         u = U[:, 0] / np.linalg.norm(U[:, 0])
         self._soft = u
         lam = float(lam[0])
         diag = float(np.mean(sc * sc * A.diagonal()))
         d = (sc * u).reshape(nf, 6)
         gu = 0.0 if g is None else float(np.dot(g[free].reshape(-1), d.reshape(-1)))
-        if lam >= -1e-6 * diag:
+        if lam >= -PROBE_NEG_CURVATURE * diag:
             # positive but soft: inexact CG steps hardly move along this mode, yet the energy still to
             # gain along it is (g.u)^2 / (2 lambda); take the Newton step along it if that matters
             if lam <= 0 or gu * gu / (2 * lam) <= rel_tol * E:
@@ -582,14 +604,14 @@ class PrimoSolver:
             a0 = abs(gu) / lam
             sgns = (-np.sign(gu),)
         else:
-            # step where the quadratic model along u would have lost 1e-3 E, then grow or shrink it
-            a0 = np.sqrt(2e-3 * E / -lam)
+            # step where the quadratic model along u would have lost PROBE_STEP_DECREASE E, then grow or shrink it
+            a0 = np.sqrt(2 * PROBE_STEP_DECREASE * E / -lam)
             sgns = (-np.sign(gu), np.sign(gu)) if gu != 0 else (1.0, -1.0)
         en, tf_ = self.energy, t[free]
         best = None
         for sgn in sgns:
             a = a0
-            for trial in range(16):
+            for trial in range(PROBE_STEP_TRIALS):
                 Rn, tn = R.copy(), t.copy()
                 Rn[free] = rodrigues(sgn * a * d[:, :3]) @ Rf
                 tn[free] = tf_ + sgn * a * d[:, 3:]
@@ -645,8 +667,8 @@ class PrimoSolver:
         D = data[self.pattern.diag_slot]
         scale = float(np.mean(np.trace(D, axis1=1, axis2=2))) / 6
         # start from a tenth of the last shift that worked in this solve (Levenberg-Marquardt memory)
-        mu = max(1e-4 * scale, 0.1 * self._mu)
-        for _ in range(12):
+        mu = max(LM_SHIFT_START * scale, LM_SHIFT_MEMORY * self._mu)
+        for _ in range(LM_SHIFT_TRIALS):
             shifted = data.copy()
             shifted[self.pattern.diag_slot] += mu * np.eye(6)
             try:
@@ -657,7 +679,7 @@ class PrimoSolver:
                     return d, 0, True
             except (np.linalg.LinAlgError, ValueError, RuntimeError):
                 pass
-            mu *= 10.0
+            mu *= LM_SHIFT_GROWTH
         self.fac.factor(self._bsr(R, K=_psd(Kf)))  # last resort: Gauss-Newton plus the PSD part of K
         d = self.fac.solve(b)
         self._dec = float(b @ d)
@@ -734,10 +756,10 @@ class PrimoSolver:
             self._cg_waste += k > 1
             Ap = A @ p
             pAp = float(p @ Ap)
-            if pAp <= 1e-12 * rz:
+            if pAp <= CG_CURVATURE_TOL * rz:
                 # negative (or no) curvature along p: the model decreases without bound along it (b.p =
                 # r.z > 0). Add the step to where a curvature of the same size would put the minimum.
-                x += (rz / max(-pAp, 1e-2 * rz)) * p
+                x += (rz / max(-pAp, NEG_CURVATURE_FLOOR * rz)) * p
                 neg = True
                 break
             a = rz / pAp
