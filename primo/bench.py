@@ -89,13 +89,14 @@ def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, pred
                   max_iter: int = 100) -> dict:
     """Solve every frame from the last; per-frame times (s), iterations, CG steps, energies."""
     prev = prev2 = None
-    out = {k: [] for k in ("time", "iters", "inner", "energy", "assembly", "solve", "line_search", "stop")}
+    out = {k: [] for k in ("time", "cpu", "iters", "inner", "energy", "assembly", "solve", "line_search", "stop")}
     states = []
     for Rh, th in scene.frames:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         init = None if prev is None else (extrapolate(prev, prev2) if predict else prev)
         r = solver.solve(Rh, th, init=init, rel_tol=rel_tol, max_iter=max_iter)
         out["time"].append(time.perf_counter() - t0)
+        out["cpu"].append(time.process_time() - c0)  # CPU seconds: less sensitive than wall time to a shared machine
         out["iters"].append(r.iterations)
         out["inner"].append(r.inner_iterations)
         out["energy"].append(r.energy)
@@ -184,8 +185,10 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
         if progress is not None:
             progress.update(1)
     t = np.median(np.stack([r["time"] for r in runs]), axis=0)  # per-frame median over repeats
+    c = np.median(np.stack([r["cpu"] for r in runs]), axis=0)
     r0 = runs[-1]
-    return {"ms_frame": 1e3 * float(np.median(t)), "ms_frame_p90": 1e3 * float(np.percentile(t, 90)),
+    return {"ms_frame": 1e3 * float(np.median(t)), "cpu_ms_frame": 1e3 * float(np.median(c)),
+            "cpu_ms_frame_mean": 1e3 * float(np.mean(c)), "load": _load1(), "ms_frame_p90": 1e3 * float(np.percentile(t, 90)),
             "iters": float(np.median(r0["iters"])), "iters_max": int(r0["iters"].max()),
             "inner": float(np.median(r0["inner"])),
             "ms_iter": 1e3 * float(np.sum(t) / max(1, r0["iters"].sum())),
@@ -197,6 +200,15 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
             "precompute_s": s.time_precompute, "energy": r0["energy"], "stops": set(r0["stop"].tolist()),
             "states": r0["states"],
             "backend": s.backend, "linear": s.linear}
+
+
+def _load1() -> str:
+    """The 1-minute load average (``/proc/loadavg``), or "n/a": written beside every absolute time."""
+    try:
+        with open("/proc/loadavg") as fh:
+            return fh.read().split()[0]
+    except OSError:
+        return "n/a"
 
 
 #: the files the benchmark writes into its folder (it keeps whatever else is there)
@@ -313,7 +325,8 @@ def _bench(a, command, T_start, tqdm) -> int:
     hdr = ["table", "cells_per_axis", "n_cells", "linear", "backend", "ms_frame_median", "ms_frame_p90",
            "ms_frame_max", "iters_median", "iters_p90", "iters_max", "cg_median", "ms_iter", "ms_assembly_median",
            "ms_solve_median", "precompute_s", "max_rel_energy_err", "ref_iters_median", "ref_iters_max",
-           "ref_certified_minima", "ref_s_frame_median", "arap_ms_frame_median", "cg_per_iter"]
+           "ref_certified_minima", "ref_s_frame_median", "arap_ms_frame_median", "cg_per_iter",
+           "cpu_ms_frame_median", "load_1min"]
 
     def row(tab, n, r):
         ref = r.get("ref")
@@ -323,7 +336,8 @@ def _bench(a, command, T_start, tqdm) -> int:
                 f"{r['ms_frame_p90']:.2f}", f"{r['ms_frame_max']:.2f}", f"{r['iters']:g}", f"{r['iters_p90']:g}",
                 r["iters_max"], f"{r['inner']:g}", f"{r['ms_iter']:.2f}", f"{r['ms_assembly']:.2f}",
                 f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}", f"{r.get('max_rel_err', float('nan')):.2e}"] + rr + \
-            [f"{r['arap']['ms_frame']:.2f}" if "arap" in r else "", f"{r['cg_per_iter']:.2f}"]
+            [f"{r['arap']['ms_frame']:.2f}" if "arap" in r else "", f"{r['cg_per_iter']:.2f}",
+             f"{r['cpu_ms_frame']:.2f}", r["load"]]
 
     for pair, r in cmp.items():
         rows.append(row("backends", a.cells[0], r))
@@ -336,6 +350,7 @@ def _bench(a, command, T_start, tqdm) -> int:
     # power-law fits on the log-log scaling data: cost ~ cells^k
     ns = np.array([scaling[n]["n_cells"] for n in scaling], float)
     ms_f = np.array([scaling[n]["ms_frame"] for n in scaling])
+    cpu_f = np.array([scaling[n]["cpu_ms_frame"] for n in scaling])
     ms_i = np.array([scaling[n]["ms_iter"] for n in scaling])
     its = np.array([scaling[n]["iters_mean"] for n in scaling])
     big = ns >= 2000  # above the size where fixed per-call overheads dominate
@@ -346,6 +361,7 @@ def _bench(a, command, T_start, tqdm) -> int:
 
     k_frame, k_iter, k_its = slope(ns, ms_f), slope(ns, ms_i), slope(ns, its)
     k_frame_big, k_iter_big = slope(ns, ms_f, big), slope(ns, ms_i, big)
+    k_cpu_big = slope(ns, cpu_f, big)
     total_min = (time.perf_counter() - T_start) / 60
 
     b0 = detail[a.cells[0]]
@@ -367,7 +383,8 @@ def _bench(a, command, T_start, tqdm) -> int:
               f"one BLAS thread. Machine: {os.cpu_count()} cores, shared with other jobs (absolute times are noisy; "
               "the ratios against ARAP are measured in the same process). The paper: 1.64 s per frame.", "",
               "Solver: Newton on the exact Hessian (Gauss-Newton matrix plus the geometric stiffness of the "
-              "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|))) preconditioned by a "
+              "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|)); the stopping test's "
+              "Newton decrement estimated as b.x + r.z, CG stopping once it meets the target) preconditioned by a "
               "single-precision factorisation rotated into each cell's frame, refactorised at the current state "
               "(Gauss-Newton plus the definite part of the geometric stiffness) once the CG steps lost to a stale "
               "factor reach the cost of a factorisation; where the Hessian is indefinite (the arm about to snap to "
@@ -384,16 +401,17 @@ def _bench(a, command, T_start, tqdm) -> int:
         lines.append(f"| {pair} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | {r['iters']:g} | {r['inner']:g} | "
                      f"{r['ms_iter']:.1f} | {r['precompute_s']:.2f} |")
     lines += ["", f"## Chosen: {a.linear}/{b0['backend']}, beside ARAP", "",
-              "| cells/axis | cells | ms/frame median | mean | p90 | max | ARAP ms/frame median | PriMO / ARAP | "
+              "| cells/axis | cells | ms/frame median | mean | p90 | max | CPU ms/frame median | load (1 min) | "
+              "ARAP ms/frame median | PriMO / ARAP | "
               "iters/frame median, p90, max | CG steps per Newton iter | refactorisations | ms/iter | "
               "max rel. energy error vs 1e-12 reference | reference iters/frame (median, max) | certified minima |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in detail.items():
         ref = r.get("ref")
         rs = (f"{np.median(ref['iters']):g}, {ref['iters'].max()} | {int(ref['minimum'].sum())}/{len(ref['minimum'])}"
               if ref is not None else "- | -")
         lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_mean']:.1f} | {r['ms_frame_p90']:.1f} | "
-                     f"{r['ms_frame_max']:.0f} | {arap(r)} | {ratio(r)} | "
+                     f"{r['ms_frame_max']:.0f} | {r['cpu_ms_frame']:.1f} | {r['load']} | {arap(r)} | {ratio(r)} | "
                      f"{r['iters']:g}, {r['iters_p90']:g}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
                      f"{r['ms_iter']:.1f} | {r['max_rel_err']:.1e} | {rs} |")
     errs_ok = all(r.get("max_rel_err", np.inf) <= 1e-4 for r in detail.values())
@@ -402,17 +420,18 @@ def _bench(a, command, T_start, tqdm) -> int:
               "factorisation per iteration (Levenberg-Marquardt shift where indefinite) to a relative decrease of "
               "1e-12 or a scaled gradient of 1e-13; each end point certified a strict local minimum by a successful "
               "Cholesky factorisation of the exact Hessian. Error = (E_fast - E_ref) / E_ref.", "",
-              "## Scaling", "", "| cells/axis | cells | ms/frame (median) | p90 | iters/frame (mean, max) | "
+              "## Scaling", "", "| cells/axis | cells | ms/frame (median) | p90 | CPU ms/frame | load (1 min) | "
+              "iters/frame (mean, max) | "
               "CG steps per Newton iter | refactorisations | ms/iter | ARAP ms/frame | PriMO / ARAP |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in scaling.items():
         lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | "
-                     f"{r['iters_mean']:.2f}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
+                     f"{r['cpu_ms_frame']:.1f} | {r['load']} | {r['iters_mean']:.2f}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
                      f"{r['ms_iter']:.1f} | {arap(r)} | {ratio(r)} |")
     lines += ["", f"Power-law fits (least squares on log-log, all sizes {int(ns.min())}-{int(ns.max())} cells): "
               f"time/frame ~ cells^{k_frame:.2f}, time/iteration ~ cells^{k_iter:.2f}, iterations/frame ~ "
               f"cells^{k_its:.2f}; from 2,000 cells up: time/frame ~ cells^{k_frame_big:.2f}, "
-              f"time/iteration ~ cells^{k_iter_big:.2f}.", "", "![scaling](scaling.png)", ""]
+              f"time/iteration ~ cells^{k_iter_big:.2f}; CPU time/frame ~ cells^{k_cpu_big:.2f}.", "", "![scaling](scaling.png)", ""]
     write_into(a.out, "bench.md", "\n".join(lines).encode())
 
     import matplotlib

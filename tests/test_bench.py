@@ -45,5 +45,6 @@ def test_bench_csv_keeps_its_columns_and_adds_arap_and_cg(tmp_path, monkeypatch)
     for r in rows:
         if r["table"] in ("detail", "scaling"):
             assert float(r["arap_ms_frame_median"]) > 0 and float(r["cg_per_iter"]) >= 0
+            assert float(r["cpu_ms_frame_median"]) > 0 and r["load_1min"]  # CPU time and load beside wall time
     md = (tmp_path / "bench.md").read_text()
     assert "PriMO / ARAP" in md and "Load average" in md
