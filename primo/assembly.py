@@ -261,3 +261,163 @@ def extrapolate_rotations(R1, R0):
             for c in range(3):
                 out[i, r, c] = X[r, 0] * G[0, c] + X[r, 1] * G[1, c] + X[r, 2] * G[2, c]
     return out
+
+
+@_inline
+def _put_block(data, s, C, bp, bq, cnt, transpose, f):
+    """``data[s] += f * [[tr(C) I - C', [bp]x], [-[bq]x, cnt I]]``, ``C' = C^T`` if ``transpose`` else ``C``
+    (:func:`_add_block` on a slot of the BSR data, written entry by entry: no views, no temporaries)."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    for r in range(3):
+        for c in range(3):
+            v = C[c, r] if transpose else C[r, c]
+            data[s, r, c] -= f * v
+        data[s, r, r] += f * tr
+        data[s, 3 + r, 3 + r] += f * cnt
+    data[s, 0, 4] -= f * bp[2]
+    data[s, 0, 5] += f * bp[1]
+    data[s, 1, 3] += f * bp[2]
+    data[s, 1, 5] -= f * bp[0]
+    data[s, 2, 3] -= f * bp[1]
+    data[s, 2, 4] += f * bp[0]
+    data[s, 4, 0] -= f * bq[2]
+    data[s, 5, 0] += f * bq[1]
+    data[s, 3, 1] += f * bq[2]
+    data[s, 5, 1] -= f * bq[0]
+    data[s, 3, 2] -= f * bq[1]
+    data[s, 4, 2] += f * bq[0]
+
+
+@_inline
+def _rcrt_into(R, i, C, k, j, tmp, out):
+    """out = R[i] C[k] R[j]^T (3x3), through the 3x3 buffer ``tmp``."""
+    for r in range(3):
+        for c in range(3):
+            tmp[r, c] = R[i, r, 0] * C[k, 0, c] + R[i, r, 1] * C[k, 1, c] + R[i, r, 2] * C[k, 2, c]
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = tmp[r, 0] * R[j, c, 0] + tmp[r, 1] * R[j, c, 1] + tmp[r, 2] * R[j, c, 2]
+
+
+@_jit
+def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale,
+           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K):
+    """The free cells' Gauss-Newton matrix written straight into BSR block data (nblocks, 6, 6).
+
+    The same blocks as :func:`gn_blocks` restricted to the free cells (``D[free]``, ``O[ff]``) and placed
+    as :meth:`primo.linalg.BlockPattern.fill_bsr` places them, without the two intermediate arrays over
+    every cell and face.
+
+    Parameters
+    ----------
+    R ... sscale
+        As :func:`gn_blocks`.
+    fmap : (n,) int64
+        Free index of every cell, -1 for a handle cell.
+    ff : (p,) int64
+        Faces whose two cells are both free, in the pattern's pair order.
+    diag_slot : (nf,) int64, off_slot, offT_slot : (p,) int64
+        Where each free cell's diagonal block, each pair's (i, j) block and its transpose land.
+    nblocks : int
+    K : (nf, 3, 3) float64
+        Added to the rotation-rotation part of the diagonal blocks when ``add_K`` (the geometric stiffness).
+    add_K : bool
+    """
+    n = R.shape[0]
+    data = np.zeros((nblocks, 6, 6))
+    C = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    bp = np.empty(3)
+    bq = np.empty(3)
+    two = 2.0 * scale
+    for i in range(n):
+        k = fmap[i]
+        if k < 0:
+            continue
+        sd = diag_slot[k]
+        _rcrt_into(R, i, Ksum, i, i, tmp, C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * asum[i, 0] + R[i, r, 1] * asum[i, 1] + R[i, r, 2] * asum[i, 2]
+        _put_block(data, sd, C, bp, bp, count[i], False, two)
+        if add_K:
+            for r in range(3):
+                for c in range(3):
+                    data[sd, r, c] += K[k, r, c]
+    for q in range(ff.shape[0]):
+        f = ff[q]
+        i, j = fi[f], fj[f]
+        so, st = off_slot[q], offT_slot[q]
+        _rcrt_into(R, i, Kij, f, j, tmp, C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
+            bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
+        _put_block(data, so, C, bp, bq, 1.0, True, -two)
+        for r in range(6):
+            for c in range(6):
+                data[st, c, r] = data[so, r, c]
+    for s in range(sc.shape[0]):
+        i = sc[s]
+        k = fmap[i]
+        if k < 0:
+            continue
+        for r in range(3):
+            bp[r] = R[i, r, 0] * sq[s, 0] + R[i, r, 1] * sq[s, 1] + R[i, r, 2] * sq[s, 2]
+        for r in range(3):
+            for c in range(3):
+                C[r, c] = bp[r] * bp[c]
+        _put_block(data, diag_slot[k], C, bp, bp, 1.0, False, 2.0 * sscale[s])
+    return data
+
+
+@_jit
+def rotate_pairs(r, Q, transpose):
+    """Per free cell, both 3-vectors of ``r`` (6 nf,) times ``Q_k`` (``v^T Q``, i.e. ``Q^T v``) or, with
+    ``transpose``, times ``Q_k^T`` (``Q v``): the preconditioner's change of frame, (6 nf,)."""
+    nf = Q.shape[0]
+    out = np.empty(6 * nf)
+    for k in range(nf):
+        for h in range(2):
+            o = 6 * k + 3 * h
+            for c in range(3):
+                if transpose:
+                    out[o + c] = Q[k, c, 0] * r[o] + Q[k, c, 1] * r[o + 1] + Q[k, c, 2] * r[o + 2]
+                else:
+                    out[o + c] = r[o] * Q[k, 0, c] + r[o + 1] * Q[k, 1, c] + r[o + 2] * Q[k, 2, c]
+    return out
+
+
+@_jit
+def step_cells(R, t, free, d, alpha):
+    """The state moved by ``alpha d``: ``R_i <- exp([alpha w_k]_x) R_i``, ``t_i <- t_i + alpha v_k`` for the
+    free cells ``i = free[k]`` (``d[k] = (w_k, v_k)``), the others copied; new (n, 3, 3) and (n, 3) arrays.
+    The exponential is Rodrigues' formula, with its series below a rotation angle of 1e-8 as in
+    :func:`primo.energy.rodrigues`."""
+    Rn = R.copy()
+    tn = t.copy()
+    E = np.empty((3, 3))
+    for k in range(free.shape[0]):
+        i = free[k]
+        w0, w1, w2 = alpha * d[k, 0], alpha * d[k, 1], alpha * d[k, 2]
+        th2 = w0 * w0 + w1 * w1 + w2 * w2
+        th = np.sqrt(th2)
+        if th < 1e-8:
+            a = 1.0 - th2 / 6.0
+            b = 0.5 - th2 / 24.0
+        else:
+            a = np.sin(th) / th
+            b = (1.0 - np.cos(th)) / th2
+        # exp = I + a [w]x + b [w]x^2, [w]x^2 = w w^T - th2 I
+        E[0, 0] = 1.0 + b * (w0 * w0 - th2)
+        E[1, 1] = 1.0 + b * (w1 * w1 - th2)
+        E[2, 2] = 1.0 + b * (w2 * w2 - th2)
+        E[0, 1] = -a * w2 + b * w0 * w1
+        E[1, 0] = a * w2 + b * w0 * w1
+        E[0, 2] = a * w1 + b * w0 * w2
+        E[2, 0] = -a * w1 + b * w0 * w2
+        E[1, 2] = -a * w0 + b * w1 * w2
+        E[2, 1] = a * w0 + b * w1 * w2
+        for r in range(3):
+            for c in range(3):
+                Rn[i, r, c] = E[r, 0] * R[i, 0, c] + E[r, 1] * R[i, 1, c] + E[r, 2] * R[i, 2, c]
+            tn[i, r] = t[i, r] + alpha * d[k, 3 + r]
+    return Rn, tn

@@ -29,24 +29,28 @@ rotations leave large residuals); ``"gn"`` is plain Gauss-Newton. The exact
 Hessian can be indefinite near a saddle (a deformation about to snap to a lower
 branch): PCG then returns the negative-curvature direction it met (Newton-CG),
 the direct path shifts the matrix until it factorises (Levenberg-Marquardt).
-PCG's tolerance is a forcing term ``min(cg_tol, sqrt(|g| / |g0|))``.
+PCG's tolerance is a forcing term ``min(cg_tol, (|g| / |g0|)^FORCING_EXPONENT)``.
 
 Stopping. A frame counts as converged only on a first-order criterion (:data:`STOP_REASONS`):
-the Newton decrement, ``lambda^2 = g^T H^-1 g`` of the step just computed (CG returns it as
-``-g . d``), says that the quadratic model's decrease still to come, ``lambda^2 / 2``, is below
-``rel_tol`` times the energy along a direction of positive curvature; or the scaled gradient's
+the Newton decrement, ``lambda^2 = g^T H^-1 g`` of the step just computed, says that the quadratic
+model's decrease still to come, ``lambda^2 / 2``, is below ``rel_tol`` times the energy along a direction
+of positive curvature (a direct solve gives ``lambda^2 = -g . d`` exactly; for a CG iterate ``x`` with
+residual ``r``, ``lambda^2 = b . x + r^T H^-1 r`` exactly, estimated as ``b . x + r . z`` with ``z`` the
+preconditioned residual, and CG stops as soon as that estimate meets the target); or the scaled gradient's
 largest entry is below ``grad_tol``; or the energy is (numerically) zero. A small relative decrease
 alone ends nothing: a solve crawling down a long valley with tiny steps (the energy far above its
 minimum) runs on to ``max_iter`` and says ``"max_iter"``. An optional saddle probe (``probe=True``,
 off by default) first runs a
 few warm-started LOBPCG steps for the exact Hessian's softest mode (tracked from
 frame to frame) and steps along it when its curvature is negative or the energy
-left along it exceeds the tolerance. Measured on the Armadillo arm raise at 40
-cells/axis it never fired, at about 30 % more time per frame: the frames there
-that stop short of the reference (up to 4e-4) end at points with a positive
-definite Hessian and a small gradient, at the head of a long, flat, curved valley
-next to the arm's snap (Gauss-Newton needs 237 iterations to follow one of them
-down), which no local test sees; a tighter ``rel_tol`` is the remedy.
+left along it exceeds the tolerance. It earns its place where a solve starts on a
+symmetric saddle: a bar pushed together from the exactly straight state has no
+bending component in its gradient, CG's Krylov space never meets the buckling mode,
+and Newton-CG stops at the saddle (energy 0.0083 against the buckled 0.0041,
+``tests/test_solver.py``); the probe finds it. It stays off by default: on the
+Armadillo arm raise at 40 cells/axis it never fired, at about 30 % more time per
+frame (the frames there that stopped short of the reference ended at points with a
+positive definite Hessian, which no local test questions).
 
 Every accepted step passes a backtracking (Armijo) line search, so the energy
 never increases.
@@ -76,12 +80,40 @@ DEFAULT_MAX_ITER = 50
 DEFAULT_GRAD_TOL = 1e-10
 # Energies below this are the rounding of an exactly rigid solution (cells' gaps of 1e-12 cell sizes).
 DEFAULT_ZERO_TOL = 1e-24
+# Inexact Newton forcing term: CG's relative residual at most cg_tol, and at most (|g| / |g0|)^FORCING_EXPONENT
+# with g0 the frame's first gradient (0.5: superlinear convergence; 1 would be quadratic at more CG steps).
+FORCING_EXPONENT = 0.5
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
 # CG relative residual at which an L-BFGS end point's Newton decrement is measured: tight, since it is
 # the certificate, and paid once per solve.
 CERTIFICATE_CG_TOL = 1e-6
+# Line search along negative curvature: the full step is only a guess, so it is doubled while the energy
+# falls, at most this many times (a factor 64).
+NEG_CURVATURE_DOUBLINGS = 6
+# CG meets negative (or no) curvature when p^T A p <= CG_CURVATURE_TOL * r^T z; its step along p then assumes
+# a curvature of at least NEG_CURVATURE_FLOOR * r^T z (the step's length where a curvature of that size would
+# put the model's minimum: no infinite step).
+CG_CURVATURE_TOL = 1e-12
+NEG_CURVATURE_FLOOR = 1e-2
+# Levenberg-Marquardt shift of the direct path where the exact Hessian does not factorise: first
+# LM_SHIFT_START times the mean diagonal entry (or LM_SHIFT_MEMORY times the last shift that worked in this
+# solve, if larger), then times LM_SHIFT_GROWTH, at most LM_SHIFT_TRIALS times (to 1e8 of the diagonal).
+LM_SHIFT_START = 1e-4
+LM_SHIFT_MEMORY = 0.1
+LM_SHIFT_GROWTH = 10.0
+LM_SHIFT_TRIALS = 12
+# Saddle probe (probe=True): LOBPCG's tolerance on the softest mode, the curvature below which (relative to the
+# mean scaled diagonal) it counts as negative, the decrease the first trial step along a negative mode aims
+# at (relative to E), and the doubling/halving trials of that step.
+PROBE_LOBPCG_TOL = 1e-3
+PROBE_NEG_CURVATURE = 1e-6
+PROBE_STEP_DECREASE = 1e-3
+PROBE_STEP_TRIALS = 16
+# Relative ridge (times the mean diagonal entry) added to a factorised preconditioner: keeps a matrix that
+# only a few soft points pin (or a semidefinite refreshed one) definite, far below any entry that matters.
+RIDGE = 1e-10
 
 #: Every ``PrimoResult.stop_reason``: whether it is convergence (a first-order criterion met), and what it means.
 STOP_REASONS = {
@@ -256,18 +288,18 @@ class PrimoSolver:
             self.fac.factor(self._bsr(I, ridge=True))
             self.time_factor_rest = time.perf_counter() - tf
         self._eta, self._mu = self.cg_tol, 0.0
+        self._dec_target, self._dec = 0.0, np.inf  # the stopping test's threshold on lambda^2 / 2, and lambda^2
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
     def _bsr(self, R, ridge=False, K=None):
-        D, O = self.energy.hessian_blocks(R)
-        D = D[self.free]
-        if K is not None:  # geometric stiffness: the exact Hessian's rotation-rotation diagonal blocks
-            D[:, :3, :3] += K
+        # K, the geometric stiffness, goes onto the rotation-rotation diagonal blocks: the exact Hessian
+        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K)
         if ridge:
             # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
-            D = D + 1e-10 * np.mean(np.trace(D, axis1=1, axis2=2)) / 6 * np.eye(6)
-        return self.pattern.fill_bsr(D, O[self.ff])
+            D = data[self.pattern.diag_slot]
+            data[self.pattern.diag_slot] = D + RIDGE * np.mean(np.trace(D, axis1=1, axis2=2)) / 6 * np.eye(6)
+        return data
 
     def _check_frame(self, handle_R, handle_t, soft_targets, init):
         k, n = len(self.handles), self.cage.n_cells
@@ -377,17 +409,19 @@ class PrimoSolver:
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))
             # inexact Newton forcing term: CG to cg_tol first, then tighter as the gradient falls
-            # (eta ~ sqrt(|g|/|g0|): superlinear instead of the linear rate a fixed tolerance gives)
-            self._eta = min(self.cg_tol, np.sqrt(gnorm / g0)) if self.forcing else self.cg_tol
+            # (superlinear instead of the linear rate a fixed tolerance gives)
+            self._eta = min(self.cg_tol, (gnorm / g0) ** FORCING_EXPONENT) if self.forcing else self.cg_tol
+            self._dec_target = rel_tol * E
             d, k, neg = self._step(data, gf, R, Kf)
             inner += k
             n_neg += neg
             ts += time.perf_counter() - tic
             d = d.reshape(nf, 6)
             slope = float(np.dot(gf.reshape(-1), d.reshape(-1)))
-            # the Newton decrement: -g.d = g^T H^-1 g (CG: its estimate from below, exact as eta -> 0); the
-            # quadratic model loses half of it along the full step. Negative curvature certifies nothing.
-            small = (not neg) and slope < 0 and -0.5 * slope <= rel_tol * E
+            # the Newton decrement lambda^2 = g^T H^-1 g: the quadratic model loses half of it along the full
+            # step. Direct solves give it exactly (-g.d); PCG gives -g.d plus its preconditioned residual r.z
+            # (:meth:`_pcg`). Negative curvature certifies nothing.
+            small = (not neg) and slope < 0 and 0.5 * self._dec <= rel_tol * E
             tic = time.perf_counter()
             accepted, Rn, tn, En, gn, Kn = self._line_search(R, t, y, E, d, slope, neg, small, newton)
             if neg and newton and self.projected:
@@ -396,6 +430,7 @@ class PrimoSolver:
                 # further: take whichever lowers the energy more
                 tl += time.perf_counter() - tic
                 tic = time.perf_counter()
+                self._dec_target = 0.0  # a full CG solve: this step does not decide convergence
                 dp, kp, _ = self._step(self._bsr(R, K=_psd(Kf)), gf, R, None)
                 inner += kp
                 ts += time.perf_counter() - tic
@@ -446,15 +481,12 @@ class PrimoSolver:
 
         Returns ``(accepted, R, t, E, g, K)``; ``g`` and ``K`` are None unless the full step was taken.
         """
-        en, free = self.energy, self.free
+        en = self.energy
         alpha, accepted, gn, Kn, trial = 1.0, False, None, None, 0
-        Rf, tf_ = R[free], t[free]
         Rn, tn, En = R, t, E
         for trial in range(LINE_SEARCH_TRIALS):
-            Rn, tn = R.copy(), t.copy()
-            Rn[free] = rodrigues(alpha * d[:, :3]) @ Rf
-            tn[free] = tf_ + alpha * d[:, 3:]
-            if trial == 0:  # the full step is usually taken: get its gradient in the same pass
+            Rn, tn = self._moved(R, t, d, alpha)
+            if trial == 0 and not small:  # the full step is usually taken: get its gradient in the same pass
                 En, gn, Kn = self._eval(Rn, tn, y, newton)
             else:
                 En, gn, Kn = en.value(Rn, tn, y), None, None
@@ -466,15 +498,27 @@ class PrimoSolver:
                 break
         if accepted and neg and trial == 0:
             # along negative curvature the full step is only a guess: go further while it pays
-            for _ in range(6):
-                Rx, tx = R.copy(), t.copy()
-                Rx[free] = rodrigues(2 * alpha * d[:, :3]) @ Rf
-                tx[free] = tf_ + 2 * alpha * d[:, 3:]
+            for _ in range(NEG_CURVATURE_DOUBLINGS):
+                Rx, tx = self._moved(R, t, d, 2 * alpha)
                 Ex = en.value(Rx, tx, y)
                 if not Ex < En:
                     break
                 alpha, Rn, tn, En, gn, Kn = 2 * alpha, Rx, tx, Ex, None, None
         return accepted, Rn, tn, En, gn, Kn
+
+    def _moved(self, R, t, d, alpha):
+        """``(R, t)`` moved by ``alpha d`` along the chart ``R_i -> exp([w_i]_x) R_i``, ``t_i -> t_i + v_i``
+        of the free cells; new arrays."""
+        if self.energy.compiled:
+            from .assembly import step_cells
+
+            return step_cells(np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64),
+                              self.free, np.ascontiguousarray(d, np.float64), float(alpha))
+        free = self.free
+        Rn, tn = R.copy(), t.copy()
+        Rn[free] = rodrigues(alpha * d[:, :3]) @ R[free]
+        tn[free] = t[free] + alpha * d[:, 3:]
+        return Rn, tn
 
     def first_order_test(self, R: np.ndarray, t: np.ndarray, soft_targets: np.ndarray | None = None, *,
                          rel_tol: float = DEFAULT_REL_TOL, grad_tol: float = DEFAULT_GRAD_TOL,
@@ -494,11 +538,12 @@ class PrimoSolver:
         gf = g[free]
         Kf = None if K is None else K[free]
         eta, self._eta = self._eta, CERTIFICATE_CG_TOL
+        self._dec_target = 0.0  # the tight solve in full: its decrement is reported, not only tested
         try:
             d, _, neg = self._step(self._bsr(R, K=Kf) if self.linear != "frozen" else None, gf, R, Kf)
         finally:
             self._eta = eta
-        dec = -0.5 * float(np.dot(gf.reshape(-1), d)) / E
+        dec = 0.5 * self._dec / E
         dec = np.inf if neg or dec < 0 else dec
         if self._grad_norm(gf) <= grad_tol:
             return "gradient", dec
@@ -544,14 +589,14 @@ class PrimoSolver:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            lam, U = spla.lobpcg(Hs, u0[:, None], M=Ps, largest=False, maxiter=self.probe_iter, tol=1e-3)
+            lam, U = spla.lobpcg(Hs, u0[:, None], M=Ps, largest=False, maxiter=self.probe_iter, tol=PROBE_LOBPCG_TOL)
         u = U[:, 0] / np.linalg.norm(U[:, 0])
         self._soft = u
         lam = float(lam[0])
         diag = float(np.mean(sc * sc * A.diagonal()))
         d = (sc * u).reshape(nf, 6)
         gu = 0.0 if g is None else float(np.dot(g[free].reshape(-1), d.reshape(-1)))
-        if lam >= -1e-6 * diag:
+        if lam >= -PROBE_NEG_CURVATURE * diag:
             # positive but soft: inexact CG steps hardly move along this mode, yet the energy still to
             # gain along it is (g.u)^2 / (2 lambda); take the Newton step along it if that matters
             if lam <= 0 or gu * gu / (2 * lam) <= rel_tol * E:
@@ -559,14 +604,14 @@ class PrimoSolver:
             a0 = abs(gu) / lam
             sgns = (-np.sign(gu),)
         else:
-            # step where the quadratic model along u would have lost 1e-3 E, then grow or shrink it
-            a0 = np.sqrt(2e-3 * E / -lam)
+            # step where the quadratic model along u would have lost PROBE_STEP_DECREASE E, then grow or shrink it
+            a0 = np.sqrt(2 * PROBE_STEP_DECREASE * E / -lam)
             sgns = (-np.sign(gu), np.sign(gu)) if gu != 0 else (1.0, -1.0)
         en, tf_ = self.energy, t[free]
         best = None
         for sgn in sgns:
             a = a0
-            for trial in range(16):
+            for trial in range(PROBE_STEP_TRIALS):
                 Rn, tn = R.copy(), t.copy()
                 Rn[free] = rodrigues(sgn * a * d[:, :3]) @ Rf
                 tn[free] = tf_ + sgn * a * d[:, 3:]
@@ -604,13 +649,17 @@ class PrimoSolver:
         """
         b = -gf.reshape(-1)
         if self.linear == "frozen":
-            return self._prec(R[self.free])(b), 0, False
+            d = self._prec(R[self.free])(b)
+            self._dec = float(b @ d)
+            return d, 0, False
         if self.linear == "pcg":
             return self._pcg(data, b, R[self.free])
+        self._dec = np.inf  # set below from the step, exact for a direct solve
         try:
             self.fac.factor(data)
             d = self.fac.solve(b)
             if np.isfinite(d).all() and float(b @ d) > 0:
+                self._dec = float(b @ d)
                 return d, 0, False
         except (np.linalg.LinAlgError, ValueError, RuntimeError):
             if Kf is None:
@@ -618,8 +667,8 @@ class PrimoSolver:
         D = data[self.pattern.diag_slot]
         scale = float(np.mean(np.trace(D, axis1=1, axis2=2))) / 6
         # start from a tenth of the last shift that worked in this solve (Levenberg-Marquardt memory)
-        mu = max(1e-4 * scale, 0.1 * self._mu)
-        for _ in range(12):
+        mu = max(LM_SHIFT_START * scale, LM_SHIFT_MEMORY * self._mu)
+        for _ in range(LM_SHIFT_TRIALS):
             shifted = data.copy()
             shifted[self.pattern.diag_slot] += mu * np.eye(6)
             try:
@@ -630,9 +679,11 @@ class PrimoSolver:
                     return d, 0, True
             except (np.linalg.LinAlgError, ValueError, RuntimeError):
                 pass
-            mu *= 10.0
+            mu *= LM_SHIFT_GROWTH
         self.fac.factor(self._bsr(R, K=_psd(Kf)))  # last resort: Gauss-Newton plus the PSD part of K
-        return self.fac.solve(b), 0, False
+        d = self.fac.solve(b)
+        self._dec = float(b @ d)
+        return d, 0, False
 
     def _prec(self, Rf):
         # P^-1 = D Hr^-1 D^T, D = blockdiag(Q_i, Q_i), Q_i = R_i Rr_i^T: Hr is the matrix factorised at
@@ -641,6 +692,16 @@ class PrimoSolver:
         QT = Q.transpose(0, 2, 1)
         fac = self.fac
         nf = len(Rf)
+
+        if self.energy.compiled:
+            from .assembly import rotate_pairs
+
+            Q = np.ascontiguousarray(Q)
+
+            def prec(r):
+                return rotate_pairs(fac.solve(rotate_pairs(r, Q, False)), Q, True)
+
+            return prec
 
         def prec(r):
             z = np.matmul(r.reshape(nf, 2, 3), Q)  # rows r_k^T Q = (Q^T r_k)^T: into the factor's frame
@@ -660,7 +721,7 @@ class PrimoSolver:
         dg = self.pattern.diag_slot
         K = data[dg, :3, :3] - gn[dg, :3, :3]
         gn[dg, :3, :3] += _psd(0.5 * (K + K.transpose(0, 2, 1)))
-        gn[dg] += 1e-10 * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
+        gn[dg] += RIDGE * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
         self.fac.factor(gn)
         self._Rref = Rf.copy()
         self.prec_stats["refreshes"] += 1
@@ -682,27 +743,34 @@ class PrimoSolver:
         A = self.pattern.bsr(data)
         prec = self._prec(Rf)
         refresh = self.precond == "refresh"
+        target = self._dec_target
         x = np.zeros_like(b)
         r = b.copy()
         z = prec(r)
         p = z.copy()
         rz = float(r @ z)
         bn = float(np.linalg.norm(b))
-        k, neg = 0, False
+        k, neg, bx = 0, False, 0.0
+        self._dec = np.inf
         for k in range(1, self.cg_maxiter + 1):
             self._cg_waste += k > 1
             Ap = A @ p
             pAp = float(p @ Ap)
-            if pAp <= 1e-12 * rz:
+            if pAp <= CG_CURVATURE_TOL * rz:
                 # negative (or no) curvature along p: the model decreases without bound along it (b.p =
                 # r.z > 0). Add the step to where a curvature of the same size would put the minimum.
-                x += (rz / max(-pAp, 1e-2 * rz)) * p
+                x += (rz / max(-pAp, NEG_CURVATURE_FLOOR * rz)) * p
                 neg = True
                 break
             a = rz / pAp
             x += a * p
             r -= a * Ap
+            bx = float(b @ x)
             if np.linalg.norm(r) <= self._eta * bn:
+                if 0.5 * bx <= target:
+                    # the stopping test will look at this decrement: complete its estimate (below)
+                    z = prec(r)
+                    self._dec = bx + float(r @ z)
                 break
             if refresh and k >= self.cg_budget and self._cg_waste >= self.refresh_cost:
                 self._refresh(data, Rf)
@@ -714,10 +782,19 @@ class PrimoSolver:
                 continue
             z = prec(r)
             rz_new = float(r @ z)
+            if 0.5 * (bx + rz_new) <= target:
+                # converged already: lambda^2 = b.x + r^T H^-1 r exactly for a CG iterate (r is orthogonal
+                # to x), and r.z estimates the second term; further steps would only refine a bonus step
+                self._dec = bx + rz_new
+                break
             p = z + (rz_new / rz) * p
             rz = rz_new
         if not x.any():
             x = prec(b)
+        if not np.isfinite(self._dec) and not neg:
+            # CG ended on its own tolerance with b.x above the target, or on cg_maxiter: b.x plus the last
+            # r.z (above the target too, else the loop had stopped there)
+            self._dec = bx + rz
         return x, k, neg
 
     # ------------------------------------------------------------------ L-BFGS cross-check
