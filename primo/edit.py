@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from primo.errors import InputError
 from primo.pipeline import FrameResult, Pipeline, _driving_bones, bone_index, pipeline_precompute
 from primo.scene import SCHEMA, Scene, load_scene
+from primo.solver import extrapolate
 
 UP_AXES = ("+x", "+y", "+z", "-x", "-y", "-z")
 
@@ -86,6 +87,10 @@ class EditSession:
         self.last: FrameResult | None = None
         self.last_stats: UpdateStats | None = None
         self._held = None
+        # The last two solves of an ongoing drag (same frame, handles moved in between): the next
+        # solve starts from their extrapolation, as the batch run does between frames.
+        self._drag: list = []
+        self._moved: set = set()  # what the edits since the last solve moved
         if not self.file_animation:
             self._R_local = np.tile(np.eye(3), (self.n_frames, m.n_bones, 1, 1))
             self._repose()
@@ -124,6 +129,7 @@ class EditSession:
             k[0] = np.eye(3)  # a bone keyed for the first time starts at rest
         k[self.frame] = local
         self.edited = True
+        self._moved.add(("bone", b))
         self._repose()
 
     def set_drag_target(self, i: int, target: np.ndarray) -> None:
@@ -136,6 +142,7 @@ class EditSession:
         T = np.stack([self.drag_keys[i][f] for f in kf])
         self.pipe.soft_targets[:, i] = np.stack([np.interp(fr, kf, T[:, c]) for c in range(3)], axis=1)
         self.edited = True
+        self._moved.add(("drag", i))
 
     def drag_target(self, i: int) -> np.ndarray:
         return self.pipe.soft_targets[self.frame, i]
@@ -150,10 +157,24 @@ class EditSession:
                 raise InputError(f"frame {f} out of range 0..{self.n_frames - 1}")
             self.frame = int(f)
         t0 = time.perf_counter()
+        moved = (self.frame, frozenset(self._moved)) if self._moved else None
+        self._moved = set()
+        d = self._drag
+        if moved is None or not d or d[-1][0] != moved:
+            d.clear()  # a new drag, another frame or a plain re-solve: the pipeline's own warm start
+        elif len(d) == 2:
+            # Mid-drag, the handles keep moving the way they moved between the last two solves:
+            # start from the extrapolation of those (about one Newton iteration fewer per update).
+            # (the same handles moved at the same frame three times). The pipeline has no public
+            # warm-start argument: its state is the next solve's initial guess.
+            self.pipe._state = extrapolate(d[1][1], d[0][1])
         # Entering a thread limit costs milliseconds (threadpoolctl scans the loaded libraries):
         # the editor holds one for its lifetime instead (hold_thread_limit).
         with contextlib.nullcontext() if self._held is not None else frame_threads(self.scene):
             r = self.pipe.frame(self.frame)
+        if moved is not None:
+            d.append((moved, self.pipe._state))
+            del d[:-2]
         self.last = r
         self.last_stats = UpdateStats(r.primo_ms, r.embed_ms, (time.perf_counter() - t0) * 1e3, r.iterations,
                                       r.stop_reason)
