@@ -1,11 +1,14 @@
-"""Pictures of triangle meshes with plain matplotlib (Agg), no GPU needed.
+"""Pictures of triangle meshes, no display or GPU needed.
 
-Each view is an orthographic projection onto the view plane; faces are sorted
-by depth and drawn back to front (painter's algorithm) as one
-:class:`~matplotlib.collections.PolyCollection`, with flat Lambert shading from
-a headlight (the light sits at the camera).  Back faces are culled by default,
-which for closed, outward-oriented surfaces removes almost all painter's
-artefacts.  ~50k triangles render in about a second per view.
+Each view is an orthographic projection onto the view plane with flat Lambert
+shading from a headlight (the light sits at the camera). Two backends draw the
+same layout: ``"raster"`` (the default; :mod:`primo.raster`: a z-buffer filled
+by a compiled loop at twice the resolution and box-filtered down, Pillow for
+lines, dots and text) and ``"matplotlib"`` (Agg: faces sorted by depth and
+painted back to front as one :class:`~matplotlib.collections.PolyCollection`;
+the fallback, and the wireframe look ``edges=True``). Back faces are culled by
+default, which for closed, outward-oriented surfaces also removes almost all
+painter's artefacts.
 
 Domains (``vertex_labels``) are painted per vertex with smooth borders: a
 triangle whose corners lie in different domains is split along the lines
@@ -20,8 +23,9 @@ Entry points:
 * :func:`render_meshes_grid` -- several meshes (items) in a grid, for
   side-by-side comparisons (no empty panels: the last row is centred).
 * :func:`render_frame_image` -- one frame as an RGB array (for GIF/MP4).
+* :func:`render_timings` -- per-frame times on a log axis (raster only).
 
-Both write the PNG atomically (temporary name in the same folder, then
+The writers write the PNG atomically (temporary name in the same folder, then
 ``os.replace``) and return its :class:`~pathlib.Path`.  Output is
 deterministic: same input, same bytes.
 """
@@ -33,23 +37,28 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-import matplotlib
+from primo.output import atomic_write_bytes
 
-matplotlib.use("Agg", force=False)
-from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
-from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib import colormaps  # noqa: E402
+# matplotlib (0.4 s to import) is loaded only by the "matplotlib" backend and by colormaps other than
+# the domain palette: the default "raster" backend (primo.raster: numba + Pillow) needs neither.
 
-from primo.output import atomic_write_bytes  # noqa: E402
-
-__all__ = ["render_mesh", "render_meshes_grid", "render_frame_image", "label_colors", "view_basis", "view_title",
-           "cage_lines", "VIEW_NAMES"]
+__all__ = ["render_mesh", "render_meshes_grid", "render_frame_image", "render_timings", "label_colors", "view_basis",
+           "view_title", "cage_lines", "VIEW_NAMES", "BACKENDS"]
 
 BASE_COLOR = np.array([0.80, 0.78, 0.74])
 AMBIENT = 0.25
 DIFFUSE = 0.75
 _DPI = 100
+#: "raster": primo.raster's z-buffer (fast, the default); "matplotlib": Agg's painter (the fallback)
+BACKENDS = ("raster", "matplotlib")
+_SS = 2  # the raster backend's supersampling per axis (anti-aliasing)
+_GHOST = (0.89, 0.87, 0.84)  # the rest pose's warm grey: unlike any tab20 domain colour
+# tab20, as matplotlib defines it (kept here so that the palette needs no matplotlib)
+_TAB20 = np.array([
+    (31, 119, 180), (174, 199, 232), (255, 127, 14), (255, 187, 120), (44, 160, 44), (152, 223, 138),
+    (214, 39, 40), (255, 152, 150), (148, 103, 189), (197, 176, 213), (140, 86, 75), (196, 156, 148),
+    (227, 119, 194), (247, 182, 210), (127, 127, 127), (199, 199, 199), (188, 189, 34), (219, 219, 141),
+    (23, 190, 207), (158, 218, 229)]) / 255.0
 
 VIEW_NAMES = ("front", "back", "left", "right", "side", "top", "bottom", "three_quarter", "iso")
 
@@ -110,7 +119,7 @@ def _palette(n: int) -> np.ndarray:
     Past 20, hue steps by the golden ratio and lightness/saturation cycle over
     three levels, so no colour repeats for any ``n`` (checked in the tests).
     """
-    tab = np.asarray(colormaps["tab20"].colors)[:, :3]
+    tab = _TAB20
     pal = np.concatenate([tab[0::2], tab[1::2]])
     if n <= len(pal):
         return pal[:n]
@@ -118,8 +127,18 @@ def _palette(n: int) -> np.ndarray:
     hue = np.mod(0.11 + k * 0.6180339887498949, 1.0)
     sat = np.array([0.75, 0.55, 0.9])[k % 3]
     val = np.array([0.85, 0.65, 0.95])[(k // 3) % 3]
-    extra = matplotlib.colors.hsv_to_rgb(np.stack([hue, sat, val], axis=1))
+    extra = _hsv_to_rgb(hue, sat, val)
     return np.concatenate([pal, extra])
+
+
+def _hsv_to_rgb(h, s, v) -> np.ndarray:
+    """(n, 3) RGB of hue, saturation, value arrays in [0, 1] (matplotlib.colors.hsv_to_rgb's formula)."""
+    i = np.floor(h * 6.0).astype(int) % 6
+    f = h * 6.0 - np.floor(h * 6.0)
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    table = np.stack([np.stack(x, axis=1) for x in
+                      ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))])
+    return table[i, np.arange(len(h))]
 
 
 def label_colors(labels, cmap: str = "tab20") -> np.ndarray:
@@ -134,6 +153,8 @@ def label_colors(labels, cmap: str = "tab20") -> np.ndarray:
         raise ValueError(f"labels must be non-negative, got {labels.min()}")
     if cmap == "tab20":
         return _palette(int(labels.max()) + 1 if labels.size else 1)[labels]
+    from matplotlib import colormaps
+
     pal = np.asarray(colormaps[cmap].colors if hasattr(colormaps[cmap], "colors")
                      else colormaps[cmap](np.linspace(0, 1, 20)))[:, :3]
     return pal[np.mod(labels, len(pal))]
@@ -298,9 +319,24 @@ def _face_base_colors(V, F, vertex_labels, vertex_colors, scalars, cmap, clim, c
         if not hi > lo:
             hi = lo + 1.0
         t = np.clip((sf - lo) / (hi - lo), 0, 1)
+        from matplotlib import colormaps
+
         return (V, F, ident, colormaps[cmap](t)[:, :3]), (lo, hi)
-    base = BASE_COLOR if color is None else np.asarray(matplotlib.colors.to_rgb(color))
+    base = BASE_COLOR if color is None else np.asarray(_to_rgb(color))
     return (V, F, ident, np.broadcast_to(base, (F.shape[0], 3))), None
+
+
+def _to_rgb(color) -> tuple[float, float, float]:
+    """RGB in [0, 1] of a colour: an (r, g, b[, a]) tuple, '#rrggbb' or a name matplotlib knows."""
+    if isinstance(color, str) and color.startswith("#") and len(color) in (7, 9):
+        return tuple(int(color[i:i + 2], 16) / 255.0 for i in (1, 3, 5))
+    if not isinstance(color, str):
+        c = np.asarray(color, dtype=np.float64).ravel()
+        if c.size in (3, 4) and np.all((c >= 0) & (c <= 1)):
+            return tuple(float(x) for x in c[:3])
+    import matplotlib.colors
+
+    return matplotlib.colors.to_rgb(color)
 
 
 # --------------------------------------------------------------------------- drawing
@@ -334,13 +370,15 @@ def _visible_faces(V, F, w, cull):
 
 def _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, point_size,
                skeleton, edges, label, extent=None, ghost=None, lines=None, frame_points=None):
+    from matplotlib.collections import LineCollection, PolyCollection
+
     r, s, w = view_basis(view, up, front)
     Vx, Fx, parent, base = paint
     if ghost is not None:  # the rest pose, faint, behind everything else
         Gorder, _ = _visible_faces(ghost, F, w, cull)
         G2 = np.stack([ghost @ r, ghost @ s], axis=1)
         # Opaque and pale, edges in the face colour: a translucent ghost shows its triangle seams.
-        gc = (0.89, 0.87, 0.84)  # warm grey: unlike any tab20 domain colour
+        gc = _GHOST
         ax.add_collection(PolyCollection(G2[F[Gorder]], facecolors=gc, edgecolors=gc, linewidths=0.3,
                                          antialiaseds=False, zorder=1), autolim=False)
     order, cosang = _visible_faces(V, F, w, cull)
@@ -396,6 +434,178 @@ def _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, poi
         ax.set_title(label, fontsize=9)
 
 
+# --------------------------------------------------------------------------- the raster backend
+def _pt(pt: float, ss: int) -> float:
+    """Points (1/72 inch) in pixels of a canvas supersampled ``ss`` times, at the pictures' DPI."""
+    return pt * _DPI / 72.0 * ss
+
+
+def _rgba255(c, alpha: float = 1.0) -> tuple[int, int, int, int]:
+    r, g, b = _to_rgb(c)
+    return (int(round(255 * r)), int(round(255 * g)), int(round(255 * b)), int(round(255 * alpha)))
+
+
+class _RasterFigure:
+    """The raster backend's picture: a white canvas ``ss`` times supersampled, panels drawn into it.
+
+    Panels are placed by figure fractions (x0, y0, width, height) from the bottom left, as
+    matplotlib's axes are, so that both backends share one layout.
+    """
+
+    def __init__(self, w: int, h: int, ss: int = _SS):
+        from PIL import Image, ImageDraw
+
+        self.w, self.h, self.ss = w, h, ss
+        self.img = Image.new("RGB", (w * ss, h * ss), "white")
+        self.draw = ImageDraw.Draw(self.img)
+
+    def rect_px(self, rect) -> tuple[int, int, int, int]:
+        """``(x0, y0, width, height)`` in canvas pixels (y down) of a figure-fraction rectangle."""
+        fx, fy, fw, fh = rect
+        W, H = self.w * self.ss, self.h * self.ss
+        x0, y0 = int(round(fx * W)), int(round((1 - fy - fh) * H))
+        return x0, y0, max(int(round((fx + fw) * W)) - x0, 1), max(int(round((1 - fy) * H)) - y0, 1)
+
+    def label(self, rect, s: str, fontsize: float = 9) -> None:
+        from primo.raster import text
+
+        x0, y0, pw, _ = self.rect_px(rect)
+        text(self.draw, (x0 + pw / 2, y0 - _pt(6, self.ss)), s, _pt(fontsize, self.ss))
+
+    def suptitle(self, s: str, y: float, fontsize: float = 11) -> None:
+        from primo.raster import text
+
+        text(self.draw, (self.w * self.ss / 2, (1 - y) * self.h * self.ss), s, _pt(fontsize, self.ss), anchor="mt")
+
+    def final(self):
+        return self.img.reduce(self.ss) if self.ss > 1 else self.img
+
+
+def _raster_view(fig: _RasterFigure, rect, V, F, paint, view, up, front, cull, points, point_colors, point_size,
+                 skeleton, label, extent=None, ghost=None, lines=None, frame_points=None) -> None:
+    """One panel drawn like :func:`_draw_view`, by z-buffer: the ghost, the painted surface, the overlays."""
+    from PIL import Image, ImageDraw
+
+    from primo.raster import fill_triangles
+
+    ss = fig.ss
+    r, s, w = view_basis(view, up, front)
+    Vx, Fx, parent, base = paint
+    X0, Y0, pw, ph = fig.rect_px(rect)
+    P2 = np.stack([Vx @ r, Vx @ s], axis=1)
+    G2 = None if ghost is None else np.stack([ghost @ r, ghost @ s], axis=1)
+    if frame_points is not None:
+        allp = np.stack([frame_points @ r, frame_points @ s], axis=1)
+    else:
+        allp = P2[: len(V)] if G2 is None else np.concatenate([P2[: len(V)], G2])
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    ctr = (lo + hi) / 2
+    ex, ey = ((hi - lo) / 2 if extent is None else extent) * 1.04 + 1e-12
+    aspect = pw / ph
+    hx = max(ex, ey * aspect)  # fill the panel, keep 1:1 scale
+    hy = hx / aspect
+    k = pw / (2 * hx)  # pixels per model unit
+
+    def px(Q):
+        return np.stack([(Q[..., 0] - (ctr[0] - hx)) * k, ((ctr[1] + hy) - Q[..., 1]) * k], axis=-1)
+
+    img = np.full((ph, pw, 3), 255, np.uint8)
+    if ghost is not None:  # the rest pose, behind: its own depth buffer, so the surface always covers it
+        Gorder, _ = _visible_faces(ghost, F, w, cull)
+        zbuf = np.full((ph, pw), -np.inf, np.float32)
+        fill_triangles(px(G2)[F[Gorder]], (ghost @ w)[F[Gorder]],
+                       np.broadcast_to(np.asarray(_rgba255(_GHOST)[:3], np.uint8), (len(Gorder), 3)), zbuf, img)
+    order, cosang = _visible_faces(V, F, w, cull)
+    seen = np.zeros(len(F), bool)
+    seen[order] = True
+    sub = np.flatnonzero(seen[parent])
+    shade = AMBIENT + DIFFUSE * np.abs(cosang[parent[sub]])
+    fc = np.clip(np.asarray(base)[sub] * shade[:, None], 0, 1)
+    zbuf = np.full((ph, pw), -np.inf, np.float32)
+    fill_triangles(px(P2)[Fx[sub]], (Vx @ w)[Fx[sub]], (fc * 255 + 0.5).astype(np.uint8), zbuf, img)
+    pim = Image.fromarray(img, "RGB")
+
+    if lines is not None and len(lines):  # translucent: drawn on a layer, then composited
+        layer = Image.new("RGBA", (pw, ph), (0, 0, 0, 0))
+        d = ImageDraw.Draw(layer)
+        col, wd = _rgba255((0.1, 0.3, 0.75), 0.35), max(int(round(_pt(0.5, ss))), 1)
+        for a, b in px(np.stack([lines @ r, lines @ s], axis=-1)).tolist():
+            d.line([tuple(a), tuple(b)], fill=col, width=wd)
+        pim = Image.alpha_composite(pim.convert("RGBA"), layer).convert("RGB")
+    d = ImageDraw.Draw(pim)
+
+    def dots(Q, diameter_px, fill, outline, width):
+        rad = diameter_px / 2
+        fills = [fill] * len(Q) if not isinstance(fill, list) else fill
+        for (x, y), f in zip(Q.tolist(), fills):
+            d.ellipse((x - rad, y - rad, x + rad, y + rad), fill=f, outline=outline, width=width)
+
+    if skeleton is not None:
+        C, BE = skeleton
+        C2 = px(np.stack([C @ r, C @ s], axis=1))
+        for wd, col in ((3.2, (0, 0, 0)), (1.8, (255, 212, 0))):
+            for a, b in BE.tolist():
+                d.line([tuple(C2[a]), tuple(C2[b])], fill=col, width=max(int(round(_pt(wd, ss))), 1))
+        dots(C2, _pt(4.0, ss), (214, 39, 40), (0, 0, 0), max(int(round(_pt(0.6, ss))), 1))
+    if points is not None and len(points):
+        Q2 = px(np.stack([points @ r, points @ s], axis=1))
+        if point_colors is None or isinstance(point_colors, str) or np.ndim(point_colors) == 1:
+            fill = _rgba255("#e41a1c" if point_colors is None else point_colors)[:3]
+        else:
+            pc = np.asarray(point_colors, dtype=np.float64)[:, :3]
+            pc = pc / 255.0 if pc.max() > 1 else pc
+            fill = [tuple(int(round(255 * x)) for x in c) for c in pc]
+        dots(Q2, _pt(np.sqrt(point_size), ss), fill, (0, 0, 0), max(int(round(_pt(0.3, ss))), 1))
+    fig.img.paste(pim, (X0, Y0))
+    if label:
+        fig.label(rect, label)
+
+
+def _new_figure(w: int, h: int, backend: str | None, edges: bool = False):
+    """A figure of the chosen backend (``None``: raster; the wireframe look needs matplotlib's painter)."""
+    backend = "raster" if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "matplotlib" or edges:
+        return _figure(w, h)
+    return _RasterFigure(w, h)
+
+
+def _panel(fig, rect, V, F, paint, view, up, front, cull, points, point_colors, point_size, skeleton, edges,
+           label, extent=None, ghost=None, lines=None, frame_points=None) -> None:
+    if isinstance(fig, _RasterFigure):
+        _raster_view(fig, rect, V, F, paint, view, up, front, cull, points, point_colors, point_size, skeleton,
+                     label, extent, ghost, lines, frame_points)
+    else:
+        _draw_view(fig.add_axes(rect), V, F, paint, view, up, front, cull, points, point_colors, point_size,
+                   skeleton, edges, label, extent, ghost, lines, frame_points)
+
+
+def _suptitle(fig, title: str, y: float) -> None:
+    if isinstance(fig, _RasterFigure):
+        fig.suptitle(title, y)
+    else:
+        fig.suptitle(title, fontsize=11, y=y)
+
+
+def _write(fig, path) -> Path:
+    if not isinstance(fig, _RasterFigure):
+        return _save(fig, path)
+    from primo.raster import to_png
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_bytes(path, to_png(fig.final()))
+
+
+def _pixels(fig) -> np.ndarray:
+    if isinstance(fig, _RasterFigure):
+        return np.asarray(fig.final().convert("RGB")).copy()
+    canvas = fig.canvas
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
 def view_title(view, up=(0, 1, 0), front=(0, 0, -1)) -> str:
     """A view in words: ``"front"``, ``"front-right, from above"``, ...
 
@@ -447,6 +657,8 @@ def _check_overlays(points, point_colors, skeleton):
 
 
 def _save(fig, path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
@@ -482,6 +694,9 @@ def _prepare(V, F, vertex_labels=None, vertex_colors=None, scalars=None, points=
 
 
 def _figure(w, h):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(w / _DPI, h / _DPI), dpi=_DPI, facecolor="white")
     FigureCanvasAgg(fig)
     return fig
@@ -520,6 +735,7 @@ def render_mesh(
     title: str | None = None,
     view_titles: bool = True,
     size: tuple[int, int] = (800, 600),
+    backend: str | None = None,
 ) -> Path:
     """Render a triangle mesh to a PNG of exactly ``size`` = (width, height) pixels.
 
@@ -542,16 +758,17 @@ def render_mesh(
         drawn side by side.
     up, front : the model's up and facing directions.
     cull : drop back faces (right for closed outward meshes).
-    edges : draw thin dark triangle edges (wireframe look).
+    edges : draw thin dark triangle edges (wireframe look; drawn by matplotlib).
+    backend : one of :data:`BACKENDS` (default ``"raster"``).
     """
     w, h = _check_size(size)
     views = _views_of(views)
     V, F, paint, lim, points, skeleton, ghost, lines = _prepare(
         V, F, vertex_labels, vertex_colors, scalars, points, point_colors, skeleton, cmap, clim, color, ghost, lines)
-    fig = _figure(w, h)
+    fig = _new_figure(w, h, backend, edges)
     _draw_row(fig, V, F, paint, points, point_colors, point_size, skeleton, ghost, lines, views, up, front, cull,
               edges, title, view_titles)
-    return _save(fig, path)
+    return _write(fig, path)
 
 
 def _draw_row(fig, V, F, paint, points, point_colors, point_size, skeleton, ghost, lines, views, up, front, cull,
@@ -563,17 +780,16 @@ def _draw_row(fig, V, F, paint, points, point_colors, point_size, skeleton, ghos
     ext = _common_extent(V, views, up, front, ghost) if frame_points is None else \
         _common_extent(frame_points, views, up, front)
     for k, view in enumerate(views):
-        ax = fig.add_axes((k / n + 0.005, 0.01, 1 / n - 0.01, top - 0.01))
         vt = view_title(view, up, front) if view_titles else None
-        _draw_view(ax, V, F, paint, view, up, front, cull, points, point_colors, point_size,
-                   skeleton, edges, vt, ext, ghost, lines, frame_points)
+        _panel(fig, (k / n + 0.005, 0.01, 1 / n - 0.01, top - 0.01), V, F, paint, view, up, front, cull, points,
+               point_colors, point_size, skeleton, edges, vt, ext, ghost, lines, frame_points)
     if title:
-        fig.suptitle(title, fontsize=11, y=0.99)
+        _suptitle(fig, title, 0.99)
 
 
 def render_frame_image(V, F, *, labels=None, ghost=None, lines=None, skeleton=None, views: Sequence = ("front",),
                        up=(0, 1, 0), front=(0, 0, -1), size: tuple[int, int] = (480, 400),
-                       title: str | None = None, frame_points=None) -> np.ndarray:
+                       title: str | None = None, frame_points=None, backend: str | None = None) -> np.ndarray:
     """One frame as an RGB image (h, w, 3) uint8, drawn like :func:`render_mesh` (for GIF/MP4 previews).
 
     ``frame_points`` (k, 3): when given, every view is framed on these points' bounding box instead of
@@ -585,12 +801,10 @@ def render_frame_image(V, F, *, labels=None, ghost=None, lines=None, skeleton=No
     views = _views_of(views)
     V, F, paint, _, _, skeleton, ghost, lines = _prepare(V, F, vertex_labels=labels, skeleton=skeleton,
                                                          ghost=ghost, lines=lines)
-    fig = _figure(w, h)
+    fig = _new_figure(w, h, backend)
     _draw_row(fig, V, F, paint, None, None, 0, skeleton, ghost, lines, views, up, front, True, False, title, True,
               frame_points)
-    canvas = fig.canvas
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    return _pixels(fig)
 
 
 def _normalise_item(item) -> tuple[np.ndarray, np.ndarray, dict, str | None]:
@@ -645,6 +859,7 @@ def render_meshes_grid(
     title: str | None = None,
     cell_size: tuple[int, int] = (300, 380),
     size: tuple[int, int] | None = None,
+    backend: str | None = None,
 ) -> Path:
     """Render several meshes in a grid; each item gets ``len(views)`` adjacent panels.
 
@@ -671,7 +886,7 @@ def render_meshes_grid(
         if bad:
             raise ValueError(f"unknown item options {sorted(bad)}")
         prepared.append((_prepare(V, F, **kw), kw, t))
-    fig = _figure(w, h)
+    fig = _new_figure(w, h, backend, edges)
     top = 1.0 - (30 / h if title else 0.0)
     cw = 1.0 / (ncols * nv)
     ch = top / nrows
@@ -683,11 +898,95 @@ def render_meshes_grid(
         for k, view in enumerate(views):
             x0 = (cc * nv + k) * cw + shift
             y0 = top - (rr + 1) * ch
-            ax = fig.add_axes((x0 + 0.003, y0 + 0.005, cw - 0.006, ch * 0.9))
             vt = view_title(view, up, front)
             label = t if nv == 1 else (f"{t} ({vt})" if t else vt)
-            _draw_view(ax, V, F, paint, view, up, front, cull, points, kw.get("point_colors"),
-                       point_size, skeleton, edges, label, ext, ghost, lines)
+            _panel(fig, (x0 + 0.003, y0 + 0.005, cw - 0.006, ch * 0.9), V, F, paint, view, up, front, cull, points,
+                   kw.get("point_colors"), point_size, skeleton, edges, label, ext, ghost, lines)
     if title:
-        fig.suptitle(title, fontsize=11, y=1 - 4 / h)
-    return _save(fig, path)
+        _suptitle(fig, title, 1 - 4 / h)
+    return _write(fig, path)
+
+
+def _nice_step(span: float, target: int = 8) -> float:
+    """A 1, 2 or 5 times a power of ten that cuts ``span`` into about ``target`` pieces."""
+    raw = max(span, 1e-12) / target
+    p = 10.0 ** np.floor(np.log10(raw))
+    return float(p * min((1, 2, 5, 10), key=lambda m: abs(m * p - raw)))
+
+
+def render_timings(path, series: dict, *, title: str = "", xlabel: str = "frame", ylabel: str = "ms",
+                   size: tuple[int, int] = (800, 400)) -> Path:
+    """A line plot of per-frame times on a log axis (the raster backend's: no matplotlib).
+
+    Parameters
+    ----------
+    path : output PNG (written atomically)
+    series : ``{label: (n,) values}``; values <= 0 or not finite are left out of their line
+    """
+    from PIL import Image, ImageDraw
+
+    from primo.raster import text, to_png
+
+    w, h = _check_size(size)
+    ss = _SS
+    img = Image.new("RGB", (w * ss, h * ss), "white")
+    d = ImageDraw.Draw(img)
+    fs = _pt(10, ss)
+    L, R, T, B = 70 * ss, 16 * ss, 34 * ss, 46 * ss
+    x0, x1, y0, y1 = L, w * ss - R, T, h * ss - B  # the axes box, y down
+    ys = [np.asarray(v, dtype=np.float64) for v in series.values()]
+    n = max((len(y) for y in ys), default=1)
+    pos = np.concatenate([y[np.isfinite(y) & (y > 0)] for y in ys] + [np.array([1.0])])
+    lo, hi = np.floor(np.log10(pos.min())), np.ceil(np.log10(pos.max()))
+    hi = max(hi, lo + 1)
+    xmax = max(n - 1, 1)
+
+    def X(f):
+        return x0 + (x1 - x0) * np.asarray(f, dtype=np.float64) / xmax
+
+    def Y(v):
+        return y1 - (y1 - y0) * (np.log10(v) - lo) / (hi - lo)
+
+    grid, minor = (217, 217, 217), (238, 238, 238)
+    for e in range(int(lo), int(hi)):
+        for m in range(2, 10):
+            d.line([(x0, Y(m * 10.0 ** e)), (x1, Y(m * 10.0 ** e))], fill=minor, width=ss)
+    for e in range(int(lo), int(hi) + 1):
+        y = Y(10.0 ** e)
+        d.line([(x0, y), (x1, y)], fill=grid, width=ss)
+        lab = f"{10.0 ** e:g}"
+        text(d, (x0 - 6 * ss, y), lab, fs, anchor="rm")
+    step = max(_nice_step(xmax), 1.0)
+    for f in np.arange(0, xmax + 0.5 * step, step):
+        d.line([(X(f), y0), (X(f), y1)], fill=grid, width=ss)
+        text(d, (X(f), y1 + 6 * ss), f"{f:g}", fs, anchor="mt")
+    colours = [tuple(int(round(255 * c)) for c in _TAB20[2 * i % 20]) for i in range(len(series))]
+    for (label, y), col in zip(series.items(), colours):
+        y = np.asarray(y, dtype=np.float64)
+        ok = np.isfinite(y) & (y > 0)
+        run = []  # a line per run of drawable values
+        for f in range(len(y)):
+            if ok[f]:
+                run.append((float(X(f)), float(Y(y[f]))))
+            if (not ok[f] or f == len(y) - 1) and run:
+                d.line(run, fill=col, width=int(1.5 * _pt(1, ss)), joint="curve") if len(run) > 1 else None
+                run = []
+    d.rectangle((x0, y0, x1, y1), outline=(0, 0, 0), width=ss)
+    # legend, top right inside the axes
+    lx, ly = x1 - 230 * ss, y0 + 10 * ss
+    d.rectangle((lx, ly, x1 - 10 * ss, ly + (8 + 20 * len(series)) * ss), fill=(255, 255, 255), outline=(204, 204, 204),
+                width=ss)
+    for i, (label, col) in enumerate(zip(series, colours)):
+        yy = ly + (14 + 20 * i) * ss
+        d.line([(lx + 8 * ss, yy), (lx + 36 * ss, yy)], fill=col, width=int(1.5 * _pt(1, ss)))
+        text(d, (lx + 44 * ss, yy), str(label), fs, anchor="lm")
+    text(d, ((x0 + x1) / 2, h * ss - 8 * ss), xlabel, fs, anchor="md")
+    text(d, ((x0 + x1) / 2, T - 10 * ss), title, _pt(11, ss), anchor="md")
+    # the y label, turned
+    lab = Image.new("RGB", (int(fs * 0.8 * max(len(ylabel), 1)) + 4 * ss, int(fs * 1.4)), "white")
+    text(ImageDraw.Draw(lab), (lab.width / 2, lab.height / 2), ylabel, fs, anchor="mm")
+    lab = lab.rotate(90, expand=True)
+    img.paste(lab, (4 * ss, int((y0 + y1) / 2 - lab.height / 2)))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_bytes(path, to_png(img.reduce(ss)))

@@ -221,12 +221,7 @@ def render_outputs(tmp: Path, pipe: Pipeline, kept: dict, A: np.ndarray) -> None
     ``[output]`` views, up, front choose the views; overlays adds the cage,
     the skeleton or the RBF centres to the frames.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from primo.render import cage_lines, render_meshes_grid, view_title
+    from primo.render import cage_lines, render_meshes_grid, render_timings, view_title
 
     o = pipe.scene.output
     views = o.get("views") or ["front", "side"]
@@ -254,20 +249,9 @@ def render_outputs(tmp: Path, pipe: Pipeline, kept: dict, A: np.ndarray) -> None
     render_meshes_grid(tmp / "frames.png", items, views=views, up=up, front=front, point_size=3.0,
                        cell_size=(360, 440), title=f"{pipe.scene.name}: coloured by domain, rest pose in grey ({words})")
 
-    fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
-    f = np.arange(len(A))
-    ax.plot(f, A[:, 0], label="PriMO solve", lw=1.5)
-    ax.plot(f, A[:, 1], label="embedding + smoothing", lw=1.5)
-    ax.set_xlabel("frame")
-    ax.set_ylabel("ms")
-    ax.set_yscale("log")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    ax.set_title(f"{pipe.scene.name}: per-frame time of each stage "
-                 f"(median {np.median(A[:, 0]):.1f} ms and {np.median(A[:, 1]):.2f} ms)")
-    fig.tight_layout()
-    fig.savefig(tmp / "timings.png")
-    plt.close(fig)
+    render_timings(tmp / "timings.png", {"PriMO solve": A[:, 0], "embedding + smoothing": A[:, 1]},
+                   title=f"{pipe.scene.name}: per-frame time of each stage "
+                         f"(median {np.median(A[:, 0]):.1f} ms and {np.median(A[:, 1]):.2f} ms)")
 
 
 def _moved_centres(pipe: Pipeline, r) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The matplotlib renderer: sizes, overlays, grids, input checks."""
+"""The renderer (raster and matplotlib backends): sizes, overlays, grids, input checks."""
 import numpy as np
 import pytest
 
@@ -171,3 +171,93 @@ def test_frame_image():
     V, F = _octahedron()
     im = render_frame_image(V, F, labels=np.arange(6), ghost=V * 1.2, size=(120, 90), title="t")
     assert im.shape == (90, 120, 3) and im.dtype == np.uint8 and im.std() > 5
+
+
+# ----------------------------------------------------------------------------- the raster backend
+def _sphere():
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=3)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+def test_raster_fill_matches_the_numpy_reference_and_keeps_the_nearest():
+    from primo.raster import _fill_triangles_py, fill_triangles
+
+    rng = np.random.default_rng(3)
+    k, H, W = 60, 48, 64
+    xy = rng.uniform(-8, 72, (k, 3, 2))
+    z = rng.uniform(0, 1, (k, 3))
+    col = rng.integers(0, 256, (k, 3)).astype(np.uint8)
+    out = []
+    for fill in (fill_triangles, _fill_triangles_py):
+        zb, img = np.full((H, W), -np.inf, np.float32), np.zeros((H, W, 3), np.uint8)
+        fill(xy, z, col, zb, img)
+        out.append((zb, img))
+    (za, ia), (zr, ir) = out
+    assert np.mean(np.any(ia != ir, axis=2)) < 2e-3  # identical up to a pixel centre on an edge
+    assert np.isfinite(za).mean() > 0.3
+    # Depth decides, not order: a near square drawn first stays on top of a far one drawn later.
+    sq = np.array([[[2, 2], [30, 2], [30, 30]], [[2, 2], [30, 30], [2, 30]]], float)
+    for near_first in (True, False):
+        zs = np.array([[1.0] * 3] * 2 + [[0.0] * 3] * 2)
+        xy2, cols = np.concatenate([sq, sq]), np.array([[255, 0, 0]] * 2 + [[0, 0, 255]] * 2, np.uint8)
+        if not near_first:
+            zs, xy2, cols = zs[::-1], xy2[::-1], cols[::-1]
+        zb, img = np.full((32, 32), -np.inf, np.float32), np.zeros((32, 32, 3), np.uint8)
+        fill_triangles(xy2, zs, cols, zb, img)
+        assert (img[5:28, 5:28] == [255, 0, 0]).all()
+
+
+def test_raster_and_matplotlib_backends_cover_the_same_pixels(tmp_path):
+    V, F = _sphere()
+    masks = []
+    for b in ("raster", "matplotlib"):
+        p = render_mesh(tmp_path / f"{b}.png", V, F, vertex_labels=(V[:, 0] > 0).astype(int), size=(160, 120),
+                        view_titles=False, backend=b)
+        img = imread(p)[..., :3]
+        assert img.shape[:2] == (120, 160)
+        masks.append(np.abs(img - 1.0).max(axis=2) > 0.05)  # not white: the model
+    a, m = masks
+    assert a.sum() > 0.1 * a.size
+    assert np.logical_xor(a, m).sum() < 0.03 * (a | m).sum()  # same silhouette up to its anti-aliased rim
+    # The domains are there: both colours of the two labels appear in the raster picture.
+    img = imread(tmp_path / "raster.png")[..., :3]
+    assert len(np.unique(np.round(img[a] * 8), axis=0)) > 4
+    with pytest.raises(ValueError, match="backend"):
+        render_mesh(tmp_path / "x.png", V, F, backend="vtk")
+
+
+def test_raster_overlays_timings_and_determinism(tmp_path):
+    from primo.render import render_timings
+
+    V, F = _sphere()
+    kw = dict(vertex_labels=np.arange(len(V)) % 3, ghost=V * 1.1, points=V[::10], lines=np.stack([V[:5], V[5:10]], 1),
+              skeleton=(V[:3], np.array([[0, 1], [1, 2]])), views=("front", "three_quarter"), size=(300, 150),
+              title="sphere")
+    a = render_mesh(tmp_path / "a.png", V, F, **kw).read_bytes()
+    assert render_mesh(tmp_path / "b.png", V, F, **kw).read_bytes() == a
+    plain = imread(render_mesh(tmp_path / "c.png", V, F, vertex_labels=kw["vertex_labels"], views=kw["views"],
+                               size=(300, 150), title="sphere"))
+    assert np.abs(imread(tmp_path / "a.png") - plain).max() > 0.3  # the overlays and the ghost show
+    t = render_timings(tmp_path / "t.png", {"solve": [3.0, 5.0, np.nan, 40.0], "embed": [0.2, 0.3, 0.25, 0.0]},
+                       title="timings")
+    img = imread(t)
+    assert img.shape[:2] == (400, 800) and img[..., :3].std() > 0.05
+    assert render_timings(tmp_path / "t2.png", {"solve": [3.0, 5.0, np.nan, 40.0], "embed": [0.2, 0.3, 0.25, 0.0]},
+                          title="timings").read_bytes() == t.read_bytes()
+
+
+def test_render_imports_no_matplotlib():
+    import subprocess
+    import sys
+
+    import tempfile
+
+    code = ("import sys, numpy as np; from primo.render import render_mesh; "
+            "render_mesh(sys.argv[1], np.eye(3), np.array([[0, 1, 2]]), cull=False); "
+            "print('matplotlib' in sys.modules)")
+
+    with tempfile.TemporaryDirectory() as d:
+        out = subprocess.run([sys.executable, "-c", code, d + "/t.png"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
