@@ -8,7 +8,8 @@ or a morph target lines up with the rest mesh in Blender or three.js.
   samples; then float32 points, frame after frame).
 * :func:`write_glb` -- one binary glTF: the rest mesh (with domain colours)
   and one morph target per frame (position offsets from the rest), driven by
-  a weight animation that shows frame ``k`` fully at time ``k / fps``.
+  a weight animation that shows frame ``k`` fully at time ``k / fps`` (its
+  weights a sparse accessor: the file grows linearly with the frames).
 * :class:`Exporter` -- the per-frame writer :func:`primo.run.run_scene` uses:
   ``add`` takes each solved frame, ``close`` finishes the files.
 """
@@ -104,13 +105,16 @@ def write_glb(path: str | Path, V0: np.ndarray, F: np.ndarray, frames: np.ndarra
     blob = bytearray()
     views, accessors = [], []
 
-    def add(arr: np.ndarray, kind: str, comp: int, target: int | None, minmax: bool = False) -> int:
+    def view(arr: np.ndarray, target: int | None) -> int:
         while len(blob) % 4:
             blob.append(0)
         data = np.ascontiguousarray(arr).tobytes()
         views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(data), target=target))
         blob.extend(data)
-        acc = g.Accessor(bufferView=len(views) - 1, componentType=comp, count=int(arr.shape[0]), type=kind)
+        return len(views) - 1
+
+    def add(arr: np.ndarray, kind: str, comp: int, target: int | None, minmax: bool = False) -> int:
+        acc = g.Accessor(bufferView=view(arr, target), componentType=comp, count=int(arr.shape[0]), type=kind)
         if minmax:
             flat = arr.reshape(arr.shape[0], -1)
             acc.min = [float(x) for x in flat.min(axis=0)]
@@ -127,7 +131,15 @@ def write_glb(path: str | Path, V0: np.ndarray, F: np.ndarray, frames: np.ndarra
     targets = [{"POSITION": add(D[k], g.VEC3, g.FLOAT, g.ARRAY_BUFFER, minmax=True)} for k in range(n)]
     times = (np.arange(n, dtype=np.float32) / np.float32(fps))
     t_in = add(times, g.SCALAR, g.FLOAT, None, minmax=True)
-    t_out = add(np.eye(n, dtype=np.float32).reshape(-1), g.SCALAR, g.FLOAT, None)
+    # The weights at key k are row k of the identity: n x n numbers, all but n of them zero. A sparse
+    # accessor with no bufferView (zeros, glTF 2.0 section 3.6.2.3) holds only the n ones and where they
+    # go, so that the file grows linearly with the frames (the dense rows were n^2 floats).
+    sparse = g.Sparse(count=n, indices=g.AccessorSparseIndices(
+        bufferView=view(np.arange(n, dtype=np.uint32) * np.uint32(n + 1), None), componentType=g.UNSIGNED_INT),
+        values=g.AccessorSparseValues(bufferView=view(np.ones(n, dtype=np.float32), None)))
+    # byteOffset must not be defined without a bufferView
+    accessors.append(g.Accessor(componentType=g.FLOAT, count=n * n, type=g.SCALAR, sparse=sparse, byteOffset=None))
+    t_out = len(accessors) - 1
     prim = g.Primitive(attributes=attrs, indices=idx, targets=targets, mode=g.TRIANGLES)
     mesh = g.Mesh(name=name, primitives=[prim], weights=[0.0] * n,
                   extras={"targetNames": [f"frame_{k:04d}" for k in range(n)]})

@@ -159,6 +159,47 @@ def test_glb_single_frame_and_large_offsets(tmp_path):
         write_glb(tmp_path / "u.glb", V, F, Vd[None, :3])
 
 
+def _dense(gltf, blob, i):
+    """An accessor's numbers, sparse ones expanded (an independent reading of glTF 2.0's sparse rule)."""
+    a = gltf.accessors[i]
+    def raw(bv_index, dtype, count, offset=0):
+        bv = gltf.bufferViews[bv_index]
+        return np.frombuffer(blob, dtype=dtype, count=count, offset=bv.byteOffset + (offset or 0))
+    out = np.zeros(a.count, np.float32) if a.bufferView is None else raw(a.bufferView, "<f4", a.count, a.byteOffset).copy()
+    if a.sparse is not None:
+        idx = raw(a.sparse.indices.bufferView, "<u4", a.sparse.count, a.sparse.indices.byteOffset)
+        assert np.all(np.diff(idx) > 0)  # strictly increasing, as the spec requires
+        out[idx] = raw(a.sparse.values.bufferView, "<f4", a.sparse.count, a.sparse.values.byteOffset)
+    return out
+
+
+def test_glb_weights_are_sparse_and_the_file_grows_linearly(tmp_path):
+    import json
+
+    import pygltflib as g
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    blobs = []
+    for n in (5, 6, 7, 40):
+        frames = V[None] + 0.01 * np.arange(n)[:, None, None]
+        p = write_glb(tmp_path / f"{n}.glb", V, F, frames, fps=10.0)
+        gl = g.GLTF2().load_binary(str(p))
+        blob = gl.binary_blob()
+        blobs.append(len(blob))
+        s = gl.animations[0].samplers[0]
+        times, W = _dense(gl, blob, s.input), _dense(gl, blob, s.output)
+        assert np.allclose(times, np.arange(n) / 10.0)
+        assert np.array_equal(W.reshape(n, n), np.eye(n))  # at key k only frame k's target shows
+        raw = p.read_bytes()  # the JSON chunk as written (a loaded GLTF2 fills in defaults)
+        out = json.loads(raw[20:20 + int.from_bytes(raw[12:16], "little")])["accessors"][s.output]
+        assert "bufferView" not in out and "byteOffset" not in out and out["count"] == n * n
+        _, _, G = read_glb_frames(p)
+        assert np.abs(G - frames).max() < 1e-6
+    # Every frame adds its 4 offsets (12 bytes each), a time, a sparse index and a value: 60 bytes, at any n.
+    assert np.diff(blobs[:3]).tolist() == [60, 60] and blobs[3] - blobs[2] == 33 * 60
+
+
 def test_parse_formats():
     assert parse_formats("pc2, GLB,obj,pc2") == ["pc2", "gltf", "obj"]
     assert parse_formats([]) == []
