@@ -143,7 +143,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
     overrides = dict(parse_override(x) for x in (args.set or []))
     if args.frames is not None:
         overrides["animation.frames"] = args.frames
-    return edit_main(args.scene, overrides, host=args.host, port=args.port, up=args.up, save=args.save)
+    return edit_main(args.scene, overrides, host=args.host, port=args.port, up=args.up, save=args.save,
+                     mesh=args.mesh, skeleton=args.skeleton, handles=args.handle or [], fixed=args.fixed or [])
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -309,12 +310,20 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Start a local web page (viser) showing the scene's deformed surface with a "
                                    "gizmo per driven bone and drag handle; dragging re-solves PriMO and the "
                                    "embedding. Save writes the edit as a scene file that primo run accepts.")
-    p.add_argument("scene", type=Path)
+    p.add_argument("scene", type=Path, nargs="?", help="the scene file (or --mesh M instead)")
     _add_scene_args(p, out=False)
+    g = p.add_argument_group("a mesh with no scene file (Save writes one)")
+    g.add_argument("--mesh", type=Path, help="edit this mesh (OBJ, OFF, PLY, ...)")
+    g.add_argument("--skeleton", type=Path, help="its skeleton (libigl .tgf): a rotation gizmo per bone")
+    g.add_argument("--handle", action="append", metavar="REGION",
+                   help="a region to move and turn: [NAME=]sphere:x,y,z,r, box:x0,y0,z0,x1,y1,z1 or "
+                        "vertices:i,j,... (repeatable)")
+    g.add_argument("--fixed", action="append", metavar="REGION", help="a region held in place (same forms; repeatable)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
     p.add_argument("--up", default="+y", help="up axis of the view: +y (default), +z, -y, ...")
-    p.add_argument("--save", type=Path, help="where Save writes (default SCENE_edited.toml beside the scene)")
+    p.add_argument("--save", type=Path, help="where Save writes (default SCENE_edited.toml beside the scene, "
+                                                "MESH_edited.toml in this folder with --mesh)")
     p.set_defaults(func=cmd_edit)
 
     p = sub.add_parser("info", help="what a scene would build (cells, domains, centres, merges), without solving")

@@ -62,10 +62,12 @@ class EditSession:
         An already built pipeline of ``scene``.
     """
 
-    def __init__(self, scene: Scene, raw: dict | None = None, pipe: Pipeline | None = None):
+    def __init__(self, scene: Scene, raw: dict | None = None, pipe: Pipeline | None = None, *,
+                 source: str | None = None):
         from primo.pose import rotations_from_degrees
 
         self.scene = scene
+        self.source = source  # what Save's header says the scene came from (default: the scene file)
         self.raw = raw if raw is not None else tomllib.loads(Path(scene.path).read_text())
         self.pipe = pipe if pipe is not None else pipeline_precompute(scene)
         p, m, a = self.pipe, self.pipe.model, scene.animation
@@ -82,6 +84,14 @@ class EditSession:
         last = self.pipe.soft_targets.shape[0] - 1 if a["drag"] else 0
         self.drag_keys: list[dict[int, np.ndarray]] = [
             {int(f): self.pipe.soft_targets[min(int(f), last), i].copy() for f in d["frames"]} for i, d in enumerate(a["drag"])]
+        # Region handles ([[animation.handles]]): keys frame -> (R (3, 3), u (3,)) of the motion
+        # x -> R (x - pivot) + pivot + u, as the scene gives them; the fixed ones have no gizmo.
+        self.regions = list(p.regions.handles) if p.regions is not None else []
+        self.handle_keys: list[dict[int, tuple[np.ndarray, np.ndarray]]] = []
+        for h, spec in zip(self.regions, a["handles"]):
+            fr = [] if spec["fixed"] or not spec["frames"] else [min(int(f), self.n_frames - 1) for f in spec["frames"]]
+            self.handle_keys.append({f: (h.R[f].copy(), h.u[f].copy()) for f in fr})
+        self.editable_handles = [i for i, h in enumerate(self.regions) if not h.fixed]
         self.frame = 0
         self.edited = False
         self.last: FrameResult | None = None
@@ -91,7 +101,7 @@ class EditSession:
         # solve starts from their extrapolation, as the batch run does between frames.
         self._drag: list = []
         self._moved: set = set()  # what the edits since the last solve moved
-        if not self.file_animation:
+        if not self.file_animation and m.n_bones:  # (a mesh moved by handles only has no bones)
             self._R_local = np.tile(np.eye(3), (self.n_frames, m.n_bones, 1, 1))
             self._repose()
 
@@ -146,6 +156,37 @@ class EditSession:
 
     def drag_target(self, i: int) -> np.ndarray:
         return self.pipe.soft_targets[self.frame, i]
+
+    def handle_pose(self, i: int, f: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Rotation (3, 3) of region handle ``i`` at frame ``f`` and where its pivot is then."""
+        f = self.frame if f is None else f
+        h = self.regions[i]
+        return h.R[f].copy(), h.pivot + h.u[f]
+
+    def set_handle_pose(self, i: int, R: np.ndarray, position: np.ndarray) -> None:
+        """Turn region handle ``i`` to rotation ``R`` and move its pivot to ``position`` at the current frame (a key)."""
+        from primo.handles import keyframe_motion
+
+        if i not in self.editable_handles:
+            names = ", ".join(self.regions[k].name for k in self.editable_handles) or "none"
+            raise InputError(f"handle {i} is not editable (editable: {names})")
+        h = self.regions[i]
+        k = self.handle_keys[i]
+        if not k and self.frame != 0:
+            k[0] = (np.eye(3), np.zeros(3))  # a handle keyed for the first time starts at rest
+        R = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_matrix()  # a gizmo's float32 quaternion
+        k[self.frame] = (R, np.asarray(position, dtype=np.float64).reshape(3) - h.pivot)
+        h.R[...], h.u[...] = keyframe_motion(self._handle_spec(i), h.pivot, self.n_frames)
+        self.edited = True
+        self._moved.add(("handle", i))
+
+    def _handle_spec(self, i: int) -> dict:
+        """Handle ``i``'s keys as the motion keys of a ``[[animation.handles]]`` table."""
+        k = self.handle_keys[i]
+        fr = sorted(k)
+        return {"fixed": False, "frames": fr, "targets": None, "rotation_mode": "axis-angle",
+                "offsets": [[float(x) for x in k[f][1]] for f in fr],
+                "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f][0]).as_rotvec())] for f in fr]}
 
     # ------------------------------------------------------------------ solving
     def solve(self, f: int | None = None) -> FrameResult:
@@ -206,7 +247,7 @@ class EditSession:
         raw.setdefault("output", {})["dir"] = os.path.relpath(out.with_name(out.name + "-edited"), here)
         anim = raw.setdefault("animation", {})
         anim["frames"] = self.n_frames
-        if not self.file_animation:
+        if not self.file_animation and self.pipe.model.n_bones:
             names = self.pipe.model.bone_names
             anim["keys"] = [{"bone": names[b], "frames": sorted(k),
                              "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f]).as_rotvec())]
@@ -221,7 +262,20 @@ class EditSession:
                 d["targets"] = [[float(x) for x in k[f]] for f in sorted(k)]  # absolute, as the editor moved them
                 d.pop("offsets", None)
             anim["drag"] = drags
-        return SAVE_HEADER + " from " + os.path.relpath(self.scene.path, here) + "\n\n" + to_toml(raw)
+        if self.regions:
+            tables = [dict(t) for t in anim.get("handles", [])]
+            for t, spec, h, i in zip(tables, self.scene.animation["handles"], self.regions, range(len(tables))):
+                if spec["group"] is not None:  # a path inside a table: relative to the new file too
+                    t["group"] = os.path.relpath(spec["group"], here)
+                if h.fixed or not self.handle_keys[i]:
+                    continue
+                t.update({k: v for k, v in self._handle_spec(i).items() if k in ("frames", "offsets", "rotations",
+                                                                                  "rotation_mode")})
+                t.pop("targets", None)  # the keys are offsets now (no jump to check)
+                t.pop("jump", None)
+            anim["handles"] = tables
+        source = self.source or os.path.relpath(self.scene.path, here)
+        return SAVE_HEADER + " from " + source + "\n\n" + to_toml(raw)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the edited scene to ``path`` (atomically) and check that it loads."""
@@ -296,7 +350,11 @@ def to_toml(doc: dict) -> str:
 
 def raw_scene(path: str | os.PathLike, overrides: dict | None = None) -> dict:
     """A scene file's tables with ``{"section.key": value}`` overrides applied (unvalidated)."""
-    raw = tomllib.loads(Path(path).read_text())
+    return raw_from(tomllib.loads(Path(path).read_text()), overrides)
+
+
+def raw_from(raw: dict, overrides: dict | None = None) -> dict:
+    """Scene tables with ``{"section.key": value}`` overrides applied (unvalidated; ``raw`` is changed)."""
     for dotted, value in (overrides or {}).items():
         sec, key = dotted.split(".", 1)
         raw.setdefault(sec, {})[key] = value
@@ -401,10 +459,27 @@ class Editor:
                                           position=self.s.drag_target(i))
             g.on_update(self._on_gizmo(("drag", i)))
             self._gizmos[name] = g
+        for i in self.s.editable_handles:  # a region moves and turns about its pivot: arrows, planes and rings
+            R, pos = self.s.handle_pose(i)
+            name = f"/handle/{i}"
+            g = sc.add_transform_controls(name, scale=gscale, disable_sliders=True, depth_test=False,
+                                          wxyz=_wxyz(R), position=pos)
+            g.on_update(self._on_gizmo(("handle", i)))
+            self._gizmos[name] = g
+        # The regions' vertices as dots on the surface: orange where a gizmo moves them, grey where held.
+        regs = [(h.vertices, (90, 90, 90) if h.fixed else (255, 140, 0)) for h in self.s.regions if len(h.vertices)]
+        self._region_vid = np.concatenate([v for v, _ in regs]) if regs else np.zeros(0, np.int64)
+        self._regions = None
+        if regs:
+            cols = np.concatenate([np.tile(np.array(c, np.uint8), (len(v), 1)) for v, c in regs])
+            self._regions = sc.add_point_cloud("/regions", m.V[self._region_vid].astype(np.float32), colors=cols,
+                                               point_size=0.004 * size)
 
     def _bone_segments(self) -> np.ndarray:
         from primo.run import posed_skeleton
 
+        if not self.s.pipe.model.n_bones:
+            return np.zeros((1, 2, 3), np.float32)  # viser wants a segment; the toggle is disabled then
         C, BE = posed_skeleton(self.s.pipe, self.s.frame)
         return C[BE].astype(np.float32)
 
@@ -416,7 +491,7 @@ class Editor:
         self._status = gui.add_markdown("solving...")
         self._show_cage = gui.add_checkbox("cage", initial_value=False)
         self._show_centres = gui.add_checkbox("RBF centres", initial_value=False, disabled=s.pipe.centres is None)
-        self._show_skeleton = gui.add_checkbox("skeleton", initial_value=False)
+        self._show_skeleton = gui.add_checkbox("skeleton", initial_value=False, disabled=not s.pipe.model.n_bones)
         self._show_gizmos = gui.add_checkbox("handles", initial_value=True)
 
         @self._show_cage.on_update
@@ -478,6 +553,11 @@ class Editor:
             self.events += 1
         self._wake.set()
 
+    def move_handle(self, i: int, wxyz, position) -> None:
+        """Script a gizmo move of region handle ``i``, as if dragged on the page."""
+        self.request(f"/handle/{i}", (("handle", int(i)), np.asarray(wxyz, dtype=np.float64),
+                                      np.asarray(position, dtype=np.float64)))
+
     def move_bone(self, bone, wxyz) -> None:
         """Script a gizmo rotation of ``bone`` (name or index), as if dragged on the page."""
         b = bone_index(self.s.pipe.model, bone, "move_bone")
@@ -517,6 +597,8 @@ class Editor:
                 (kind, idx), wxyz, pos = st
                 if kind == "bone":
                     self.s.set_bone_rotation(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix())
+                elif kind == "handle":
+                    self.s.set_handle_pose(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix(), pos)
                 else:
                     self.s.set_drag_target(idx, pos)
             r = self.s.solve()
@@ -548,6 +630,13 @@ class Editor:
             for i in range(len(self.s.drag_keys)):
                 if not (moved and f"/drag/{i}" in moved):
                     self._gizmos[f"/drag/{i}"].position = self.s.drag_target(i)
+            for i in self.s.editable_handles:
+                if not (moved and f"/handle/{i}" in moved):
+                    R, pos = self.s.handle_pose(i)
+                    g = self._gizmos[f"/handle/{i}"]
+                    g.wxyz, g.position = _wxyz(R), pos
+            if self._regions is not None:
+                self._regions.points = r.V[self._region_vid].astype(np.float32)
         if self.s.last_stats is not None:
             self._status.content = self._status_text(self.s.last_stats)
 
@@ -596,17 +685,107 @@ def _wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(float(x) for x in q)
 
 
-def edit_main(scene_path: Path, overrides: dict, *, host: str, port: int, up: str, save: Path | None,
-              progress: bool = True) -> int:
+REGION_SHAPES = ("sphere", "box", "vertices")
+
+
+def parse_region(text: str, where: str = "--handle") -> dict:
+    """A region from the command line as a ``[[animation.handles]]`` table's region keys.
+
+    ``[NAME=]sphere:x,y,z,r``, ``[NAME=]box:x0,y0,z0,x1,y1,z1`` (two opposite corners) or
+    ``[NAME=]vertices:i,j,k,...`` (vertex indices of the mesh).
+    """
+    name, _, rest = text.rpartition("=") if "=" in text.split(":", 1)[0] else ("", "", text)
+    shape, sep, nums = rest.partition(":")
+    shape = shape.strip().lower()
+    if not sep or shape not in REGION_SHAPES:
+        raise InputError(f"{where} {text!r}: expected sphere:x,y,z,r or box:x0,y0,z0,x1,y1,z1 or vertices:i,j,... "
+                         "(optionally NAME= before it)")
+    try:
+        vals = [int(x) if shape == "vertices" else float(x) for x in nums.split(",") if x.strip()]
+    except ValueError:
+        raise InputError(f"{where} {text!r}: {shape} takes comma-separated "
+                         f"{'vertex indices' if shape == 'vertices' else 'numbers'}") from None
+    need = {"sphere": 4, "box": 6}.get(shape)
+    if (need and len(vals) != need) or not vals or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"{where} {text!r}: {shape} takes {need or 'at least one'} finite value(s), got {len(vals)}")
+    spec = {"name": name.strip()} if name.strip() else {}
+    if shape == "sphere":
+        if vals[3] <= 0:
+            raise InputError(f"{where} {text!r}: the radius must be positive")
+        spec.update(centre=vals[:3], radius=vals[3])
+    elif shape == "box":
+        lo, hi = np.minimum(vals[:3], vals[3:]), np.maximum(vals[:3], vals[3:])
+        spec["box"] = [[float(x) for x in lo], [float(x) for x in hi]]
+    else:
+        spec["vertices"] = vals
+    return spec
+
+
+def mesh_scene(mesh: Path, skeleton: Path | None = None, handles: list[str] = (), fixed: list[str] = (),
+               frames: int = 1) -> dict:
+    """Scene tables for ``primo edit --mesh M [--skeleton S]``: a mesh edited with no scene file.
+
+    With a skeleton (libigl .tgf; weights by bone heat) every root bone is keyed at rest, so that every
+    bone drives its cells and gets a gizmo. Without one, each ``--handle`` region gets a gizmo that
+    moves and turns it (a hard handle keyed at rest) and each ``--fixed`` region is held.
+    """
+    from primo.models.io import read_mesh, read_tgf
+
+    mesh = Path(os.path.abspath(mesh))
+    anim: dict = {"frames": int(frames)}
+    tables = [dict(parse_region(t), frames=[0], offsets=[[0.0, 0.0, 0.0]]) for t in handles]
+    tables += [dict(parse_region(t, "--fixed"), fixed=True) for t in fixed]
+    for k, t in enumerate(tables):
+        t.setdefault("name", f"{'fixed' if t.get('fixed') else 'handle'}{k + 1}")
+    model: dict = {"mesh": str(mesh)}
+    if skeleton is not None:
+        skeleton = Path(os.path.abspath(skeleton))
+        model["skeleton"] = str(skeleton)
+        C, BE = read_tgf(skeleton)
+        child = {int(j): b for b, j in enumerate(BE[:, 1])}
+        roots = [b for b in range(len(BE)) if int(BE[b, 0]) not in child]
+        anim["keys"] = [{"bone": f"bone{b}", "frames": [0], "rotations": [[0.0, 0.0, 0.0]]} for b in roots]
+    elif not tables:
+        V, _ = read_mesh(mesh)
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        c, r = (lo + hi) / 2, 0.15 * float(np.linalg.norm(hi - lo))
+        raise InputError(f"--mesh {mesh.name}: without --skeleton give the handles to drag, e.g. --handle "
+                         f"sphere:{c[0]:.3g},{hi[1]:.3g},{c[2]:.3g},{r:.3g} --fixed box:{lo[0]:.3g},{lo[1]:.3g},"
+                         f"{lo[2]:.3g},{hi[0]:.3g},{lo[1] + 0.1 * (hi[1] - lo[1]):.3g},{hi[2]:.3g} (the mesh spans "
+                         f"{', '.join(f'{a:.3g}..{b:.3g}' for a, b in zip(lo, hi))})")
+    if tables:
+        anim["handles"] = tables
+    return {"scene": {"name": mesh.stem}, "model": model, "animation": anim,
+            "output": {"dir": str(Path.cwd() / f"{mesh.stem}-primo")}}
+
+
+def edit_main(scene_path: Path | None, overrides: dict, *, host: str, port: int, up: str, save: Path | None,
+              progress: bool = True, mesh: Path | None = None, skeleton: Path | None = None,
+              handles: list[str] = (), fixed: list[str] = ()) -> int:
     """``primo edit``: build the pipeline, start the page, serve until Ctrl-C."""
+    from primo.scene import scene_from_dict
+
     try:
         import viser  # noqa: F401
     except ImportError:
         raise InputError("primo edit needs viser: pip install viser") from None
-    scene = load_scene(scene_path, overrides)
+    if (scene_path is None) == (mesh is None):
+        raise InputError("primo edit: give a scene file or --mesh M (not both)")
+    if mesh is None and (skeleton is not None or handles or fixed):
+        raise InputError("primo edit: --skeleton, --handle and --fixed go with --mesh (a scene file has its own)")
+    if mesh is not None:
+        frames = int(overrides.pop("animation.frames", 1))
+        raw = mesh_scene(mesh, skeleton, list(handles), list(fixed), frames)
+        raw = raw_from(raw, overrides)
+        scene = scene_from_dict(raw, name=f"--mesh {mesh}")
+        source = f"--mesh {os.path.abspath(mesh)}"
+        save = save or Path.cwd() / f"{Path(mesh).stem}_edited.toml"
+    else:
+        scene = load_scene(scene_path, overrides)
+        raw, source = raw_scene(scene_path, overrides), None
     if progress:
         print(f"primo: setting up {scene.name}", flush=True)
-    session = EditSession(scene, raw_scene(scene_path, overrides), pipeline_precompute(scene, progress=progress))
+    session = EditSession(scene, raw, pipeline_precompute(scene, progress=progress), source=source)
     ed = Editor(session, host=host, port=port, up=up, save_path=save)
     print(f"primo edit: open {ed.url} in a browser (Ctrl-C to stop); Save writes {ed.save_path}", flush=True)
     try:

@@ -216,3 +216,117 @@ def test_save_never_replaces_a_users_file(tmp_path):
     ours.write_text(SAVE_HEADER + " from default.toml\n")
     assert check_save_path(ours) == ours and check_save_path(tmp_path / "new.toml") == tmp_path / "new.toml"
     assert mine.read_text() == "# my own notes\n"
+
+
+# ---------------------------------------------------------------------- a mesh with no scene file
+def _bar(tmp_path):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from meshes import capsule_bar
+
+    from primo.run import write_mesh
+
+    V, F = capsule_bar(4.0, 0.5, 12, 24)
+    write_mesh(tmp_path / "bar.obj", V, F)
+    return tmp_path / "bar.obj"
+
+
+def test_mesh_without_scene_handles_move_turn_and_save(tmp_path, monkeypatch):
+    """--mesh with a moved-and-turned sphere region and a fixed box: Save writes a scene primo run reproduces."""
+    from primo.edit import EditSession, mesh_scene
+    from primo.pipeline import pipeline_precompute
+    from primo.scene import load_scene, scene_from_dict
+
+    monkeypatch.chdir(tmp_path)
+    mesh = _bar(tmp_path)
+    raw = mesh_scene(mesh, handles=["tip=sphere:4,0,0,0.8"], fixed=["box:-1,-1,-1,0.5,1,1"], frames=3)
+    raw["cage"] = {"cells": 8}
+    raw["embedding"] = {"centres": 30}
+    s = EditSession(scene_from_dict(raw, name="--mesh bar.obj"), raw, source="--mesh bar.obj")
+    assert s.editable_handles == [0] and [h.name for h in s.regions] == ["tip", "fixed2"]
+    V = s.pipe.model.V
+    tip, base = V[:, 0] > 3.6, V[:, 0] < 0.3
+    r0 = s.solve(2)
+    assert np.abs(r0.V - V).max() < 1e-6  # keyed at rest: nothing moves
+    R, pos = s.handle_pose(0)
+    assert np.allclose(R, np.eye(3)) and np.allclose(pos, [4, 0, 0])
+    turn = Rotation.from_rotvec([0.0, 0.0, 0.5]).as_matrix()
+    s.set_handle_pose(0, turn, pos + [0.0, 1.0, 0.0])  # lift the tip by 1 and turn it 29 degrees
+    assert sorted(s.handle_keys[0]) == [0, 2]
+    R1, pos1 = s.handle_pose(0, 1)
+    assert np.allclose(pos1, [4, 0.5, 0]) and np.allclose(Rotation.from_matrix(R1).magnitude(), 0.25)  # halfway
+    r = s.solve()
+    assert r.V[tip, 1].mean() > 0.8 and np.abs(r.V[base] - V[base]).max() < 0.04  # held (the embedding smooths)
+    # The tip's points went where the handle's motion sends them (a hard handle: to solver precision).
+    moved = (V[tip] - [4, 0, 0]) @ turn.T + [4, 1, 0]
+    assert np.abs(r.V[tip] - moved).max() < 0.05
+    path = s.save(tmp_path / "bar_edited.toml")
+    text = path.read_text()
+    assert text.startswith("# Written by primo edit from --mesh bar.obj") and 'mesh = "bar.obj"' in text
+    pipe = pipeline_precompute(load_scene(path))
+    for f in range(3):
+        rr = pipe.frame(f)
+    assert np.abs(rr.V - r.V).max() < 1e-3  # primo run of the saved scene reproduces the edit
+
+
+def test_mesh_mode_needs_handles_and_parses_regions(tmp_path):
+    from primo.edit import mesh_scene, parse_region
+
+    mesh = _bar(tmp_path)
+    with pytest.raises(InputError, match=r"--handle sphere:.*the mesh spans"):
+        mesh_scene(mesh)
+    assert parse_region("head=sphere:1,2,3,0.5") == {"name": "head", "centre": [1.0, 2.0, 3.0], "radius": 0.5}
+    assert parse_region("box:1,1,1,0,0,0") == {"box": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]}
+    assert parse_region("vertices:3,4") == {"vertices": [3, 4]}
+    for bad in ("sphere:1,2,3", "cube:1,2,3", "sphere:1,2,3,-1", "vertices:a", "box:1,2,3,4,5,nan"):
+        with pytest.raises(InputError, match="--handle"):
+            parse_region(bad)
+
+
+def test_mesh_with_skeleton_every_bone_gets_a_gizmo(tmp_path, monkeypatch):
+    from primo.edit import EditSession, mesh_scene
+    from primo.scene import scene_from_dict
+
+    monkeypatch.chdir(tmp_path)
+    mesh = _bar(tmp_path)
+    (tmp_path / "bar.tgf").write_text("1 0 0 0\n2 2 0 0\n3 4 0 0\n#\n1 2\n2 3\n")
+    raw = mesh_scene(mesh, tmp_path / "bar.tgf")
+    assert [k["bone"] for k in raw["animation"]["keys"]] == ["bone0"]  # the root, keyed at rest
+    raw["cage"], raw["embedding"] = {"cells": 8}, {"centres": 30}
+    s = EditSession(scene_from_dict(raw, name="--mesh bar.obj"), raw)
+    assert s.editable_bones == [0, 1]
+
+
+def test_cli_edit_mesh_arguments(tmp_path):
+    from primo.cli import main
+
+    mesh = _bar(tmp_path)
+    assert main(["edit", "--mesh", str(mesh)]) == 2  # no handles, no skeleton: says how to give them
+    assert main(["edit", str(mesh), "--mesh", str(mesh)]) == 2
+    assert main(["edit", "--mesh", str(mesh), "--handle", "ball:1"]) == 2
+
+
+def test_page_moves_a_region_handle(tmp_path, monkeypatch):
+    pytest.importorskip("viser")
+    from primo.edit import EditSession, Editor, mesh_scene
+    from primo.scene import scene_from_dict
+
+    monkeypatch.chdir(tmp_path)
+    raw = mesh_scene(_bar(tmp_path), handles=["sphere:4,0,0,0.8"], fixed=["box:-1,-1,-1,0.5,1,1"])
+    raw["cage"], raw["embedding"] = {"cells": 8}, {"centres": 30}
+    s = EditSession(scene_from_dict(raw, name="--mesh bar.obj"), raw)
+    ed = Editor(s, port=8792, save_path=tmp_path / "saved.toml")
+    try:
+        assert "/handle/0" in ed._gizmos and ed._regions is not None
+        q = Rotation.from_rotvec([0.0, 0.3, 0.0]).as_quat(scalar_first=True)
+        for k in range(1, 11):  # a drag: move up and turn, the last state wins
+            ed.move_handle(0, q, [4.0, 0.1 * k, 0.0])
+        assert ed.idle(60)
+        R, pos = s.handle_pose(0)
+        assert np.allclose(pos, [4, 1, 0]) and np.allclose(Rotation.from_matrix(R).as_rotvec(), [0, 0.3, 0], atol=1e-6)
+        assert s.last.V[s.regions[0].vertices, 1].mean() > 0.8
+        # the region dots follow the surface (viser keeps points in float16)
+        assert np.allclose(ed._regions.points[: len(s.regions[0].vertices)], s.last.V[s.regions[0].vertices], atol=1e-2)
+    finally:
+        ed.close()
