@@ -100,6 +100,7 @@ class EditSession:
         # The last two solves of an ongoing drag (same frame, handles moved in between): the next
         # solve starts from their extrapolation, as the batch run does between frames.
         self._drag: list = []
+        self.extrapolate_drags = True  # (False: every solve starts from the last one; for the benchmark's A/B)
         self._moved: set = set()  # what the edits since the last solve moved
         if not self.file_animation and m.n_bones:  # (a mesh moved by handles only has no bones)
             self._R_local = np.tile(np.eye(3), (self.n_frames, m.n_bones, 1, 1))
@@ -201,7 +202,7 @@ class EditSession:
         moved = (self.frame, frozenset(self._moved)) if self._moved else None
         self._moved = set()
         d = self._drag
-        if moved is None or not d or d[-1][0] != moved:
+        if moved is None or not d or d[-1][0] != moved or not self.extrapolate_drags:
             d.clear()  # a new drag, another frame or a plain re-solve: the pipeline's own warm start
         elif len(d) == 2:
             # Mid-drag, the handles keep moving the way they moved between the last two solves:

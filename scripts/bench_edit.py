@@ -8,7 +8,7 @@ Chromium connected when one is installed, so the messages really go out.
 The baseline, in the same process, is the batch run's per-frame time of the
 same scene (Pipeline.frame over its animation).
 
-    PYTHONPATH=. python scripts/bench_edit.py [--out results/edit] [--no-browser] [--screenshot PATH]
+    PYTHONPATH=. python scripts/bench_edit.py [--out results/edit] [--no-browser] [--ab] [--screenshot PATH]
 """
 from __future__ import annotations
 
@@ -71,6 +71,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-browser", action="store_true")
     ap.add_argument("--screenshot", type=Path, help="also save a screenshot of the page (needs chromium)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--ab", action="store_true",
+                    help="also replay every drag without the mid-drag extrapolated warm start (interleaved)")
     args = ap.parse_args(argv)
 
     from browser import Browser, chromium_path, wait_for
@@ -108,17 +110,24 @@ def main(argv=None) -> int:
                      "knee, 2 deg per event (left_shin, frame 20)": ("left_shin", 20, 2.0, 20, (-1, 0, 0))}
             res = {}
             keys0 = {b: dict(k) for b, k in session.keys.items()}
+            modes = [True, False] if args.ab else [True]
             for name, (bone, f, step, n, axis) in cases.items():
-                rows = []
+                rows = {m: [] for m in modes}
                 for _ in range(args.repeats):
-                    # Each repeat starts from the scene's own keys again (the settling solve is not counted).
-                    session.keys = {b: dict(k) for b, k in keys0.items()}
-                    session._repose()
-                    baseline_pass()
-                    rows += drag(ed, bone, f, step, n, axis)
-                A = np.asarray(rows)
-                res[name] = {"update_ms": _stats(A[:, 0]), "update_cpu_ms": _stats(A[:, 4]), "primo_ms": _stats(A[:, 1]),
-                             "embed_ms": _stats(A[:, 2]), "iterations": _stats(A[:, 3])}
+                    for mode in modes:  # interleaved, so that a change of load hits both
+                        # Each repeat starts from the scene's own keys again (the settling solve is not counted).
+                        session.keys = {b: dict(k) for b, k in keys0.items()}
+                        session._repose()
+                        session.extrapolate_drags = mode
+                        if mode:
+                            baseline_pass()
+                        rows[mode] += drag(ed, bone, f, step, n, axis)
+                session.extrapolate_drags = True
+                for mode in modes:
+                    A = np.asarray(rows[mode])
+                    res[name if mode else name + " [no extrapolation]"] = {
+                        "update_ms": _stats(A[:, 0]), "update_cpu_ms": _stats(A[:, 4]), "primo_ms": _stats(A[:, 1]),
+                        "embed_ms": _stats(A[:, 2]), "iterations": _stats(A[:, 3])}
             if br is not None and args.screenshot:
                 # The README's picture: mid-animation, the software-WebGL notice dismissed.
                 session.keys = {b: dict(k) for b, k in keys0.items()}

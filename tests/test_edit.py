@@ -72,6 +72,35 @@ def test_warm_start_and_editable_checks(session):
         s.solve(99)
 
 
+def test_mid_drag_extrapolation_converges_to_the_same_surface(tmp_path):
+    s = _session(tmp_path)
+    b = s.pipe.model.bone_names.index("right_upper_arm")
+    s.solve(3)
+    R0, _ = s.bone_pose(b)
+    its = {}
+    for mode in (True, False):
+        s.extrapolate_drags = mode
+        s.solve(4)  # another frame: the drag history starts again
+        s.solve(3)
+        n = []
+        for k in range(1, 6):  # the same bone, the same frame, steady steps: the 3rd solve on extrapolates
+            s.set_bone_rotation(b, Rotation.from_rotvec([0.0, 0.0, 0.06 * k]).as_matrix() @ R0)
+            r = s.solve()
+            assert r.converged
+            n.append(r.iterations)
+        its[mode] = n
+        V = r.V.copy()
+        s.pipe.reset()
+        cold = s.solve()  # the same state from rest
+        size = np.ptp(s.pipe.model.V, axis=0).max()
+        assert np.abs(V - cold.V).max() < 1e-3 * size
+    assert sum(its[True][2:]) <= sum(its[False][2:])  # the extrapolated starts need no more iterations
+    # A frame change ends the drag: the next solve is not extrapolated from the old one.
+    s.extrapolate_drags = True
+    s.solve(1)
+    assert s._drag == []
+
+
 def test_drag_handles_edit_and_save(tmp_path):
     from primo.pipeline import pipeline_precompute
     from primo.scene import load_scene
