@@ -76,10 +76,15 @@ class EditSession:
         driving, keyed, fixed = _driving_bones(scene, m, p.parents)
         # Keys: bone -> {frame: local rotation (3, 3)}, as the scene gives them.
         self.keys: dict[int, dict[int, np.ndarray]] = {}
+        # Root bones also move: bone -> {frame: translation (3,) of the root joint}.
+        self.tkeys: dict[int, dict[int, np.ndarray]] = {}
         for k, b in zip(a["keys"], keyed):
             rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"]).as_matrix()
             self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k["frames"], rot)})
+            if k.get("translations") is not None:
+                self.tkeys[b] = {int(f): np.asarray(u, dtype=np.float64) for f, u in zip(k["frames"], k["translations"])}
         self.editable_bones = [] if self.file_animation else [int(b) for b in driving if b not in set(fixed)]
+        self.movable_bones = [b for b in self.editable_bones if p.parents[b] < 0]  # roots: they also translate
         # absolute targets at the keys (a drag may give offsets): the pipeline's interpolation hits them exactly
         last = self.pipe.soft_targets.shape[0] - 1 if a["drag"] else 0
         self.drag_keys: list[dict[int, np.ndarray]] = [
@@ -117,7 +122,13 @@ class EditSession:
         self._R_local = local_rotations(keys, m.n_bones, self.n_frames)
         R, t = forward_kinematics(m.C, m.BE, self.pipe.parents, self._R_local)
         self.pipe.pose_R[...] = R
-        self.pipe.pose_t[...] = t
+        self.pipe.pose_t[...] = t + self._root_offsets()
+
+    def _root_offsets(self) -> np.ndarray:
+        from primo.pipeline import root_offsets
+
+        tracks = {b: (sorted(k), np.stack([k[f] for f in sorted(k)])) for b, k in self.tkeys.items() if k}
+        return root_offsets(self.pipe.parents, self.n_frames, tracks)
 
     def bone_pose(self, b: int, f: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """World rotation (3, 3) of bone ``b`` at frame ``f`` and the posed position of its root joint."""
@@ -125,8 +136,12 @@ class EditSession:
         R, t = self.pipe.pose_R[f, b].copy(), self.pipe.pose_t[f, b]
         return R, R @ self.pipe.model.C[self.pipe.model.BE[b, 0]] + t
 
-    def set_bone_rotation(self, b: int, R_world: np.ndarray) -> None:
-        """Turn bone ``b`` to world rotation ``R_world`` at the current frame: a key of its local rotation."""
+    def set_bone_rotation(self, b: int, R_world: np.ndarray, position: np.ndarray | None = None) -> None:
+        """Turn bone ``b`` to world rotation ``R_world`` at the current frame: a key of its local rotation.
+
+        ``position``: where a root bone's root joint goes (a key of its translation); ignored for the
+        other bones, whose joints follow their parents.
+        """
         if b not in self.editable_bones:
             raise InputError(f"bone {self.pipe.model.bone_names[b]!r} is not editable "
                              f"(editable: {', '.join(self.pipe.model.bone_names[i] for i in self.editable_bones)})")
@@ -139,6 +154,13 @@ class EditSession:
         if not k and self.frame != 0:
             k[0] = np.eye(3)  # a bone keyed for the first time starts at rest
         k[self.frame] = local
+        if position is not None and b in self.movable_bones:
+            u = np.asarray(position, dtype=np.float64).reshape(3) - self.pipe.model.C[self.pipe.model.BE[b, 0]]
+            tk = self.tkeys.setdefault(b, {})
+            if not tk and self.frame != 0 and np.abs(u).max() > 0:
+                tk[0] = np.zeros(3)  # a root moved for the first time starts at rest
+            if tk or np.abs(u).max() > 0:
+                tk[self.frame] = u
         self.edited = True
         self._moved.add(("bone", b))
         self._repose()
@@ -250,10 +272,21 @@ class EditSession:
         anim["frames"] = self.n_frames
         if not self.file_animation and self.pipe.model.n_bones:
             names = self.pipe.model.bone_names
-            anim["keys"] = [{"bone": names[b], "frames": sorted(k),
-                             "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f]).as_rotvec())]
-                                           for f in sorted(k)],
-                             "mode": "axis-angle"} for b, k in sorted(self.keys.items()) if k]
+            anim["keys"] = []
+            U = self._root_offsets()
+            for b, k in sorted(self.keys.items()):
+                if not k:
+                    continue
+                tk = self.tkeys.get(b) or {}
+                # A moved root keys both at the union of its frames, each track at its own interpolated
+                # value there: slerp and linear tracks split at a point on them stay the same tracks.
+                fr = sorted(set(k) | set(tk))
+                rot = [k[f] if f in k else self._R_local[f, b] for f in fr]
+                key = {"bone": names[b], "frames": fr, "mode": "axis-angle",
+                       "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(r).as_rotvec())] for r in rot]}
+                if tk:
+                    key["translations"] = [[float(x) for x in U[f, b]] for f in fr]
+                anim["keys"].append(key)
             if not anim["keys"]:
                 anim.pop("keys")
         if self.drag_keys:
@@ -447,24 +480,27 @@ class Editor:
                                               thickness=3.0, thickness_units="screen", visible=False)
         self._gizmos: dict[str, object] = {}
         gscale = 0.12 * size
+        # viser clamps gizmo positions to +-1000 by default: a model's own surroundings instead
+        limits = tuple((float(a - 10 * size), float(b + 10 * size)) for a, b in zip(V.min(0), V.max(0)))
         for b in self.s.editable_bones:
             R, pos = self.s.bone_pose(b)
             name = f"/bone/{m.bone_names[b]}"
-            g = sc.add_transform_controls(name, scale=gscale, disable_axes=True, disable_sliders=True,
-                                          depth_test=False, wxyz=_wxyz(R), position=pos)
+            root = b in self.s.movable_bones  # a root bone also moves (arrows and planes); the others turn only
+            g = sc.add_transform_controls(name, scale=gscale, disable_axes=not root, disable_sliders=True,
+                                          translation_limits=limits, depth_test=False, wxyz=_wxyz(R), position=pos)
             g.on_update(self._on_gizmo(("bone", b)))
             self._gizmos[name] = g
         for i in range(len(self.s.drag_keys)):
             name = f"/drag/{i}"
             g = sc.add_transform_controls(name, scale=gscale, disable_rotations=True, depth_test=False,
-                                          position=self.s.drag_target(i))
+                                          translation_limits=limits, position=self.s.drag_target(i))
             g.on_update(self._on_gizmo(("drag", i)))
             self._gizmos[name] = g
         for i in self.s.editable_handles:  # a region moves and turns about its pivot: arrows, planes and rings
             R, pos = self.s.handle_pose(i)
             name = f"/handle/{i}"
             g = sc.add_transform_controls(name, scale=gscale, disable_sliders=True, depth_test=False,
-                                          wxyz=_wxyz(R), position=pos)
+                                          translation_limits=limits, wxyz=_wxyz(R), position=pos)
             g.on_update(self._on_gizmo(("handle", i)))
             self._gizmos[name] = g
         # The regions' vertices as dots on the surface: orange where a gizmo moves them, grey where held.
@@ -559,11 +595,11 @@ class Editor:
         self.request(f"/handle/{i}", (("handle", int(i)), np.asarray(wxyz, dtype=np.float64),
                                       np.asarray(position, dtype=np.float64)))
 
-    def move_bone(self, bone, wxyz) -> None:
-        """Script a gizmo rotation of ``bone`` (name or index), as if dragged on the page."""
+    def move_bone(self, bone, wxyz, position=None) -> None:
+        """Script a gizmo rotation of ``bone`` (name or index), and a move of a root's joint to ``position``."""
         b = bone_index(self.s.pipe.model, bone, "move_bone")
         name = f"/bone/{self.s.pipe.model.bone_names[b]}"
-        _, pos = self.s.bone_pose(b)
+        pos = self.s.bone_pose(b)[1] if position is None else np.asarray(position, dtype=np.float64)
         self.request(name, (("bone", b), np.asarray(wxyz, dtype=np.float64), pos))
 
     def idle(self, timeout: float = 30.0) -> bool:
@@ -597,7 +633,7 @@ class Editor:
                     continue
                 (kind, idx), wxyz, pos = st
                 if kind == "bone":
-                    self.s.set_bone_rotation(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix())
+                    self.s.set_bone_rotation(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix(), pos)
                 elif kind == "handle":
                     self.s.set_handle_pose(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix(), pos)
                 else:

@@ -244,7 +244,32 @@ def _poses(scene: Scene, model: Model, parents: np.ndarray, keyed: list[int]) ->
         rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"])
         keys.append(BoneKeys(bone=bone, frames=np.asarray(k["frames"]), rotations=rot.as_quat()))
     R_local = local_rotations(keys, model.n_bones, a["frames"])
-    return forward_kinematics(model.C, model.BE, parents, R_local)
+    R, t = forward_kinematics(model.C, model.BE, parents, R_local)
+    tracks = {}
+    for i, (k, bone) in enumerate(zip(a["keys"], keyed)):
+        if k["translations"] is not None:
+            if parents[bone] >= 0:
+                raise InputError(f"{scene.path}: [[animation.keys]] #{i + 1} translations: only a root bone moves "
+                                 f"(bone {model.bone_names[bone]!r} has parent {model.bone_names[parents[bone]]!r})")
+            tracks[bone] = (k["frames"], np.asarray(k["translations"], dtype=np.float64))
+    return R, t + root_offsets(parents, a["frames"], tracks)
+
+
+def root_offsets(parents: np.ndarray, n_frames: int, tracks: dict) -> np.ndarray:
+    """Per-frame translation (n_frames, b, 3) of every bone from root bones' translation keys.
+
+    ``tracks`` maps a root bone to ``(frames, translations (k, 3))``: linear between keys, held
+    before the first and after the last; a root's translation moves its whole subtree.
+    """
+    from primo.pose import descendants
+
+    U = np.zeros((n_frames, len(parents), 3))
+    f = np.arange(n_frames, dtype=np.float64)
+    for bone, (fr, T) in tracks.items():
+        fr = np.asarray(fr, dtype=np.float64)
+        u = np.stack([np.interp(np.clip(f, fr[0], fr[-1]), fr, T[:, c]) for c in range(3)], axis=1)
+        U[:, descendants(parents, [bone])] += u[:, None, :]
+    return U
 
 
 def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = True) -> Pipeline:

@@ -117,7 +117,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
 }
 SUBTABLES = {
     "keys": {"bone": ("bone", "required"), "frames": ("list:int", "required"),
-             "rotations": ("points", "required"), "mode": ("str", None)},
+             "rotations": ("points", "required"), "mode": ("str", None),
+             "translations": ("points", None)},  # root bones only: where the root joint moves (offsets)
     "drag": {"point": ("point", None), "vertex": ("int", None), "frames": ("list:int", "required"),
              "targets": ("points", None), "offsets": ("points", None), "jump": ("bool", False),
              "weight": ("float", 1.0)},
@@ -428,6 +429,9 @@ def _check_ranges(s: Scene, name: str, given: set[str]) -> None:
             bad(_where("animation", "keys", i, "rotations"), f"angles must lie within +-{MAX_DEGREES:g} degrees, got {worst:g}")
         if k["mode"] is not None and not _rotation_mode_ok(k["mode"]):
             bad(_where("animation", "keys", i, "mode"), f"must be {ROTATION_MODES}, got {k['mode'][:40]!r}")
+        if k["translations"] is not None and len(k["translations"]) != len(k["frames"]):
+            bad(_where("animation", "keys", i, "translations"),
+                f"{len(k['frames'])} frames but {len(k['translations'])} translations")
     for i, d in enumerate(a["drag"]):
         where = _where("animation", "drag", i, "point")
         if (d["point"] is None) == (d["vertex"] is None):

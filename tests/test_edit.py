@@ -359,3 +359,38 @@ def test_page_moves_a_region_handle(tmp_path, monkeypatch):
         assert np.allclose(ed._regions.points[: len(s.regions[0].vertices)], s.last.V[s.regions[0].vertices], atol=1e-2)
     finally:
         ed.close()
+
+
+def test_root_bone_moves_and_the_saved_scene_reproduces_it(tmp_path, monkeypatch):
+    """A root bone's gizmo translates too: a key of the root's translation, written as [[animation.keys]]
+    translations, which the pipeline poses the same way (the whole subtree moves)."""
+    from primo.edit import EditSession, mesh_scene
+    from primo.pipeline import pipeline_precompute
+    from primo.scene import load_scene, scene_from_dict
+
+    monkeypatch.chdir(tmp_path)
+    mesh = _bar(tmp_path)
+    (tmp_path / "bar.tgf").write_text("1 0 0 0\n2 2 0 0\n3 4 0 0\n#\n1 2\n2 3\n")
+    raw = mesh_scene(mesh, tmp_path / "bar.tgf", frames=3)
+    raw["cage"], raw["embedding"] = {"cells": 8}, {"centres": 30}
+    s = EditSession(scene_from_dict(raw, name="--mesh bar.obj"), raw, source="--mesh bar.obj")
+    assert s.movable_bones == [0]
+    s.solve(2)
+    R0, pos0 = s.bone_pose(0)
+    turn = Rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix()
+    s.set_bone_rotation(0, turn, pos0 + [0.0, 0.5, 0.0])
+    s.set_bone_rotation(1, s.bone_pose(1)[0], [9.0, 9.0, 9.0])  # not a root: the position is ignored
+    R, pos = s.bone_pose(0)
+    assert np.allclose(pos, [0, 0.5, 0]) and np.allclose(R, turn)
+    assert np.allclose(s.bone_pose(1)[1], turn @ [2.0, 0, 0] + [0, 0.5, 0])  # the child follows, moved and turned
+    assert np.allclose(s.bone_pose(0, 1)[1], [0, 0.25, 0])  # halfway at frame 1
+    r = s.solve()
+    assert abs(r.V[:, 1].mean() - s.pipe.model.V[:, 1].mean() - 0.5 - np.sin(0.3) * 2) < 0.3
+    path = s.save(tmp_path / "moved.toml")
+    pipe = pipeline_precompute(load_scene(path))
+    assert np.allclose(pipe.pose_R, s.pipe.pose_R, atol=1e-9) and np.allclose(pipe.pose_t, s.pipe.pose_t, atol=1e-9)
+    # A translation on a bone that is not a root is refused, naming the key.
+    text = path.read_text().replace('bone = "bone1"\n', 'bone = "bone1"\ntranslations = [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]\n', 1)
+    (tmp_path / "bad.toml").write_text(text)
+    with pytest.raises(InputError, match="translations: only a root bone moves"):
+        pipeline_precompute(load_scene(tmp_path / "bad.toml"))
