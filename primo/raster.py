@@ -12,8 +12,9 @@ Same input, same bytes.
 from __future__ import annotations
 
 import importlib.util
-import io
 import os
+import struct
+import zlib
 from functools import lru_cache
 
 import numpy as np
@@ -131,8 +132,21 @@ def text(draw: ImageDraw.ImageDraw, xy, s: str, px: int, fill=(0, 0, 0), anchor:
     draw.text(xy, s, font=font(max(int(round(px)), 1)), fill=fill, anchor=anchor)
 
 
-def to_png(img: Image.Image) -> bytes:
-    """PNG bytes of ``img`` (no metadata: same pixels, same bytes)."""
-    buf = io.BytesIO()
-    img.save(buf, format="PNG", optimize=False, compress_level=3)  # 6 took 3 times longer for 10% less
-    return buf.getvalue()
+def to_png(img) -> bytes:
+    """PNG bytes of an RGB picture (a Pillow image or an (h, w, 3) uint8 array); no metadata.
+
+    Written directly with zlib, every row unfiltered: pictures that are mostly flat background
+    compress about as well as with Pillow's adaptive filters (5 % larger) in a third of the time.
+    Same pixels, same bytes.
+    """
+    a = np.ascontiguousarray(np.asarray(img.convert("RGB") if isinstance(img, Image.Image) else img, dtype=np.uint8))
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"an RGB picture must have shape (h, w, 3), got {a.shape}")
+    h, w, _ = a.shape
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), a.reshape(h, -1)], axis=1)  # filter byte 0 per row
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw.tobytes(), 3)) + chunk(b"IEND", b""))

@@ -261,3 +261,17 @@ def test_render_imports_no_matplotlib():
     with tempfile.TemporaryDirectory() as d:
         out = subprocess.run([sys.executable, "-c", code, d + "/t.png"], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_png_writer_round_trips():
+    import io
+
+    from PIL import Image
+
+    from primo.raster import to_png
+
+    a = np.random.default_rng(0).integers(0, 256, (7, 13, 3)).astype(np.uint8)
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(to_png(a)))), a)
+    assert to_png(Image.fromarray(a)) == to_png(a)
+    with pytest.raises(ValueError, match="RGB"):
+        to_png(a[..., 0])
