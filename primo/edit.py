@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from primo.errors import InputError
 from primo.pipeline import FrameResult, Pipeline, _driving_bones, bone_index, pipeline_precompute
 from primo.scene import SCHEMA, Scene, load_scene
+from primo.solver import extrapolate
 
 UP_AXES = ("+x", "+y", "+z", "-x", "-y", "-z")
 
@@ -61,10 +62,12 @@ class EditSession:
         An already built pipeline of ``scene``.
     """
 
-    def __init__(self, scene: Scene, raw: dict | None = None, pipe: Pipeline | None = None):
+    def __init__(self, scene: Scene, raw: dict | None = None, pipe: Pipeline | None = None, *,
+                 source: str | None = None):
         from primo.pose import rotations_from_degrees
 
         self.scene = scene
+        self.source = source  # what Save's header says the scene came from (default: the scene file)
         self.raw = raw if raw is not None else tomllib.loads(Path(scene.path).read_text())
         self.pipe = pipe if pipe is not None else pipeline_precompute(scene)
         p, m, a = self.pipe, self.pipe.model, scene.animation
@@ -73,20 +76,38 @@ class EditSession:
         driving, keyed, fixed = _driving_bones(scene, m, p.parents)
         # Keys: bone -> {frame: local rotation (3, 3)}, as the scene gives them.
         self.keys: dict[int, dict[int, np.ndarray]] = {}
+        # Root bones also move: bone -> {frame: translation (3,) of the root joint}.
+        self.tkeys: dict[int, dict[int, np.ndarray]] = {}
         for k, b in zip(a["keys"], keyed):
             rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"]).as_matrix()
             self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k["frames"], rot)})
+            if k.get("translations") is not None:
+                self.tkeys[b] = {int(f): np.asarray(u, dtype=np.float64) for f, u in zip(k["frames"], k["translations"])}
         self.editable_bones = [] if self.file_animation else [int(b) for b in driving if b not in set(fixed)]
+        self.movable_bones = [b for b in self.editable_bones if p.parents[b] < 0]  # roots: they also translate
         # absolute targets at the keys (a drag may give offsets): the pipeline's interpolation hits them exactly
         last = self.pipe.soft_targets.shape[0] - 1 if a["drag"] else 0
         self.drag_keys: list[dict[int, np.ndarray]] = [
             {int(f): self.pipe.soft_targets[min(int(f), last), i].copy() for f in d["frames"]} for i, d in enumerate(a["drag"])]
+        # Region handles ([[animation.handles]]): keys frame -> (R (3, 3), u (3,)) of the motion
+        # x -> R (x - pivot) + pivot + u, as the scene gives them; the fixed ones have no gizmo.
+        self.regions = list(p.regions.handles) if p.regions is not None else []
+        self.handle_keys: list[dict[int, tuple[np.ndarray, np.ndarray]]] = []
+        for h, spec in zip(self.regions, a["handles"]):
+            fr = [] if spec["fixed"] or not spec["frames"] else [min(int(f), self.n_frames - 1) for f in spec["frames"]]
+            self.handle_keys.append({f: (h.R[f].copy(), h.u[f].copy()) for f in fr})
+        self.editable_handles = [i for i, h in enumerate(self.regions) if not h.fixed]
         self.frame = 0
         self.edited = False
         self.last: FrameResult | None = None
         self.last_stats: UpdateStats | None = None
         self._held = None
-        if not self.file_animation:
+        # The last two solves of an ongoing drag (same frame, handles moved in between): the next
+        # solve starts from their extrapolation, as the batch run does between frames.
+        self._drag: list = []
+        self.extrapolate_drags = True  # (False: every solve starts from the last one; for the benchmark's A/B)
+        self._moved: set = set()  # what the edits since the last solve moved
+        if not self.file_animation and m.n_bones:  # (a mesh moved by handles only has no bones)
             self._R_local = np.tile(np.eye(3), (self.n_frames, m.n_bones, 1, 1))
             self._repose()
 
@@ -101,7 +122,13 @@ class EditSession:
         self._R_local = local_rotations(keys, m.n_bones, self.n_frames)
         R, t = forward_kinematics(m.C, m.BE, self.pipe.parents, self._R_local)
         self.pipe.pose_R[...] = R
-        self.pipe.pose_t[...] = t
+        self.pipe.pose_t[...] = t + self._root_offsets()
+
+    def _root_offsets(self) -> np.ndarray:
+        from primo.pipeline import root_offsets
+
+        tracks = {b: (sorted(k), np.stack([k[f] for f in sorted(k)])) for b, k in self.tkeys.items() if k}
+        return root_offsets(self.pipe.parents, self.n_frames, tracks)
 
     def bone_pose(self, b: int, f: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """World rotation (3, 3) of bone ``b`` at frame ``f`` and the posed position of its root joint."""
@@ -109,8 +136,12 @@ class EditSession:
         R, t = self.pipe.pose_R[f, b].copy(), self.pipe.pose_t[f, b]
         return R, R @ self.pipe.model.C[self.pipe.model.BE[b, 0]] + t
 
-    def set_bone_rotation(self, b: int, R_world: np.ndarray) -> None:
-        """Turn bone ``b`` to world rotation ``R_world`` at the current frame: a key of its local rotation."""
+    def set_bone_rotation(self, b: int, R_world: np.ndarray, position: np.ndarray | None = None) -> None:
+        """Turn bone ``b`` to world rotation ``R_world`` at the current frame: a key of its local rotation.
+
+        ``position``: where a root bone's root joint goes (a key of its translation); ignored for the
+        other bones, whose joints follow their parents.
+        """
         if b not in self.editable_bones:
             raise InputError(f"bone {self.pipe.model.bone_names[b]!r} is not editable "
                              f"(editable: {', '.join(self.pipe.model.bone_names[i] for i in self.editable_bones)})")
@@ -123,7 +154,15 @@ class EditSession:
         if not k and self.frame != 0:
             k[0] = np.eye(3)  # a bone keyed for the first time starts at rest
         k[self.frame] = local
+        if position is not None and b in self.movable_bones:
+            u = np.asarray(position, dtype=np.float64).reshape(3) - self.pipe.model.C[self.pipe.model.BE[b, 0]]
+            tk = self.tkeys.setdefault(b, {})
+            if not tk and self.frame != 0 and np.abs(u).max() > 0:
+                tk[0] = np.zeros(3)  # a root moved for the first time starts at rest
+            if tk or np.abs(u).max() > 0:
+                tk[self.frame] = u
         self.edited = True
+        self._moved.add(("bone", b))
         self._repose()
 
     def set_drag_target(self, i: int, target: np.ndarray) -> None:
@@ -136,9 +175,41 @@ class EditSession:
         T = np.stack([self.drag_keys[i][f] for f in kf])
         self.pipe.soft_targets[:, i] = np.stack([np.interp(fr, kf, T[:, c]) for c in range(3)], axis=1)
         self.edited = True
+        self._moved.add(("drag", i))
 
     def drag_target(self, i: int) -> np.ndarray:
         return self.pipe.soft_targets[self.frame, i]
+
+    def handle_pose(self, i: int, f: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Rotation (3, 3) of region handle ``i`` at frame ``f`` and where its pivot is then."""
+        f = self.frame if f is None else f
+        h = self.regions[i]
+        return h.R[f].copy(), h.pivot + h.u[f]
+
+    def set_handle_pose(self, i: int, R: np.ndarray, position: np.ndarray) -> None:
+        """Turn region handle ``i`` to rotation ``R`` and move its pivot to ``position`` at the current frame (a key)."""
+        from primo.handles import keyframe_motion
+
+        if i not in self.editable_handles:
+            names = ", ".join(self.regions[k].name for k in self.editable_handles) or "none"
+            raise InputError(f"handle {i} is not editable (editable: {names})")
+        h = self.regions[i]
+        k = self.handle_keys[i]
+        if not k and self.frame != 0:
+            k[0] = (np.eye(3), np.zeros(3))  # a handle keyed for the first time starts at rest
+        R = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_matrix()  # a gizmo's float32 quaternion
+        k[self.frame] = (R, np.asarray(position, dtype=np.float64).reshape(3) - h.pivot)
+        h.R[...], h.u[...] = keyframe_motion(self._handle_spec(i), h.pivot, self.n_frames)
+        self.edited = True
+        self._moved.add(("handle", i))
+
+    def _handle_spec(self, i: int) -> dict:
+        """Handle ``i``'s keys as the motion keys of a ``[[animation.handles]]`` table."""
+        k = self.handle_keys[i]
+        fr = sorted(k)
+        return {"fixed": False, "frames": fr, "targets": None, "rotation_mode": "axis-angle",
+                "offsets": [[float(x) for x in k[f][1]] for f in fr],
+                "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f][0]).as_rotvec())] for f in fr]}
 
     # ------------------------------------------------------------------ solving
     def solve(self, f: int | None = None) -> FrameResult:
@@ -150,10 +221,24 @@ class EditSession:
                 raise InputError(f"frame {f} out of range 0..{self.n_frames - 1}")
             self.frame = int(f)
         t0 = time.perf_counter()
+        moved = (self.frame, frozenset(self._moved)) if self._moved else None
+        self._moved = set()
+        d = self._drag
+        if moved is None or not d or d[-1][0] != moved or not self.extrapolate_drags:
+            d.clear()  # a new drag, another frame or a plain re-solve: the pipeline's own warm start
+        elif len(d) == 2:
+            # Mid-drag, the handles keep moving the way they moved between the last two solves:
+            # start from the extrapolation of those (about one Newton iteration fewer per update).
+            # (the same handles moved at the same frame three times). The pipeline has no public
+            # warm-start argument: its state is the next solve's initial guess.
+            self.pipe._state = extrapolate(d[1][1], d[0][1])
         # Entering a thread limit costs milliseconds (threadpoolctl scans the loaded libraries):
         # the editor holds one for its lifetime instead (hold_thread_limit).
         with contextlib.nullcontext() if self._held is not None else frame_threads(self.scene):
             r = self.pipe.frame(self.frame)
+        if moved is not None:
+            d.append((moved, self.pipe._state))
+            del d[:-2]
         self.last = r
         self.last_stats = UpdateStats(r.primo_ms, r.embed_ms, (time.perf_counter() - t0) * 1e3, r.iterations,
                                       r.stop_reason)
@@ -185,12 +270,23 @@ class EditSession:
         raw.setdefault("output", {})["dir"] = os.path.relpath(out.with_name(out.name + "-edited"), here)
         anim = raw.setdefault("animation", {})
         anim["frames"] = self.n_frames
-        if not self.file_animation:
+        if not self.file_animation and self.pipe.model.n_bones:
             names = self.pipe.model.bone_names
-            anim["keys"] = [{"bone": names[b], "frames": sorted(k),
-                             "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f]).as_rotvec())]
-                                           for f in sorted(k)],
-                             "mode": "axis-angle"} for b, k in sorted(self.keys.items()) if k]
+            anim["keys"] = []
+            U = self._root_offsets()
+            for b, k in sorted(self.keys.items()):
+                if not k:
+                    continue
+                tk = self.tkeys.get(b) or {}
+                # A moved root keys both at the union of its frames, each track at its own interpolated
+                # value there: slerp and linear tracks split at a point on them stay the same tracks.
+                fr = sorted(set(k) | set(tk))
+                rot = [k[f] if f in k else self._R_local[f, b] for f in fr]
+                key = {"bone": names[b], "frames": fr, "mode": "axis-angle",
+                       "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(r).as_rotvec())] for r in rot]}
+                if tk:
+                    key["translations"] = [[float(x) for x in U[f, b]] for f in fr]
+                anim["keys"].append(key)
             if not anim["keys"]:
                 anim.pop("keys")
         if self.drag_keys:
@@ -200,7 +296,20 @@ class EditSession:
                 d["targets"] = [[float(x) for x in k[f]] for f in sorted(k)]  # absolute, as the editor moved them
                 d.pop("offsets", None)
             anim["drag"] = drags
-        return SAVE_HEADER + " from " + os.path.relpath(self.scene.path, here) + "\n\n" + to_toml(raw)
+        if self.regions:
+            tables = [dict(t) for t in anim.get("handles", [])]
+            for t, spec, h, i in zip(tables, self.scene.animation["handles"], self.regions, range(len(tables))):
+                if spec["group"] is not None:  # a path inside a table: relative to the new file too
+                    t["group"] = os.path.relpath(spec["group"], here)
+                if h.fixed or not self.handle_keys[i]:
+                    continue
+                t.update({k: v for k, v in self._handle_spec(i).items() if k in ("frames", "offsets", "rotations",
+                                                                                  "rotation_mode")})
+                t.pop("targets", None)  # the keys are offsets now (no jump to check)
+                t.pop("jump", None)
+            anim["handles"] = tables
+        source = self.source or os.path.relpath(self.scene.path, here)
+        return SAVE_HEADER + " from " + source + "\n\n" + to_toml(raw)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the edited scene to ``path`` (atomically) and check that it loads."""
@@ -275,7 +384,11 @@ def to_toml(doc: dict) -> str:
 
 def raw_scene(path: str | os.PathLike, overrides: dict | None = None) -> dict:
     """A scene file's tables with ``{"section.key": value}`` overrides applied (unvalidated)."""
-    raw = tomllib.loads(Path(path).read_text())
+    return raw_from(tomllib.loads(Path(path).read_text()), overrides)
+
+
+def raw_from(raw: dict, overrides: dict | None = None) -> dict:
+    """Scene tables with ``{"section.key": value}`` overrides applied (unvalidated; ``raw`` is changed)."""
     for dotted, value in (overrides or {}).items():
         sec, key = dotted.split(".", 1)
         raw.setdefault(sec, {})[key] = value
@@ -367,23 +480,43 @@ class Editor:
                                               thickness=3.0, thickness_units="screen", visible=False)
         self._gizmos: dict[str, object] = {}
         gscale = 0.12 * size
+        # viser clamps gizmo positions to +-1000 by default: a model's own surroundings instead
+        limits = tuple((float(a - 10 * size), float(b + 10 * size)) for a, b in zip(V.min(0), V.max(0)))
         for b in self.s.editable_bones:
             R, pos = self.s.bone_pose(b)
             name = f"/bone/{m.bone_names[b]}"
-            g = sc.add_transform_controls(name, scale=gscale, disable_axes=True, disable_sliders=True,
-                                          depth_test=False, wxyz=_wxyz(R), position=pos)
+            root = b in self.s.movable_bones  # a root bone also moves (arrows and planes); the others turn only
+            g = sc.add_transform_controls(name, scale=gscale, disable_axes=not root, disable_sliders=True,
+                                          translation_limits=limits, depth_test=False, wxyz=_wxyz(R), position=pos)
             g.on_update(self._on_gizmo(("bone", b)))
             self._gizmos[name] = g
         for i in range(len(self.s.drag_keys)):
             name = f"/drag/{i}"
             g = sc.add_transform_controls(name, scale=gscale, disable_rotations=True, depth_test=False,
-                                          position=self.s.drag_target(i))
+                                          translation_limits=limits, position=self.s.drag_target(i))
             g.on_update(self._on_gizmo(("drag", i)))
             self._gizmos[name] = g
+        for i in self.s.editable_handles:  # a region moves and turns about its pivot: arrows, planes and rings
+            R, pos = self.s.handle_pose(i)
+            name = f"/handle/{i}"
+            g = sc.add_transform_controls(name, scale=gscale, disable_sliders=True, depth_test=False,
+                                          translation_limits=limits, wxyz=_wxyz(R), position=pos)
+            g.on_update(self._on_gizmo(("handle", i)))
+            self._gizmos[name] = g
+        # The regions' vertices as dots on the surface: orange where a gizmo moves them, grey where held.
+        regs = [(h.vertices, (90, 90, 90) if h.fixed else (255, 140, 0)) for h in self.s.regions if len(h.vertices)]
+        self._region_vid = np.concatenate([v for v, _ in regs]) if regs else np.zeros(0, np.int64)
+        self._regions = None
+        if regs:
+            cols = np.concatenate([np.tile(np.array(c, np.uint8), (len(v), 1)) for v, c in regs])
+            self._regions = sc.add_point_cloud("/regions", m.V[self._region_vid].astype(np.float32), colors=cols,
+                                               point_size=0.004 * size)
 
     def _bone_segments(self) -> np.ndarray:
         from primo.run import posed_skeleton
 
+        if not self.s.pipe.model.n_bones:
+            return np.zeros((1, 2, 3), np.float32)  # viser wants a segment; the toggle is disabled then
         C, BE = posed_skeleton(self.s.pipe, self.s.frame)
         return C[BE].astype(np.float32)
 
@@ -395,7 +528,7 @@ class Editor:
         self._status = gui.add_markdown("solving...")
         self._show_cage = gui.add_checkbox("cage", initial_value=False)
         self._show_centres = gui.add_checkbox("RBF centres", initial_value=False, disabled=s.pipe.centres is None)
-        self._show_skeleton = gui.add_checkbox("skeleton", initial_value=False)
+        self._show_skeleton = gui.add_checkbox("skeleton", initial_value=False, disabled=not s.pipe.model.n_bones)
         self._show_gizmos = gui.add_checkbox("handles", initial_value=True)
 
         @self._show_cage.on_update
@@ -457,11 +590,16 @@ class Editor:
             self.events += 1
         self._wake.set()
 
-    def move_bone(self, bone, wxyz) -> None:
-        """Script a gizmo rotation of ``bone`` (name or index), as if dragged on the page."""
+    def move_handle(self, i: int, wxyz, position) -> None:
+        """Script a gizmo move of region handle ``i``, as if dragged on the page."""
+        self.request(f"/handle/{i}", (("handle", int(i)), np.asarray(wxyz, dtype=np.float64),
+                                      np.asarray(position, dtype=np.float64)))
+
+    def move_bone(self, bone, wxyz, position=None) -> None:
+        """Script a gizmo rotation of ``bone`` (name or index), and a move of a root's joint to ``position``."""
         b = bone_index(self.s.pipe.model, bone, "move_bone")
         name = f"/bone/{self.s.pipe.model.bone_names[b]}"
-        _, pos = self.s.bone_pose(b)
+        pos = self.s.bone_pose(b)[1] if position is None else np.asarray(position, dtype=np.float64)
         self.request(name, (("bone", b), np.asarray(wxyz, dtype=np.float64), pos))
 
     def idle(self, timeout: float = 30.0) -> bool:
@@ -495,7 +633,9 @@ class Editor:
                     continue
                 (kind, idx), wxyz, pos = st
                 if kind == "bone":
-                    self.s.set_bone_rotation(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix())
+                    self.s.set_bone_rotation(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix(), pos)
+                elif kind == "handle":
+                    self.s.set_handle_pose(idx, Rotation.from_quat(wxyz, scalar_first=True).as_matrix(), pos)
                 else:
                     self.s.set_drag_target(idx, pos)
             r = self.s.solve()
@@ -527,6 +667,13 @@ class Editor:
             for i in range(len(self.s.drag_keys)):
                 if not (moved and f"/drag/{i}" in moved):
                     self._gizmos[f"/drag/{i}"].position = self.s.drag_target(i)
+            for i in self.s.editable_handles:
+                if not (moved and f"/handle/{i}" in moved):
+                    R, pos = self.s.handle_pose(i)
+                    g = self._gizmos[f"/handle/{i}"]
+                    g.wxyz, g.position = _wxyz(R), pos
+            if self._regions is not None:
+                self._regions.points = r.V[self._region_vid].astype(np.float32)
         if self.s.last_stats is not None:
             self._status.content = self._status_text(self.s.last_stats)
 
@@ -575,17 +722,107 @@ def _wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(float(x) for x in q)
 
 
-def edit_main(scene_path: Path, overrides: dict, *, host: str, port: int, up: str, save: Path | None,
-              progress: bool = True) -> int:
+REGION_SHAPES = ("sphere", "box", "vertices")
+
+
+def parse_region(text: str, where: str = "--handle") -> dict:
+    """A region from the command line as a ``[[animation.handles]]`` table's region keys.
+
+    ``[NAME=]sphere:x,y,z,r``, ``[NAME=]box:x0,y0,z0,x1,y1,z1`` (two opposite corners) or
+    ``[NAME=]vertices:i,j,k,...`` (vertex indices of the mesh).
+    """
+    name, _, rest = text.rpartition("=") if "=" in text.split(":", 1)[0] else ("", "", text)
+    shape, sep, nums = rest.partition(":")
+    shape = shape.strip().lower()
+    if not sep or shape not in REGION_SHAPES:
+        raise InputError(f"{where} {text!r}: expected sphere:x,y,z,r or box:x0,y0,z0,x1,y1,z1 or vertices:i,j,... "
+                         "(optionally NAME= before it)")
+    try:
+        vals = [int(x) if shape == "vertices" else float(x) for x in nums.split(",") if x.strip()]
+    except ValueError:
+        raise InputError(f"{where} {text!r}: {shape} takes comma-separated "
+                         f"{'vertex indices' if shape == 'vertices' else 'numbers'}") from None
+    need = {"sphere": 4, "box": 6}.get(shape)
+    if (need and len(vals) != need) or not vals or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"{where} {text!r}: {shape} takes {need or 'at least one'} finite value(s), got {len(vals)}")
+    spec = {"name": name.strip()} if name.strip() else {}
+    if shape == "sphere":
+        if vals[3] <= 0:
+            raise InputError(f"{where} {text!r}: the radius must be positive")
+        spec.update(centre=vals[:3], radius=vals[3])
+    elif shape == "box":
+        lo, hi = np.minimum(vals[:3], vals[3:]), np.maximum(vals[:3], vals[3:])
+        spec["box"] = [[float(x) for x in lo], [float(x) for x in hi]]
+    else:
+        spec["vertices"] = vals
+    return spec
+
+
+def mesh_scene(mesh: Path, skeleton: Path | None = None, handles: list[str] = (), fixed: list[str] = (),
+               frames: int = 1) -> dict:
+    """Scene tables for ``primo edit --mesh M [--skeleton S]``: a mesh edited with no scene file.
+
+    With a skeleton (libigl .tgf; weights by bone heat) every root bone is keyed at rest, so that every
+    bone drives its cells and gets a gizmo. Without one, each ``--handle`` region gets a gizmo that
+    moves and turns it (a hard handle keyed at rest) and each ``--fixed`` region is held.
+    """
+    from primo.models.io import read_mesh, read_tgf
+
+    mesh = Path(os.path.abspath(mesh))
+    anim: dict = {"frames": int(frames)}
+    tables = [dict(parse_region(t), frames=[0], offsets=[[0.0, 0.0, 0.0]]) for t in handles]
+    tables += [dict(parse_region(t, "--fixed"), fixed=True) for t in fixed]
+    for k, t in enumerate(tables):
+        t.setdefault("name", f"{'fixed' if t.get('fixed') else 'handle'}{k + 1}")
+    model: dict = {"mesh": str(mesh)}
+    if skeleton is not None:
+        skeleton = Path(os.path.abspath(skeleton))
+        model["skeleton"] = str(skeleton)
+        C, BE = read_tgf(skeleton)
+        child = {int(j): b for b, j in enumerate(BE[:, 1])}
+        roots = [b for b in range(len(BE)) if int(BE[b, 0]) not in child]
+        anim["keys"] = [{"bone": f"bone{b}", "frames": [0], "rotations": [[0.0, 0.0, 0.0]]} for b in roots]
+    elif not tables:
+        V, _ = read_mesh(mesh)
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        c, r = (lo + hi) / 2, 0.15 * float(np.linalg.norm(hi - lo))
+        raise InputError(f"--mesh {mesh.name}: without --skeleton give the handles to drag, e.g. --handle "
+                         f"sphere:{c[0]:.3g},{hi[1]:.3g},{c[2]:.3g},{r:.3g} --fixed box:{lo[0]:.3g},{lo[1]:.3g},"
+                         f"{lo[2]:.3g},{hi[0]:.3g},{lo[1] + 0.1 * (hi[1] - lo[1]):.3g},{hi[2]:.3g} (the mesh spans "
+                         f"{', '.join(f'{a:.3g}..{b:.3g}' for a, b in zip(lo, hi))})")
+    if tables:
+        anim["handles"] = tables
+    return {"scene": {"name": mesh.stem}, "model": model, "animation": anim,
+            "output": {"dir": str(Path.cwd() / f"{mesh.stem}-primo")}}
+
+
+def edit_main(scene_path: Path | None, overrides: dict, *, host: str, port: int, up: str, save: Path | None,
+              progress: bool = True, mesh: Path | None = None, skeleton: Path | None = None,
+              handles: list[str] = (), fixed: list[str] = ()) -> int:
     """``primo edit``: build the pipeline, start the page, serve until Ctrl-C."""
+    from primo.scene import scene_from_dict
+
     try:
         import viser  # noqa: F401
     except ImportError:
         raise InputError("primo edit needs viser: pip install viser") from None
-    scene = load_scene(scene_path, overrides)
+    if (scene_path is None) == (mesh is None):
+        raise InputError("primo edit: give a scene file or --mesh M (not both)")
+    if mesh is None and (skeleton is not None or handles or fixed):
+        raise InputError("primo edit: --skeleton, --handle and --fixed go with --mesh (a scene file has its own)")
+    if mesh is not None:
+        frames = int(overrides.pop("animation.frames", 1))
+        raw = mesh_scene(mesh, skeleton, list(handles), list(fixed), frames)
+        raw = raw_from(raw, overrides)
+        scene = scene_from_dict(raw, name=f"--mesh {mesh}")
+        source = f"--mesh {os.path.abspath(mesh)}"
+        save = save or Path.cwd() / f"{Path(mesh).stem}_edited.toml"
+    else:
+        scene = load_scene(scene_path, overrides)
+        raw, source = raw_scene(scene_path, overrides), None
     if progress:
         print(f"primo: setting up {scene.name}", flush=True)
-    session = EditSession(scene, raw_scene(scene_path, overrides), pipeline_precompute(scene, progress=progress))
+    session = EditSession(scene, raw, pipeline_precompute(scene, progress=progress), source=source)
     ed = Editor(session, host=host, port=port, up=up, save_path=save)
     print(f"primo edit: open {ed.url} in a browser (Ctrl-C to stop); Save writes {ed.save_path}", flush=True)
     try:
