@@ -184,7 +184,7 @@ def test_compiled_bsr_fill_matches_blocks_and_pattern(cage, soft):
     # against the numpy blocks restricted and placed by BlockPattern.fill_bsr
     from primo.solver import PrimoSolver
 
-    kw = {"soft_points": cage.centers[[0, 3, 5, 5]] + 0.1, "soft_weight": np.array([1.0, 2.0, 3.0, 0.5])} if soft else {}
+    kw = {"soft_points": cage.centres[[0, 3, 5, 5]] + 0.1, "soft_weight": np.array([1.0, 2.0, 3.0, 0.5])} if soft else {}
     handles = [1, 2]  # some faces touch a handle: their blocks must be left out, the others kept
     s = PrimoSolver(cage, handles, **kw)
     R, _ = random_state(cage.n_cells, 11, ang=1.2)
