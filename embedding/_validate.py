@@ -90,9 +90,7 @@ def as_displacements(U, n: int, name: str = "U") -> np.ndarray:
     U = np.asarray(U, dtype=np.float64)
     if U.shape != (n, 3):
         raise ValueError(f"{name} must have shape ({n}, 3), one row per centre, got {U.shape}")
-    if not np.isfinite(U).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
-    return U
+    return as_points(U, name)
 
 
 def as_surface_points(fid, B, n_faces: int, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
