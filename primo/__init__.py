@@ -22,11 +22,17 @@ _EXPORTS: dict[str, str] = {
     "STOP_RULES": "primo.solver",
     # models
     "Model": "primo.models", "armadillo_like": "primo.models.characters", "hand_like": "primo.models.characters",
+    "load_model": "primo.models.load",
     # scenes and their run
     "Scene": "primo.scene", "load_scene": "primo.scene", "scene_from_dict": "primo.scene",
+    "ModelSpec": "primo.scene", "CageSpec": "primo.scene", "EmbeddingSpec": "primo.scene",
+    "AnimationSpec": "primo.scene", "OutputSpec": "primo.scene",
     "parse_override": "primo.scene", "bundled_scenes": "primo.scene",
     "Pipeline": "primo.pipeline", "FrameResult": "primo.pipeline", "pipeline_precompute": "primo.pipeline",
-    "load_scene_model": "primo.pipeline",
+    "frames": "primo.pipeline",
+    # surface transfer and handles
+    "deformer_precompute": "primo.deformers", "RBFDeformer": "primo.deformers", "TrilinearDeformer": "primo.deformers",
+    "bone_handle_cells": "primo.handles", "bone_handle_motion": "primo.handles",
     "run_scene": "primo.run",
     # animation files
     "write_pc2": "primo.export", "read_pc2": "primo.export", "write_glb": "primo.export",

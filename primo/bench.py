@@ -26,20 +26,25 @@ from pathlib import Path
 
 import numpy as np
 
-from .cage import Cage, voxelize
+from .cage import Cage, point_cells, voxelize
 from .constraints import rigid_handle_motion
-from .data import results_root
+from .data import results_root, shared_file
 from .energy import rodrigues
 from .errors import InputError
-from .linalg import available_backends
+from .linalg import available_backends, mkl_library
+from .models.characters import armadillo_like
+from .models.io import read_mesh
 from .output import check_files_into, write_into
 from .solver import PrimoSolver, extrapolate
+from .threads import thread_limit
 
 RESULTS = results_root() / "primo_bench"
 
 
 @dataclass
-class Scene:
+class ArmAnimation:
+    """The benchmark's constraints: a cage, its handle cells (feet, then arm) and their motion per frame."""
+
     cage: Cage
     handles: np.ndarray
     frames: list  # (handle_R, handle_t) per frame
@@ -49,22 +54,16 @@ class Scene:
 
 def load_armadillo() -> tuple[np.ndarray, np.ndarray, str]:
     """(V, F, source): the shared 5k Armadillo, else the built-in Armadillo-like character."""
-    from .data import shared_file
-
     path = shared_file("armadillo_5k.obj")
     if path is not None:
-        import igl
-
-        V, F = igl.read_triangle_mesh(str(path))[:2]
-        return np.asarray(V, float), np.asarray(F, np.int64), str(path.name)
-    from .models.characters import armadillo_like  # lazily: only when the shared data is absent
-
+        V, F = read_mesh(path)
+        return V, F, str(path.name)
     m = armadillo_like()
     return np.asarray(m.V, float), np.asarray(m.F, np.int64), "armadillo_like (built-in)"
 
 
 def arm_scene(V: np.ndarray, F: np.ndarray, cells_per_axis: int, n_frames: int = 60, angle_deg: float = 90.0,
-              feet_frac: float = 0.08, arm_frac: float = 0.55) -> Scene:
+              feet_frac: float = 0.08, arm_frac: float = 0.55) -> ArmAnimation:
     """The arm-raise scene (module doc) on a cage of ``cells_per_axis`` cells along the longest axis."""
     cage = voxelize(V, F, cells_per_axis=cells_per_axis)
     lo, hi = V.min(axis=0), V.max(axis=0)
@@ -82,10 +81,10 @@ def arm_scene(V: np.ndarray, F: np.ndarray, cells_per_axis: int, n_frames: int =
         Rh = np.concatenate([np.tile(np.eye(3), (len(feet), 1, 1)), np.tile(Ra, (len(arm), 1, 1))])
         th = np.concatenate([np.zeros((len(feet), 3)), ta])
         frames.append((Rh, th))
-    return Scene(cage, np.concatenate([feet, arm]), frames, len(feet), len(arm))
+    return ArmAnimation(cage, np.concatenate([feet, arm]), frames, len(feet), len(arm))
 
 
-def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, predict: bool = True,
+def run_animation(scene: ArmAnimation, solver: PrimoSolver, rel_tol: float = 1e-5, predict: bool = True,
                   max_iter: int = 100) -> dict:
     """Solve every frame from the last; per-frame times (s), iterations, CG steps, energies."""
     prev = prev2 = None
@@ -111,7 +110,7 @@ def run_animation(scene: Scene, solver: PrimoSolver, rel_tol: float = 1e-5, pred
     return res
 
 
-def arap_animation(V: np.ndarray, F: np.ndarray, scene: Scene, iterations: int = 10) -> dict:
+def arap_animation(V: np.ndarray, F: np.ndarray, scene: ArmAnimation, iterations: int = 10) -> dict:
     """libigl's ARAP on the surface ``(V, F)`` with the scene's handles: the peer a user would pick.
 
     The surface vertices in handle cells are constrained to their cell's prescribed rigid motion every
@@ -124,9 +123,7 @@ def arap_animation(V: np.ndarray, F: np.ndarray, scene: Scene, iterations: int =
     dict
         ``time`` (frames,) seconds per frame, ``precompute_s``, ``n_handle_vertices``, ``U`` the last frame.
     """
-    import igl
-
-    from .cage import point_cells
+    import igl  # libigl: only for this peer
 
     cells = point_cells(scene.cage, V)
     slot = np.full(scene.cage.n_cells, -1, np.int64)
@@ -150,7 +147,7 @@ def arap_animation(V: np.ndarray, F: np.ndarray, scene: Scene, iterations: int =
     return {"time": np.array(times), "precompute_s": pre, "n_handle_vertices": len(b), "U": U}
 
 
-def reference_energies(scene: Scene, fast: list, rel_tol: float = 1e-12, progress=None) -> dict:
+def reference_energies(scene: ArmAnimation, fast: list, rel_tol: float = 1e-12, progress=None) -> dict:
     """Every frame re-solved to a relative decrease of ``rel_tol`` from the fast solve's result.
 
     Exact Newton (Gauss-Newton plus geometric stiffness, fresh direct factorisation every iteration,
@@ -244,14 +241,11 @@ def bench_main(argv: list[str] | None = None) -> int:
         if argv is not None or len(sys.argv) <= 1 else "python -m primo.bench " + " ".join(sys.argv[1:])
     T_start = time.perf_counter()
     os.environ.setdefault("IGL_NUM_THREADS", "1")  # libigl's own thread pool, read on first use
-    from .linalg import mkl_library
-    from .threads import thread_limit
-
     try:  # threadpoolctl limits only the libraries loaded when it is called: load MKL first
         mkl_library()
     except ImportError:
         pass
-    from tqdm import tqdm
+    from tqdm import tqdm  # 90 ms of imports, for the progress bar only
 
     with thread_limit(1):
         return _bench(a, command, T_start, tqdm)
@@ -433,7 +427,7 @@ def _bench(a, command, T_start, tqdm) -> int:
               f"time/iteration ~ cells^{k_iter_big:.2f}; CPU time/frame ~ cells^{k_cpu_big:.2f}.", "", "![scaling](scaling.png)", ""]
     write_into(a.out, "bench.md", "\n".join(lines).encode())
 
-    import matplotlib
+    import matplotlib  # heavy: only for the figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

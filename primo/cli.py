@@ -24,24 +24,22 @@ from primo.errors import InputError
 from primo.models.catalogue import CHARACTERS as BUILT_IN
 
 
-def load_model_from_args(args: argparse.Namespace):
-    """The model a command's ``--character`` or ``--mesh/--skeleton/--weights`` name, rigged."""
-    from primo.models.rig import rigged
+def model_from_args(args: argparse.Namespace):
+    """The model a command's ``--character`` or ``--mesh/--skeleton/--weights`` name, rigged
+    (:func:`primo.models.load.load_model` of the ``[model]`` section they spell)."""
+    from primo.models.load import load_model
+    from primo.scene import ModelSpec
 
     if args.mesh is None and (args.skeleton is not None or args.weights is not None):
         given = "--skeleton" if args.skeleton is not None else "--weights"
         raise InputError(f"{given}: applies to --mesh; a built-in --character has its own skeleton and weights")
     if args.mesh is not None:
-        from primo.models.io import read_model
-
         if args.skeleton is None and args.weights is None:
             raise InputError(f"{args.mesh}: a mesh alone has no domains; give --skeleton (and optionally --weights)")
-        model = read_model(args.mesh, args.skeleton, args.weights, normalise_weights=args.normalise_weights)
-        return rigged(model)
-    from primo.models.catalogue import character_model
-
+        return load_model(ModelSpec(mesh=Path(args.mesh), skeleton=args.skeleton, weights=args.weights,
+                                    normalise_weights=args.normalise_weights), where="--mesh")
     try:
-        return character_model(args.character, args.vertices)
+        return load_model(ModelSpec(character=args.character, vertices=args.vertices))
     except InputError as exc:
         raise InputError(f"--character: {exc}") from None
 
@@ -55,7 +53,7 @@ def _rig(args: argparse.Namespace) -> int:
     from primo.rig_report import write_rig_report
 
     t0 = time.perf_counter()
-    model = load_model_from_args(args)
+    model = model_from_args(args)
     seconds = time.perf_counter() - t0
     extra = {"load_and_rig_seconds": round(seconds, 3)}
     if args.compare_weights and args.weights is not None:
@@ -113,7 +111,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_output_dir(args.out, force=args.force)  # a bad --out fails before the scene is even read
     scene = _load_scene(args)
-    with _output_folder(scene.output["dir"], args.force, f"run {portable_path(scene.path)}") as out:
+    with _output_folder(scene.output.dir, args.force, f"run {portable_path(scene.path)}") as out:
         from primo.run import convergence_line, run_scene
 
         t0 = time.perf_counter()
@@ -126,9 +124,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     for mg in s["domains"]["merges"]:
         print(f"  {mg}")
     print(f"wrote {out}/ (summary.json, timings.csv, frames.png, timings.png"
-          f"{', meshes/' if scene.output['meshes'] != 'none' else ''})")
-    if scene.output["export"]:
-        print(f"  exported {', '.join(scene.output['export'])} into {out}/")
+          f"{', meshes/' if scene.output.meshes != 'none' else ''})")
+    if scene.output.export:
+        print(f"  exported {', '.join(scene.output.export)} into {out}/")
     print(f"primo: {convergence_line(s)}")
     if args.strict and not s["converged"]:
         print(f"primo: error: --strict: {len(s['unconverged_frames'])} frame(s) did not converge", file=sys.stderr)

@@ -30,7 +30,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from primo.errors import InputError
-from primo.pipeline import FrameResult, Pipeline, _driving_bones, bone_index, pipeline_precompute
+from primo.animation import bone_index
+from primo.pipeline import FrameResult, Pipeline, frames, pipeline_precompute
 from primo.scene import SCHEMA, Scene, load_scene
 from primo.solver import extrapolate
 
@@ -72,29 +73,29 @@ class EditSession:
         self.pipe = pipe if pipe is not None else pipeline_precompute(scene)
         p, m, a = self.pipe, self.pipe.model, scene.animation
         self.n_frames = p.n_frames
-        self.file_animation = a["file"] is not None
-        driving, keyed, fixed = _driving_bones(scene, m, p.parents)
+        self.file_animation = a.file is not None
+        driving, keyed, fixed = (p.driving_bones.tolist(), p.keyed_bones.tolist(), p.fixed_bones.tolist())
         # Keys: bone -> {frame: local rotation (3, 3)}, as the scene gives them.
         self.keys: dict[int, dict[int, np.ndarray]] = {}
         # Root bones also move: bone -> {frame: translation (3,) of the root joint}.
         self.tkeys: dict[int, dict[int, np.ndarray]] = {}
-        for k, b in zip(a["keys"], keyed):
-            rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"]).as_matrix()
-            self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k["frames"], rot)})
-            if k.get("translations") is not None:
-                self.tkeys[b] = {int(f): np.asarray(u, dtype=np.float64) for f, u in zip(k["frames"], k["translations"])}
+        for k, b in zip(a.keys, keyed):
+            rot = rotations_from_degrees(np.asarray(k.rotations), k.mode or a.rotation_mode).as_matrix()
+            self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k.frames, rot)})
+            if k.translations is not None:
+                self.tkeys[b] = {int(f): np.asarray(u, dtype=np.float64) for f, u in zip(k.frames, k.translations)}
         self.editable_bones = [] if self.file_animation else [int(b) for b in driving if b not in set(fixed)]
         self.movable_bones = [b for b in self.editable_bones if p.parents[b] < 0]  # roots: they also translate
         # absolute targets at the keys (a drag may give offsets): the pipeline's interpolation hits them exactly
-        last = self.pipe.soft_targets.shape[0] - 1 if a["drag"] else 0
+        last = self.pipe.soft_targets.shape[0] - 1 if a.drag else 0
         self.drag_keys: list[dict[int, np.ndarray]] = [
-            {int(f): self.pipe.soft_targets[min(int(f), last), i].copy() for f in d["frames"]} for i, d in enumerate(a["drag"])]
+            {int(f): self.pipe.soft_targets[min(int(f), last), i].copy() for f in d.frames} for i, d in enumerate(a.drag)]
         # Region handles ([[animation.handles]]): keys frame -> (R (3, 3), u (3,)) of the motion
         # x -> R (x - pivot) + pivot + u, as the scene gives them; the fixed ones have no gizmo.
         self.regions = list(p.regions.handles) if p.regions is not None else []
         self.handle_keys: list[dict[int, tuple[np.ndarray, np.ndarray]]] = []
-        for h, spec in zip(self.regions, a["handles"]):
-            fr = [] if spec["fixed"] or not spec["frames"] else [min(int(f), self.n_frames - 1) for f in spec["frames"]]
+        for h, spec in zip(self.regions, a.handles):
+            fr = [] if spec.fixed or not spec.frames else [min(int(f), self.n_frames - 1) for f in spec.frames]
             self.handle_keys.append({f: (h.R[f].copy(), h.u[f].copy()) for f in fr})
         self.editable_handles = [i for i, h in enumerate(self.regions) if not h.fixed]
         self.frame = 0
@@ -125,7 +126,7 @@ class EditSession:
         self.pipe.pose_t[...] = t + self._root_offsets()
 
     def _root_offsets(self) -> np.ndarray:
-        from primo.pipeline import root_offsets
+        from primo.animation import root_offsets
 
         tracks = {b: (sorted(k), np.stack([k[f] for f in sorted(k)])) for b, k in self.tkeys.items() if k}
         return root_offsets(self.pipe.parents, self.n_frames, tracks)
@@ -235,7 +236,7 @@ class EditSession:
         # Entering a thread limit costs milliseconds (threadpoolctl scans the loaded libraries):
         # the editor holds one for its lifetime instead (hold_thread_limit).
         with contextlib.nullcontext() if self._held is not None else frame_threads(self.scene):
-            r = self.pipe.frame(self.frame)
+            r = next(frames(self.pipe, [self.frame]))
         if moved is not None:
             d.append((moved, self.pipe._state))
             del d[:-2]
@@ -259,13 +260,13 @@ class EditSession:
     def scene_toml(self, path: Path) -> str:
         """The edited scene as TOML text, for a file at ``path`` (paths made relative to it)."""
         raw = {sec: dict(v) if isinstance(v, dict) else v for sec, v in self.raw.items()}
-        sec_of = {sec: getattr(self.scene, sec) for sec in SCHEMA}
+        sec_of = {sec: getattr(self.scene, sec) for sec in SCHEMA if sec != "scene"}
         here = Path(path).resolve().parent
         for sec, spec in SCHEMA.items():
             for key, (kind, _) in spec.items():
-                if kind == "path" and key in raw.get(sec, {}) and sec_of[sec].get(key) is not None:
-                    raw[sec][key] = os.path.relpath(sec_of[sec][key], here)
-        out = Path(self.scene.output["dir"])
+                if kind == "path" and key in raw.get(sec, {}) and getattr(sec_of[sec], key) is not None:
+                    raw[sec][key] = os.path.relpath(getattr(sec_of[sec], key), here)
+        out = Path(self.scene.output.dir)
         raw.setdefault("scene", {})["name"] = f"{self.scene.name}-edited"
         raw.setdefault("output", {})["dir"] = os.path.relpath(out.with_name(out.name + "-edited"), here)
         anim = raw.setdefault("animation", {})
@@ -298,9 +299,9 @@ class EditSession:
             anim["drag"] = drags
         if self.regions:
             tables = [dict(t) for t in anim.get("handles", [])]
-            for t, spec, h, i in zip(tables, self.scene.animation["handles"], self.regions, range(len(tables))):
-                if spec["group"] is not None:  # a path inside a table: relative to the new file too
-                    t["group"] = os.path.relpath(spec["group"], here)
+            for t, spec, h, i in zip(tables, self.scene.animation.handles, self.regions, range(len(tables))):
+                if spec.group is not None:  # a path inside a table: relative to the new file too
+                    t["group"] = os.path.relpath(spec.group, here)
                 if h.fixed or not self.handle_keys[i]:
                     continue
                 t.update({k: v for k, v in self._handle_spec(i).items() if k in ("frames", "offsets", "rotations",
@@ -695,10 +696,10 @@ class Editor:
         last_play = time.perf_counter()
         while not self._stop.is_set():
             playing = self._play is not None and self._play.value
-            self._wake.wait(timeout=(1.0 / self.s.scene.output["fps"]) if playing else 0.2)
+            self._wake.wait(timeout=(1.0 / self.s.scene.output.fps) if playing else 0.2)
             self._wake.clear()
             todo = self._take()
-            if playing and not todo and time.perf_counter() - last_play >= 1.0 / self.s.scene.output["fps"]:
+            if playing and not todo and time.perf_counter() - last_play >= 1.0 / self.s.scene.output.fps:
                 last_play = time.perf_counter()
                 self._slider.value = (self.s.frame + 1) % self.s.n_frames  # its callback requests the frame
                 continue

@@ -22,6 +22,9 @@ import numpy as np
 
 from primo.errors import InputError
 
+#: Frames per second of the animation files and previews (``[output] fps``).
+DEFAULT_FPS = 24.0
+
 FORMATS = ("pc2", "gltf", "obj", "gif", "mp4")
 PC2_MAGIC = b"POINTCACHE2\0"
 _PC2_HEADER = struct.Struct("<12siiffi")  # magic, version, points, start, sample rate, samples
@@ -81,7 +84,7 @@ def _pygltflib():
     return pygltflib
 
 
-def write_glb(path: str | Path, V0: np.ndarray, F: np.ndarray, frames: np.ndarray, *, fps: float = 24.0,
+def write_glb(path: str | Path, V0: np.ndarray, F: np.ndarray, frames: np.ndarray, *, fps: float = DEFAULT_FPS,
               colors: np.ndarray | None = None, name: str = "primo") -> Path:
     """Write the rest mesh and one morph target per frame as a binary glTF 2.0 file.
 
@@ -196,7 +199,7 @@ class Exporter:
     """
 
     def __init__(self, folder: Path, formats: list[str], V0: np.ndarray, F: np.ndarray, n_frames: int, *,
-                 labels: np.ndarray | None = None, name: str = "animation", fps: float = 24.0,
+                 labels: np.ndarray | None = None, name: str = "animation", fps: float = DEFAULT_FPS,
                  picture: dict | None = None):
         self.folder = Path(folder)
         self.formats = parse_formats(formats)

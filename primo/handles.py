@@ -24,14 +24,30 @@ skinning weights.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial.transform import Slerp
 
+from primo.cage import point_cells
+from primo.constraints import rigid_handle_motion
 from primo.errors import InputError
+from primo.models.io import read_dmat
+from primo.models.weights import point_segment_distances
+from primo.pose import rotations_from_degrees
+
+if TYPE_CHECKING:  # primo.scene imports this module
+    from primo.scene import HandleSpec
 
 REGION_KEYS = ("vertices", "centre", "box", "group")
+#: A moving bone holds the cells that belong to it within this many cell sizes of its segment
+#: (``[cage] handle_radius``; :func:`bone_handle_cells`).
+DEFAULT_HANDLE_RADIUS = 1.0
 #: An absolute first target farther than this fraction of the model's bounding-box diagonal from the
 #: rest position is a jump at frame 0 (offsets written as targets); ``jump = true`` allows it.
 JUMP_TOL = 1e-3
@@ -44,71 +60,67 @@ def _where(name: str, i: int, key: str, table: str = "handles") -> str:
     return f"{name}: [[animation.{table}]] #{i + 1} {key}"
 
 
-def check_handle_specs(items: list[dict], name: str) -> None:
+def check_handle_specs(items: Sequence[HandleSpec], name: str) -> None:
     """Check the meaning of ``[[animation.handles]]`` tables (their types are already checked).
 
-    Raises a one-line :class:`InputError` naming the file, the table and the key. Fills in
-    ``name`` (``handle1`` ...) where a table gives none.
+    Raises a one-line :class:`InputError` naming the file, the table and the key.
     """
-    from primo.pose import rotations_from_degrees
-
     seen = set()
     for i, h in enumerate(items):
         def bad(key, msg):
             raise InputError(f"{_where(name, i, key)}: {msg}")
 
-        given = [k for k in REGION_KEYS if h[k] is not None]
+        given = [k for k in REGION_KEYS if getattr(h, k) is not None]
         if len(given) != 1:
             bad("region", "give exactly one of vertices, centre (with radius), box or group"
                 + (f", got {' and '.join(given)}" if given else ""))
-        if (h["centre"] is None) != (h["radius"] is None):
-            bad("radius" if h["radius"] is None else "centre", "a sphere needs both centre and radius")
-        if h["radius"] is not None and h["radius"] <= 0:
-            bad("radius", f"must be positive, got {h['radius']}")
-        if h["box"] is not None:
-            if len(h["box"]) != 2:
-                bad("box", f"must be two corners [[xmin, ymin, zmin], [xmax, ymax, zmax]], got {len(h['box'])} points")
-            lo, hi = np.asarray(h["box"])
+        if (h.centre is None) != (h.radius is None):
+            bad("radius" if h.radius is None else "centre", "a sphere needs both centre and radius")
+        if h.radius is not None and h.radius <= 0:
+            bad("radius", f"must be positive, got {h.radius}")
+        if h.box is not None:
+            if len(h.box) != 2:
+                bad("box", f"must be two corners [[xmin, ymin, zmin], [xmax, ymax, zmax]], got {len(h.box)} points")
+            lo, hi = np.asarray(h.box)
             if not (lo < hi).all():
                 bad("box", "the first corner must be below the second on every axis")
-        if h["vertices"] is not None and min(h["vertices"]) < 0:
-            bad("vertices", f"vertex indices must be 0 or more, got {min(h['vertices'])}")
-        if h["group"] is not None and not Path(h["group"]).is_file():
-            bad("group", f"no such file {h['group']}")
-        if h["group_id"] is not None and h["group"] is None:
+        if h.vertices is not None and min(h.vertices) < 0:
+            bad("vertices", f"vertex indices must be 0 or more, got {min(h.vertices)}")
+        if h.group is not None and not Path(h.group).is_file():
+            bad("group", f"no such file {h.group}")
+        if h.group_id is not None and h.group is None:
             bad("group_id", "only goes with group")
-        if h["weight"] is not None and not 0 < h["weight"] <= MAX_WEIGHT:
-            bad("weight", f"must lie in (0, {MAX_WEIGHT:g}] (leave it out for a hard handle), got {h['weight']}")
-        moves = [k for k in ("targets", "offsets", "rotations") if h[k] is not None]
-        if h["fixed"]:
-            if moves or h["frames"] is not None:
+        if h.weight is not None and not 0 < h.weight <= MAX_WEIGHT:
+            bad("weight", f"must lie in (0, {MAX_WEIGHT:g}] (leave it out for a hard handle), got {h.weight}")
+        moves = [k for k in ("targets", "offsets", "rotations") if getattr(h, k) is not None]
+        if h.fixed:
+            if moves or h.frames is not None:
                 bad("fixed", f"a fixed handle takes no frames, targets, offsets or rotations, got "
                              f"{', '.join(moves or ['frames'])}")
         else:
-            if h["frames"] is None:
+            if h.frames is None:
                 bad("frames", "missing (or say fixed = true)")
             if not moves:
                 bad("targets", "give targets (absolute), offsets or rotations (or say fixed = true)")
-            if h["targets"] is not None and h["offsets"] is not None:
+            if h.targets is not None and h.offsets is not None:
                 bad("offsets", "give targets (absolute positions of the pivot) or offsets (from the rest "
                                "position), not both")
-            fr = h["frames"]
+            fr = h.frames
             if min(fr) < 0 or any(b <= a for a, b in zip(fr, fr[1:])):
                 bad("frames", "must be non-negative and strictly increasing")
             for k in moves:
-                if len(h[k]) != len(fr):
-                    bad(k, f"{len(fr)} frames but {len(h[k])} {k}")
-        if h["jump"] and h["targets"] is None:
+                if len(getattr(h, k)) != len(fr):
+                    bad(k, f"{len(fr)} frames but {len(getattr(h, k))} {k}")
+        if h.jump and h.targets is None:
             bad("jump", "only goes with targets")
         try:
-            rotations_from_degrees(np.zeros(3), h["rotation_mode"])
+            rotations_from_degrees(np.zeros(3), h.rotation_mode)
         except InputError as exc:
             bad("rotation_mode", str(exc))
-        if h["name"] is None:
-            h["name"] = f"handle{i + 1}"
-        if h["name"] in seen:
-            bad("name", f"{h['name']!r} is used twice")
-        seen.add(h["name"])
+        label = f"handle{i + 1}" if h.name is None else h.name  # primo.scene names the unnamed so
+        if label in seen:
+            bad("name", f"{label!r} is used twice")
+        seen.add(label)
 
 
 def bone_handle_cells(anchors: np.ndarray, h: float, C: np.ndarray, BE: np.ndarray, parents: np.ndarray,
@@ -160,8 +172,6 @@ def bone_handle_cells(anchors: np.ndarray, h: float, C: np.ndarray, BE: np.ndarr
     >>> bone_handle_cells(A, 0.5, C, BE, np.array([-1, 0]), np.array([0, 1]), [0], 1.0, ["a", "b"], "x")
     (array([0, 1]), array([0, 1]))
     """
-    from primo.models.weights import point_segment_distances
-
     n = len(anchors)
     if BE is None or len(BE) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -248,8 +258,6 @@ def read_vertex_group(path: Path, n_vertices: int, group_id: int | None, where: 
     """
     path = Path(path)
     if path.suffix.lower() == ".dmat":
-        from primo.models.io import read_dmat
-
         M = read_dmat(path)
         if M.shape[1] != 1 or M.shape[0] != n_vertices:
             raise InputError(f"{where}: {path.name} has shape {M.shape[0]} x {M.shape[1]}, expected {n_vertices} x 1 "
@@ -284,8 +292,6 @@ def _cell_positions(cage) -> np.ndarray:
 
 
 def _vertex_cells(cage, V: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    from primo.cage import point_cells
-
     bound = getattr(cage, "vertex_cells", None)
     if bound is None or len(bound) != len(V):
         return point_cells(cage, V[idx])
@@ -296,7 +302,7 @@ def _vertex_cells(cage, V: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return cells
 
 
-def region_select(spec: dict, V: np.ndarray, cage, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def region_select(spec: HandleSpec, V: np.ndarray, cage, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The vertices and cells a handle's region holds, and its centre.
 
     Vertex regions (``vertices``, ``group``) drive the cells of their vertices. Sphere and box
@@ -310,27 +316,27 @@ def region_select(spec: dict, V: np.ndarray, cage, where: str) -> tuple[np.ndarr
     """
     X = _cell_positions(cage)
     inside_cells = np.zeros(0, np.int64)
-    if spec["vertices"] is not None:
-        vid = _check_indices(spec["vertices"], len(V), f"{where} vertices")
-    elif spec["group"] is not None:
-        vid = read_vertex_group(spec["group"], len(V), spec["group_id"], f"{where} group")
-    elif spec["centre"] is not None:
-        c = np.asarray(spec["centre"], float)
-        r = spec["radius"]
+    if spec.vertices is not None:
+        vid = _check_indices(spec.vertices, len(V), f"{where} vertices")
+    elif spec.group is not None:
+        vid = read_vertex_group(spec.group, len(V), spec.group_id, f"{where} group")
+    elif spec.centre is not None:
+        c = np.asarray(spec.centre, float)
+        r = spec.radius
         vid = np.flatnonzero(np.linalg.norm(V - c, axis=1) <= r)
         inside_cells = np.flatnonzero(np.linalg.norm(X - c, axis=1) <= r)
     else:
-        lo, hi = np.asarray(spec["box"], float)
+        lo, hi = np.asarray(spec.box, float)
         vid = np.flatnonzero(((V >= lo) & (V <= hi)).all(axis=1))
         inside_cells = np.flatnonzero(((X >= lo) & (X <= hi)).all(axis=1))
-    key = next(k for k in REGION_KEYS if spec[k] is not None)
+    key = next(k for k in REGION_KEYS if getattr(spec, k) is not None)
     if len(vid) == 0 and len(inside_cells) == 0:
         raise InputError(f"{where} {key}: the region holds no vertex and no cell of the model")
     cells = np.union1d(_vertex_cells(cage, V, vid), inside_cells).astype(np.int64)
-    if spec["centre"] is not None:
-        centre = np.asarray(spec["centre"], float)
-    elif spec["box"] is not None:
-        centre = np.asarray(spec["box"], float).mean(axis=0)
+    if spec.centre is not None:
+        centre = np.asarray(spec.centre, float)
+    elif spec.box is not None:
+        centre = np.asarray(spec.box, float).mean(axis=0)
     else:
         centre = V[vid].mean(axis=0)
     return vid, cells, centre
@@ -339,30 +345,26 @@ def region_select(spec: dict, V: np.ndarray, cage, where: str) -> tuple[np.ndarr
 # ----------------------------------------------------------------------------- motions
 
 
-def keyframe_motion(spec: dict, pivot: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+def keyframe_motion(spec: HandleSpec, pivot: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame rigid motion of a handle about ``pivot``: ``x -> R (x - pivot) + pivot + u``.
 
     Returns
     -------
     R : (n_frames, 3, 3), u : (n_frames, 3)
     """
-    from scipy.spatial.transform import Slerp
-
-    from primo.pose import rotations_from_degrees
-
     R = np.tile(np.eye(3), (n_frames, 1, 1))
     u = np.zeros((n_frames, 3))
-    if spec["fixed"]:
+    if spec.fixed:
         return R, u
-    fr = np.asarray(spec["frames"], dtype=np.float64)
+    fr = np.asarray(spec.frames, dtype=np.float64)
     f = np.clip(np.arange(n_frames, dtype=np.float64), fr[0], fr[-1])
-    if spec["targets"] is not None or spec["offsets"] is not None:
-        T = np.asarray(spec["targets"] if spec["targets"] is not None else spec["offsets"], dtype=np.float64)
-        if spec["targets"] is not None:
+    if spec.targets is not None or spec.offsets is not None:
+        T = np.asarray(spec.targets if spec.targets is not None else spec.offsets, dtype=np.float64)
+        if spec.targets is not None:
             T = T - pivot
         u = np.stack([np.interp(f, fr, T[:, k]) for k in range(3)], axis=1)
-    if spec["rotations"] is not None:
-        rot = rotations_from_degrees(np.asarray(spec["rotations"]), spec["rotation_mode"])
+    if spec.rotations is not None:
+        rot = rotations_from_degrees(np.asarray(spec.rotations), spec.rotation_mode)
         R = np.broadcast_to(rot.as_matrix()[0], (n_frames, 3, 3)).copy() if len(fr) == 1 else \
             Slerp(fr, rot)(f).as_matrix()
     return R, u
@@ -434,8 +436,6 @@ class HandleSet:
 
     def frame(self, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Frame ``f``: hard cells' rotations (k, 3, 3) and translations (k, 3), soft targets (s, 3)."""
-        from primo.constraints import rigid_handle_motion
-
         Rs, ts, ys = [np.zeros((0, 3, 3))], [np.zeros((0, 3))], [np.zeros((0, 3))]
         for h in self.handles:
             if h.weight is None:
@@ -447,7 +447,7 @@ class HandleSet:
         return np.concatenate(Rs), np.concatenate(ts), np.concatenate(ys)
 
 
-def handles_precompute(specs: list[dict], V: np.ndarray, cage, n_frames: int, name: str,
+def handles_precompute(specs: Sequence[HandleSpec], V: np.ndarray, cage, n_frames: int, name: str,
                        taken: np.ndarray | None = None) -> HandleSet:
     """Bind validated handle tables to a model's rest vertices ``V`` (m, 3) and its cage.
 
@@ -463,13 +463,13 @@ def handles_precompute(specs: list[dict], V: np.ndarray, cage, n_frames: int, na
     for i, s in enumerate(specs):
         where = _where(name, i, "").rstrip()
         vid, cells, centre = region_select(s, V, cage, where)
-        pivot = np.asarray(s["pivot"], float) if s["pivot"] is not None else centre
-        if s["targets"] is not None and not s["jump"]:
-            d = first_target_jump(pivot, s["targets"][0], diag)
+        pivot = np.asarray(s.pivot, float) if s.pivot is not None else centre
+        if s.targets is not None and not s.jump:
+            d = first_target_jump(pivot, s.targets[0], diag)
             if d is not None:
-                raise InputError(jump_message(f"{where} targets", s["frames"][0], s["targets"][0], pivot, d))
+                raise InputError(jump_message(f"{where} targets", s.frames[0], s.targets[0], pivot, d))
         R, u = keyframe_motion(s, pivot, n_frames)
-        if s["weight"] is None:
+        if s.weight is None:
             clash = owner[cells]
             if (clash != -1).any():
                 other = int(clash[clash != -1][0])
@@ -483,8 +483,8 @@ def handles_precompute(specs: list[dict], V: np.ndarray, cage, n_frames: int, na
             pc = _vertex_cells(cage, V, vid) if len(vid) else cells
             soft_groups += [i] * len(pts)
         soft_cells.append(pc)
-        handles.append(Handle(name=s["name"], vertices=vid, cells=cells, pivot=pivot, R=R, u=u,
-                              weight=s["weight"], fixed=s["fixed"], points=pts))
+        handles.append(Handle(name=s.name, vertices=vid, cells=cells, pivot=pivot, R=R, u=u,
+                              weight=s.weight, fixed=s.fixed, points=pts))
     hard = [h.cells for h in handles if h.weight is None]
     soft = [h.points for h in handles if h.weight is not None]
     w = [np.full(len(h.points), h.weight) for h in handles if h.weight is not None]
@@ -533,9 +533,6 @@ def region_domains(cage, vertex_cells: np.ndarray, handles: list[Handle], n_vert
     (m, d) float64
         One-hot weights, one column per handle that keeps at least one vertex.
     """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import dijkstra
-
     n = cage.n_cells
     i, j = cage.faces[:, 0], cage.faces[:, 1]
     A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
@@ -569,3 +566,100 @@ def domain_weights(choice: str, V: np.ndarray, cage, regions: HandleSet | None) 
         return W, "one per handle region, split through the cage"
     why = "as the scene asks" if choice == "one" else "fewer than two handles"
     return np.ones((len(V), 1)), f"one domain, {why}"
+
+
+# ----------------------------------------------------------------------------- bones
+
+
+def bone_handle_motion(cage, cells: np.ndarray, bones: np.ndarray, R: np.ndarray,
+                       t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell motions of bone handle cells for one frame's bone transforms.
+
+    Each bone moves its cells by ``x -> R_b x + t_b``
+    (:func:`primo.constraints.rigid_handle_motion` with the origin as pivot).
+
+    Parameters
+    ----------
+    cage : Cage
+    cells, bones : (k,) int
+        From :func:`bone_handle_cells`.
+    R : (b, 3, 3) float, t : (b, 3) float
+        World transforms of every bone (:func:`primo.pose.forward_kinematics`).
+
+    Returns
+    -------
+    R : (k, 3, 3) float64, t : (k, 3) float64
+        In the cell convention ``T_i(x) = R_i (x - c_i) + c_i + t_i``, in the order of ``cells``.
+    """
+    hR, ht = np.empty((len(cells), 3, 3)), np.empty((len(cells), 3))
+    for b in np.unique(bones):
+        mine = bones == b
+        hR[mine], ht[mine] = rigid_handle_motion(cage, cells[mine], R[b], t[b])
+    return hR, ht
+
+
+# ----------------------------------------------------------------------------- drags
+
+
+@dataclass
+class Drags:
+    """``[[animation.drag]]`` bound to a model and a cage: soft points and their targets per frame.
+
+    Attributes
+    ----------
+    points : (s, 3) float64
+        Rest points pulled.
+    targets : (frames, s, 3) float64
+        Where each is pulled, per frame (linear between key frames).
+    weights : (s,) float64
+        Each drag's weight.
+    cells : (s,) int64
+        The cell of each point.
+    """
+
+    points: np.ndarray
+    targets: np.ndarray
+    weights: np.ndarray
+    cells: np.ndarray
+
+
+def drags_precompute(specs: Sequence, V: np.ndarray, cage, n_frames: int, name: str) -> Drags | None:
+    """Bind validated drag tables (:class:`primo.scene.DragSpec`) to rest vertices ``V`` (m, 3) and a cage.
+
+    Checks what needs the model: vertex indices in range, an absolute first target at the
+    rest point (unless ``jump = true``), a point inside the cage. None when there is no drag.
+    """
+    if not specs:
+        return None
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    pts, tgts = [], []
+    for i, d in enumerate(specs):
+        if d.vertex is not None:
+            if not 0 <= d.vertex < len(V):
+                raise InputError(f"{_where(name, i, 'vertex', 'drag')}: {d.vertex} out of range "
+                                 f"(the model has {len(V)} vertices)")
+            p = V[d.vertex]
+        else:
+            p = np.asarray(d.point)
+        fr = np.asarray(d.frames, dtype=np.float64)
+        if d.targets is None:  # offsets from the rest point
+            T = p + np.asarray(d.offsets, dtype=np.float64)
+        else:  # absolute positions: the first must be the rest point, or the scene says it jumps
+            T = np.asarray(d.targets, dtype=np.float64)
+            jump = None if d.jump else first_target_jump(p, T[0], diag)
+            if jump is not None:
+                raise InputError(jump_message(_where(name, i, "targets", "drag"), d.frames[0], T[0], p, jump))
+        f = np.arange(n_frames, dtype=np.float64)
+        pts.append(p)
+        tgts.append(np.stack([np.interp(f, fr, T[:, k]) for k in range(3)], axis=1))
+    points = np.asarray(pts)
+    cells = point_cells(cage, points, outside="minus_one")  # a drag point outside the cage is an error now, not mid-run
+    if (cells < 0).any():
+        i = int(np.flatnonzero(cells < 0)[0])
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        raise InputError(f"{_where(name, i, 'point', 'drag')}: "
+                         f"({', '.join(f'{x:.4g}' for x in points[i])}) lies in no cell of the cage, which "
+                         f"fills the model (spanning ({', '.join(f'{x:.4g}' for x in lo)})-"
+                         f"({', '.join(f'{x:.4g}' for x in hi)})); drag a point inside it, or a vertex")
+    return Drags(points=points, targets=np.stack(tgts, axis=1), weights=np.array([d.weight for d in specs]),
+                 cells=cells)

@@ -10,9 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from primo.output import atomic_dir, atomic_write_json, atomic_write_text, check_output_dir, portable_path, strict_json
-from primo.pipeline import Pipeline, pipeline_precompute
+from primo.export import Exporter
+from primo.linalg import available_backends
+from primo.output import (atomic_dir, atomic_write_json, atomic_write_text, check_output_dir, portable_path,
+                          strict_json)
+from primo.pipeline import FrameResult, frames, Pipeline, pipeline_precompute
 from primo.scene import Scene
+from primo.threads import thread_limit
 
 TIMING_COLUMNS = ["frame", "primo_ms", "embed_ms", "pose_ms", "solve_ms", "centres_ms", "interpolate_ms",
                   "smooth_ms", "iterations", "energy", "stop_reason", "converged"]
@@ -49,9 +53,7 @@ def frame_threads(scene: Scene):
 
     See :mod:`primo.threads`.
     """
-    from primo.threads import thread_limit
-
-    return thread_limit(scene.scene["threads"])
+    return thread_limit(scene.threads)
 
 
 def picture_frames(n_frames: int, wanted: list[int] | None) -> list[int]:
@@ -60,20 +62,10 @@ def picture_frames(n_frames: int, wanted: list[int] | None) -> list[int]:
     return sorted({n_frames // 2, n_frames - 1} - {-1})
 
 
-def _run_frame(pipe: Pipeline, f: int, bar, tmp: Path, kind: str, shots: list[int], kept: dict,
-               exporter=None) -> list:
-    r = pipe.frame(f)
-    if not np.isfinite(r.V).all():
-        raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
+def timing_row(r: FrameResult) -> list:
+    """A frame's row of ``timings.csv`` (:data:`TIMING_COLUMNS`)."""
     s = r.stages_ms
-    bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, embed {r.embed_ms:.1f} ms, {r.iterations} it")
-    if kind != "none":
-        write_mesh(tmp / "meshes" / f"frame_{f:04d}.{kind}", r.V, pipe.model.F)
-    if f in shots:
-        kept[f] = r
-    if exporter is not None:
-        exporter.add(f, r.V)
-    return [f, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
+    return [r.frame, r.primo_ms, r.embed_ms, s["pose"], s["solve"], s["centres"], s.get("interpolate", 0.0),
             s.get("smooth", 0.0), r.iterations, r.energy, r.stop_reason, bool(r.converged)]
 
 
@@ -101,7 +93,7 @@ def convergence_line(summary: dict) -> str:
 
 
 def run_scene(scene: Scene, *, progress: bool = True, force: bool = False, identity: dict | None = None) -> dict:
-    """Run every frame of ``scene`` and write its outputs into ``scene.output["dir"]``.
+    """Run every frame of ``scene`` and write its outputs into ``scene.output.dir``.
 
     The output folder is checked before any set-up work (see
     :func:`primo.output.check_output_dir`; ``force`` lets a folder primo did not
@@ -114,9 +106,9 @@ def run_scene(scene: Scene, *, progress: bool = True, force: bool = False, ident
     dict
         The summary written to ``summary.json``.
     """
-    from tqdm import tqdm
+    from tqdm import tqdm  # 90 ms of imports, for the progress bar only: not paid by primo info
 
-    out = check_output_dir(scene.output["dir"], force=force)
+    out = check_output_dir(scene.output.dir, force=force)
     t_setup = time.perf_counter()
     if progress:
         print(f"primo: setting up {scene.name}", flush=True)
@@ -124,16 +116,26 @@ def run_scene(scene: Scene, *, progress: bool = True, force: bool = False, ident
     setup_s = time.perf_counter() - t_setup
     n = pipe.n_frames
     m = pipe.model
-    kind = scene.output["meshes"]
-    shots = picture_frames(n, scene.output["pictures"])
+    kind = scene.output.meshes
+    shots = picture_frames(n, scene.output.pictures)
     rows, kept = [], {}
     with atomic_dir(out, force=force, identity=identity) as tmp:
         if kind != "none":
             (tmp / "meshes").mkdir()
         exporter = make_exporter(tmp, pipe)
-        bar = tqdm(range(n), desc="frames", unit="frame", disable=not progress, leave=True)
+        bar = tqdm(total=n, desc="frames", unit="frame", disable=not progress, leave=True)
         with frame_threads(scene):
-            rows += [_run_frame(pipe, f, bar, tmp, kind, shots, kept, exporter) for f in bar]
+            for r in frames(pipe):
+                bar.update()
+                bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, embed {r.embed_ms:.1f} ms, {r.iterations} it")
+                if kind != "none":
+                    write_mesh(tmp / "meshes" / f"frame_{r.frame:04d}.{kind}", r.V, m.F)
+                if r.frame in shots:
+                    kept[r.frame] = r
+                if exporter is not None:
+                    exporter.add(r.frame, r.V)
+                rows.append(timing_row(r))
+        bar.close()
         if exporter is not None:
             exporter.close()
         buf = io.StringIO()
@@ -155,7 +157,7 @@ def run_scene(scene: Scene, *, progress: bool = True, force: bool = False, ident
             "cell_size": float(pipe.cage.h),
             "handle_cells": int(pipe.n_hard_cells),
             "solver_backend": str(pipe.solver.backend),
-            "method": scene.embedding["method"],
+            "method": scene.embedding.method,
             "centres": 0 if pipe.centres is None else len(pipe.centres),
             "domains": domain_facts(pipe),
             "frames": n,
@@ -193,14 +195,10 @@ def vertex_domains(pipe: Pipeline) -> np.ndarray:
 def make_exporter(tmp: Path, pipe: Pipeline):
     """The :class:`primo.export.Exporter` for ``[output] export`` (None when it is empty)."""
     o = pipe.scene.output
-    if not o.get("export"):
+    if not o.export:
         return None
-    from primo.export import Exporter
-
-    return Exporter(tmp, o["export"], pipe.model.V, pipe.model.F, pipe.n_frames, labels=vertex_domains(pipe),
-                    name=pipe.scene.name, fps=o.get("fps", 24.0),
-                    picture={"views": o.get("views") or ["front"], "up": o.get("up", (0, 1, 0)),
-                             "front": o.get("front", (0, 0, -1))})
+    return Exporter(tmp, list(o.export), pipe.model.V, pipe.model.F, pipe.n_frames, labels=vertex_domains(pipe),
+                    name=pipe.scene.name, fps=o.fps, picture={"views": list(o.views), "up": o.up, "front": o.front})
 
 
 def posed_skeleton(pipe: Pipeline, f: int) -> tuple[np.ndarray, np.ndarray]:
@@ -217,12 +215,10 @@ def render_outputs(tmp: Path, pipe: Pipeline, kept: dict, A: np.ndarray) -> None
     ``[output]`` views, up, front choose the views; overlays adds the cage,
     the skeleton or the RBF centres to the frames.
     """
-    from primo.render import cage_lines, render_meshes_grid, render_timings, view_title
+    from primo.render import cage_lines, render_meshes_grid, render_timings, view_title  # matplotlib: heavy
 
     o = pipe.scene.output
-    views = o.get("views") or ["front", "side"]
-    up, front = o.get("up", (0, 1, 0)), o.get("front", (0, 0, -1))
-    overlays = set(o.get("overlays") or [])
+    views, up, front, overlays = list(o.views), o.up, o.front, set(o.overlays)
     m = pipe.model
     labels = vertex_domains(pipe)
     pts = None if pipe.centres is None else pipe.centres.C
@@ -251,14 +247,12 @@ def render_outputs(tmp: Path, pipe: Pipeline, kept: dict, A: np.ndarray) -> None
 
 
 def _moved_centres(pipe: Pipeline, r) -> np.ndarray:
-    from primo.cage import rigid_transform_points
-
-    return rigid_transform_points(pipe.cage, r.R, r.t, pipe.centres.C, pipe.centre_cells)
+    return pipe.deformer.centre_positions(r.R, r.t)
 
 
 def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dict:
     """Time every frame of ``scene`` ``repeats`` times (warm start reset each pass); medians per stage."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # 90 ms of imports, for the progress bar only: not paid by primo info
 
     pipe = pipeline_precompute(scene, progress=progress)
     n = pipe.n_frames
@@ -266,8 +260,7 @@ def bench_scene(scene: Scene, *, repeats: int = 3, progress: bool = True) -> dic
     with frame_threads(scene):
         for rep in range(repeats):
             pipe.reset()
-            for f in tqdm(range(n), desc=f"pass {rep + 1}/{repeats}", unit="frame", disable=not progress):
-                r = pipe.frame(f)
+            for r in tqdm(frames(pipe), total=n, desc=f"pass {rep + 1}/{repeats}", unit="frame", disable=not progress):
                 runs.append([r.primo_ms, r.embed_ms, r.stages_ms["solve"], r.stages_ms.get("interpolate", 0.0),
                              r.stages_ms.get("smooth", 0.0), r.iterations])
     A = np.asarray(runs)
@@ -288,9 +281,7 @@ def describe(pipe: Pipeline) -> dict:
     if pipe.solver is not None:
         backend = str(pipe.solver.backend)
     else:  # the back-end a run would use, without paying for its factorisation
-        from primo.linalg import available_backends
-
-        avail, backend = available_backends(), pipe.scene.cage["backend"]
+        avail, backend = available_backends(), pipe.scene.cage.backend
         backend = avail[0] if backend == "auto" else backend if backend in avail else f"{backend} (not installed here)"
     counts = np.bincount(pipe.handle_bone, minlength=m.n_bones)
     return {
@@ -304,7 +295,7 @@ def describe(pipe: Pipeline) -> dict:
              "weight": "hard" if h.weight is None else h.weight} for h in pipe.regions.handles],
         "free_cells": int(pipe.cage.n_cells - pipe.n_hard_cells),
         "solver_backend": backend,
-        "method": pipe.scene.embedding["method"],
+        "method": pipe.scene.embedding.method,
         "centres": 0 if pipe.centres is None else len(pipe.centres),
         "domains": domain_facts(pipe),
         "sigmas": [round(float(s), 6) for s in getattr(pipe.embedding, "sigmas", [])],

@@ -909,12 +909,6 @@ def polar_step(R: np.ndarray) -> np.ndarray:
     return np.einsum("nij,njk->nik", R, G, optimize=False)
 
 
-def primo_precompute(cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float = 1.0,
-                     **kwargs) -> PrimoSolver:
-    """Build a :class:`PrimoSolver` (libigl-style name); ``kwargs`` go to its constructor."""
-    return PrimoSolver(cage, handle_cells, soft_points, soft_weight, **kwargs)
-
-
 def primo_solve(cage: Cage, handle_cells, handle_R, handle_t, soft_points=None, soft_targets=None,
                 soft_weight: float = 1.0, init=None, **kwargs) -> PrimoResult:
     """One-shot solve: precompute and solve a single frame; ``kwargs`` go to :meth:`PrimoSolver.solve`."""

@@ -42,6 +42,8 @@ import io
 import itertools
 import json
 import os
+import platform
+import shutil
 import socket
 import sys
 import tempfile
@@ -51,7 +53,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+import embedding
+import primo
 from primo.errors import InputError
+from primo.output import atomic_dir, atomic_write_json, OutputError, portable_path
+from primo.pipeline import frames, pipeline_precompute
+from primo.reproduce.measures import markdown_table, seam_measure, volume_change
+from primo.run import frame_threads, TIMING_COLUMNS, timing_row
+from primo.scene import load_scene, parse_override
+from primo.threads import thread_limit
 
 #: the marker of a work folder primo made (it removes only folders holding it)
 WORK_MARKER = ".primo-sweep-work.json"
@@ -103,9 +115,6 @@ class Sweep:
 
 def code_hash() -> str:
     """SHA-256 of the Python sources of ``primo`` and ``embedding`` (the code that produces a run's numbers)."""
-    import embedding
-    import primo
-
     h = hashlib.sha256()
     for pkg in (primo, embedding):
         root = Path(pkg.__file__).resolve().parent
@@ -116,8 +125,6 @@ def code_hash() -> str:
 
 def parse_grid(text: str) -> tuple[str, list]:
     """``"cage.cells=16,24"`` -> ``("cage.cells", [16, 24])``; each value is TOML (a bare word is a string)."""
-    from primo.scene import parse_override
-
     if "=" not in text:
         raise InputError(f"--grid {text!r}: expected section.key=v1,v2,...")
     key, values = text.split("=", 1)
@@ -161,8 +168,6 @@ def load_sweep(path: str | os.PathLike, grid: list[str] | None = None, sets: lis
     Every combination's scene is loaded (no work done) so that a bad key or
     value fails at once, naming it.
     """
-    from primo.scene import load_scene, parse_override
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such scene or sweep file")
@@ -279,14 +284,6 @@ def _worker_name() -> str:
 
 def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int, slot_dir: str | None = None) -> dict:
     """Solve every frame of one combination; the run's facts and one row per frame (JSON-able)."""
-    from types import SimpleNamespace
-
-    from primo.pipeline import pipeline_precompute
-    from primo.reproduce.measures import seam_measure, volume_change
-    from primo.run import TIMING_COLUMNS, _run_frame, frame_threads
-    from primo.scene import load_scene
-    from primo.threads import thread_limit
-
     scene = load_scene(scene_path, overrides)
     slot = host_slot(per_host, base=slot_dir) if timing else contextlib.nullcontext(0.0)
     threads = thread_limit(1) if timing else frame_threads(scene)
@@ -297,14 +294,11 @@ def run_one(scene_path: str, overrides: dict, timing: bool, per_host: int, slot_
         pipe = pipeline_precompute(scene, progress=False)
         setup_ms = (time.perf_counter() - t0) * 1e3
         m = pipe.model
-        quiet = SimpleNamespace(set_postfix_str=lambda s: None)
         rows = []
-        for f in range(pipe.n_frames):
-            kept: dict = {}
-            row = dict(zip(TIMING_COLUMNS, _run_frame(pipe, f, quiet, Path("."), "none", [f], kept)))
-            V = getattr(kept[f], "V", kept[f])  # _run_frame keeps the frame (or, before, its surface)
-            sm = seam_measure(m.V, V, m.F)
-            row.update(volume_change=volume_change(m.V, V, m.F), dihedral_change_max_deg=sm["max_deg"],
+        for r in frames(pipe):
+            row = dict(zip(TIMING_COLUMNS, timing_row(r)))
+            sm = seam_measure(m.V, r.V, m.F)
+            row.update(volume_change=volume_change(m.V, r.V, m.F), dihedral_change_max_deg=sm["max_deg"],
                        dihedral_change_p99_deg=sm["p99_deg"])
             rows.append(row)
         load_end = os.getloadavg()[0]
@@ -326,8 +320,6 @@ def work_dir(out: Path) -> Path:
 
 def open_work_dir(out: Path) -> Path:
     """Create (or reuse) the work folder; refuse one that primo did not make."""
-    from primo.output import OutputError, atomic_write_json
-
     w = work_dir(out)
     if os.path.lexists(w):
         if w.is_symlink() or not w.is_dir() or not (w / WORK_MARKER).is_file():
@@ -340,8 +332,6 @@ def open_work_dir(out: Path) -> Path:
 
 
 def remove_work_dir(out: Path) -> None:
-    import shutil
-
     w = work_dir(out)
     if w.is_dir() and not w.is_symlink() and (w / WORK_MARKER).is_file():
         for p in w.iterdir():  # only what primo writes there: the marker and KEY.json results
@@ -396,8 +386,6 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
     dict
         ``runs``, ``resumed`` (runs found done), ``rows``, ``out``, the load range.
     """
-    from primo.output import atomic_dir, atomic_write_json
-
     runs = sw.runs()
     w = open_work_dir(out)
     done = done_runs(w)
@@ -466,8 +454,6 @@ def run_sweep(sw: Sweep, out: Path, *, scheduler: str | None = None, workers: in
 
 
 def _portable(p: Path) -> str:
-    from primo.output import portable_path
-
     return portable_path(p)
 
 
@@ -495,17 +481,15 @@ def tidy_table(sw: Sweep, runs: list, done: dict) -> tuple[list[str], list[list]
 
 def combination_rows(sw: Sweep, runs: list, done: dict) -> list[dict]:
     """One row per combination: medians over its frames and repeats, and where and under what load it ran."""
-    import numpy as np
-
     out = []
     for combo in sw.combinations():
         rs = [done[k] for c, _, k in runs if c == combo]
-        frames = [row for r in rs for row in r["rows"]]
+        frame_rows = [row for r in rs for row in r["rows"]]
         row = {k: _cell(v) for k, v in combo.items()}
-        row.update(n_cells=rs[0]["facts"]["n_cells"], n_centres=rs[0]["facts"]["n_centres"], frames=len(frames))
+        row.update(n_cells=rs[0]["facts"]["n_cells"], n_centres=rs[0]["facts"]["n_centres"], frames=len(frame_rows))
         for m in PLOTTED:
-            row[m] = float(np.median([float(f[m]) for f in frames]))
-        row["converged"] = f"{sum(bool(f['converged']) for f in frames)}/{len(frames)}"
+            row[m] = float(np.median([float(f[m]) for f in frame_rows]))
+        row["converged"] = f"{sum(bool(f['converged']) for f in frame_rows)}/{len(frame_rows)}"
         row["setup_ms"] = float(np.median([r["facts"]["setup_ms"] for r in rs]))
         loads = [r["facts"][c] for r in rs for c in ("load_start", "load_end")]
         row["load"] = f"{min(loads):.1f}-{max(loads):.1f}"
@@ -516,10 +500,6 @@ def combination_rows(sw: Sweep, runs: list, done: dict) -> list[dict]:
 
 def readme(sw: Sweep, runs: list, done: dict, plots: list[str]) -> str:
     """The output folder's README: what was swept, medians per combination, and the load."""
-    import platform
-
-    from primo.reproduce.measures import markdown_table
-
     rows = combination_rows(sw, runs, done)
     cols = list(sw.grid) + ["n_cells", "n_centres", "frames"] + PLOTTED + ["converged", "setup_ms", "load", "where"]
     fixed = ", ".join(f"`{k} = {json.dumps(v)}`" for k, v in sw.fixed.items()) or "none"
@@ -536,12 +516,10 @@ def readme(sw: Sweep, runs: list, done: dict, plots: list[str]) -> str:
 def plot_sweep(folder: Path, sw: Sweep, header: list[str], table: list[list]) -> list[str]:
     """``plot_KEY.png`` per swept key: each measure's median (frames, repeats) against the key's values,
     one line per combination of the other keys."""
-    import matplotlib
+    import matplotlib  # heavy: only for the figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-
     col = {h: i for i, h in enumerate(header)}
     keys = list(sw.grid)
     names = []

@@ -73,18 +73,17 @@ def wrap(obj, attr, name):
 
 
 _enter("other")
-import primo.cage, primo.pipeline, primo.run, primo.output, primo.solver, primo.cli  # noqa: E401
+import primo.cage, primo.deformers, primo.pipeline, primo.run, primo.output, primo.solver, primo.cli  # noqa: E401
 import embedding.sampling
 
-wrap(primo.pipeline, "load_scene_model", "model")
-wrap(primo.cage, "voxelize", "cage")
+wrap(primo.pipeline, "load_model", "model")
+wrap(primo.pipeline, "voxelize", "cage")
 wrap(primo.solver.PrimoSolver, "__init__", "solver")
-wrap(embedding.sampling, "poisson_disk_centres", "embedding")
 import embedding._open3d
 wrap(embedding._open3d, "open3d_core", "imports")  # loads a compiled module outside the import system
-wrap(primo.pipeline, "build_embedding", "embedding")
+wrap(primo.pipeline, "deformer_precompute", "embedding")
 wrap(primo.run, "pipeline_precompute", "precompute_other")
-wrap(primo.run, "_run_frame", "frames")
+wrap(primo.pipeline.Pipeline, "frame", "frames")
 wrap(primo.run, "write_mesh", "writing")
 for fn in ("atomic_write_text", "atomic_write_json"):
     if hasattr(primo.run, fn):

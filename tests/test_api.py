@@ -1,6 +1,7 @@
 """The Python API: exported names, scenes from dicts, bundled scenes by name."""
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import tomllib
@@ -12,7 +13,7 @@ import embedding
 import primo
 from primo.data import scenes_dir
 from primo.errors import InputError
-from primo.scene import bundled_scenes, load_scene, resolve_scene_path, scene_from_dict
+from primo.scene import Scene, bundled_scenes, load_scene, resolve_scene_path, scene_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,9 +52,10 @@ def test_scene_from_dict_equals_load_scene_of_the_same_file():
     path = scenes_dir() / "default.toml"
     raw = tomllib.loads(path.read_text())
     a = load_scene(path)
-    b = scene_from_dict(raw, path.parent)
-    for sec in ("scene", "model", "cage", "embedding", "animation", "output"):
-        assert getattr(a, sec) == getattr(b, sec), sec
+    b = Scene.from_dict(raw, base_dir=path.parent)
+    assert b.path == path.parent / "scene.toml" and b != a
+    assert dataclasses.replace(b, path=a.path) == a
+    assert scene_from_dict(raw, path.parent) == b  # the older spelling
 
 
 def test_scene_from_dict_validates_and_keeps_its_input(tmp_path):
@@ -63,8 +65,8 @@ def test_scene_from_dict_validates_and_keeps_its_input(tmp_path):
     (tmp_path / "m.obj").write_text("v 0 0 0\n")  # only its existence is checked here
     s = scene_from_dict(d, tmp_path, {"cage.cells": 10})
     assert repr(d) == before
-    assert s.model["mesh"] == (tmp_path / "m.obj").resolve()  # relative paths resolve against base_dir
-    assert s.cage["cells"] == 10 and s.name == "scene"
+    assert s.model.mesh == (tmp_path / "m.obj").resolve()  # relative paths resolve against base_dir
+    assert s.cage.cells == 10 and s.name == "scene"
     with pytest.raises(InputError, match=r"^<dict>: \[cage\] cels: unknown key \(did you mean 'cells'\?\)$"):
         scene_from_dict({"model": {"character": "armadillo"}, "cage": {"cels": 3}})
     with pytest.raises(InputError, match=r"^my-scene: \[embedding\] centres: must be an integer"):
@@ -96,10 +98,10 @@ def test_output_inside_the_package_moves_to_the_current_folder(tmp_path, monkeyp
     s = scene_from_dict({"scene": {"name": "x"}, "model": {"character": "armadillo"},
                          "animation": {"frames": 1, "fixed": [0]},
                          "output": {"dir": "../results/x"}}, pkg / "scenes")
-    assert s.output["dir"] == tmp_path / "primo-out" / "x"
+    assert s.output.dir == tmp_path / "primo-out" / "x"
     s = scene_from_dict({"model": {"character": "armadillo"}, "animation": {"frames": 1, "fixed": [0]},
                          "output": {"dir": "out"}}, tmp_path)
-    assert s.output["dir"] == tmp_path / "out"
+    assert s.output.dir == tmp_path / "out"
 
 
 def test_bench_with_a_bundled_scene_name_is_a_scene_bench():

@@ -69,7 +69,7 @@ def test_make_demo_runs_the_default_scene():
     args = build_parser().parse_args(words)
     assert args.command == "run"
     scene = load_scene(root / args.scene)
-    assert scene.model["character"] == "armadillo" and scene.model["mesh"] is None  # needs no external file
+    assert scene.model.character == "armadillo" and scene.model.mesh is None  # needs no external file
 
 
 def test_make_demo_writes_an_untracked_folder():

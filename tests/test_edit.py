@@ -51,7 +51,7 @@ def test_edit_becomes_a_key_and_the_saved_scene_reproduces_it(session, tmp_path)
 
     path = s.save(tmp_path / "edited.toml")
     saved = load_scene(path)
-    assert saved.name.endswith("-edited") and Path(saved.output["dir"]).name.endswith("-edited")
+    assert saved.name.endswith("-edited") and Path(saved.output.dir).name.endswith("-edited")
     pipe = pipeline_precompute(saved)
     assert np.allclose(pipe.pose_R, s.pipe.pose_R, atol=1e-9) and np.allclose(pipe.pose_t, s.pipe.pose_t, atol=1e-9)
     # primo run of the saved scene gives the edited surface at the edited frame (cold vs warm start).

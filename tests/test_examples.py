@@ -38,7 +38,7 @@ def test_readme_has_the_three_api_examples():
     blocks = readme_blocks()
     assert len(blocks) >= 3
     joined = "\n".join(blocks)
-    for name in ("multi_domain_rbf_precompute", "PrimoSolver", "scene_from_dict"):
+    for name in ("multi_domain_rbf_precompute", "PrimoSolver", "Scene.from_dict", "frames(pipe)"):
         assert name in joined
 
 

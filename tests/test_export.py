@@ -40,9 +40,9 @@ def run(tmp_path_factory):
                         "output.pictures": [4], "output.export": list(FORMATS),
                         "output.overlays": ["cage", "skeleton", "centres"], "output.views": ["front", "three_quarter"]})
     summary = run_scene(scene, progress=False)
-    from primo.pipeline import load_scene_model
+    from primo.models.load import load_model
 
-    model = load_scene_model(scene)
+    model = load_model(scene.model)
     frames = np.stack([_read_ply(out / "meshes" / f"frame_{f:04d}.ply") for f in range(summary["frames"])])
     return out, scene, model, frames
 

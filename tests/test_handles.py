@@ -339,7 +339,7 @@ def test_knight_and_armadillo_scenes_load():
             if "no such file" in str(exc):
                 pytest.skip(f"needs ../shared/data ({exc})")
             raise
-        assert s.animation["handles"] and s.model["skeleton"] is None
+        assert s.animation.handles and s.model.skeleton is None
 
 
 def test_cli_refuses_a_jumping_target_in_one_line_and_info_lists_handles(bar, capsys):

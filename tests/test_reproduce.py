@@ -1,6 +1,5 @@
 """The figure reproductions: registry, scenes with a built-in fallback, and fig3 end to end (small, data-gated)."""
 import csv
-import tomllib
 
 import pytest
 
@@ -30,8 +29,8 @@ def test_scenes_load_with_data_or_fallback(name):
     elif fallback == "elephant":
         from primo.reproduce.elephant import FALLBACK as fb
     scene, note = common.load_reproduction_scene(name, fb)
-    assert scene.output["meshes"] == "none"  # reproductions never write meshes into results/
-    assert scene.animation["keys"] or scene.animation["file"]
+    assert scene.output.meshes == "none"  # reproductions never write meshes into results/
+    assert scene.animation.keys or scene.animation.file
 
 
 def test_fallback_replaces_sections_when_data_is_absent(tmp_path, monkeypatch):
@@ -44,17 +43,11 @@ def test_fallback_replaces_sections_when_data_is_absent(tmp_path, monkeypatch):
                         "keys": [{"bone": "middle_1", "frames": [0, 2], "rotations": [[0, 0, 0], [30, 0, 0]]}]}}
     scene, note = common.load_reproduction_scene("x", fb)
     assert note and "hand.obj" in note
-    assert scene.model["character"] == "hand" and scene.model["mesh"] is None
-    assert scene.animation["keys"][0]["rotations"][1] == [30.0, 0.0, 0.0]
+    assert scene.model.character == "hand" and scene.model.mesh is None
+    assert scene.animation.keys[0].rotations[1] == (30.0, 0.0, 0.0)
+    assert scene.path == tmp_path / "x.toml"  # built from the dict (Scene.from_dict), no temporary file
     with pytest.raises(InputError, match="no built-in fallback"):
         common.load_reproduction_scene("x", None)
-
-
-def test_toml_writer_round_trips():
-    raw = {"model": {"character": "hand", "heat": 4.0, "normalise_weights": True},
-           "animation": {"frames": 3, "fixed": ["a", "b"],
-                         "keys": [{"bone": "m", "frames": [0, 2], "rotations": [[0, 0, 0], [1.5, -2, 3]]}]}}
-    assert tomllib.loads(common._to_toml(raw)) == raw
 
 
 @pytest.mark.skipif(shared_file("libigl-tutorial-data/arm.obj") is None, reason="needs ../shared/data (the libigl arm)")

@@ -36,15 +36,15 @@ def write(tmp_path, text, name="s.toml"):
 
 def test_good_scene_defaults_and_relative_paths(tmp_path):
     s = load_scene(write(tmp_path, GOOD))
-    assert s.name == "t" and s.cage["cells"] == 12 and s.embedding["method"] == "multi"
-    assert s.animation["frames"] == 10  # one past the last key
-    assert s.output["dir"] == tmp_path / "out"  # relative to the scene file
-    assert s.embedding["seed"] == 0  # inherits [scene] seed
+    assert s.name == "t" and s.cage.cells == 12 and s.embedding.method == "multi"
+    assert s.animation.frames == 10  # one past the last key
+    assert s.output.dir == tmp_path / "out"  # relative to the scene file
+    assert s.embedding.seed == 0  # inherits [scene] seed
 
 
 def test_overrides(tmp_path):
     s = load_scene(write(tmp_path, GOOD), {"animation.frames": 3, "embedding.centres": 50})
-    assert s.animation["frames"] == 3 and s.embedding["centres"] == 50
+    assert s.animation.frames == 3 and s.embedding.centres == 50
     assert parse_override("embedding.centres=200") == ("embedding.centres", 200)
     assert parse_override("embedding.method=single") == ("embedding.method", "single")
     assert parse_override("cage.tolerance=1e-8") == ("cage.tolerance", 1e-8)

@@ -6,10 +6,10 @@ import numpy as np
 from primo.errors import InputError
 from primo.models.io import compiled_stderr
 from primo.models.model import Model
-from primo.models.weights import bone_heat_weights
+from primo.models.weights import DEFAULT_HEAT, bone_heat_weights
 
 
-def rigged(model: Model, *, heat: float = 4.0) -> Model:
+def rigged(model: Model, *, heat: float = DEFAULT_HEAT) -> Model:
     """Return ``model`` with bone-heat weights when it has a skeleton but no weights.
 
     A model that already has weights is returned unchanged. Errors name the

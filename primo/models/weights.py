@@ -31,6 +31,9 @@ from embedding._open3d import open3d_core
 from embedding.surface import vertex_components
 from primo.errors import InputError
 
+#: The heat-transfer constant c of bone heat (:func:`bone_heat_weights`; ``[model] heat``).
+DEFAULT_HEAT = 4.0
+
 
 @dataclass
 class WeightsReport:
@@ -101,7 +104,7 @@ def bone_heat_weights(
     C: np.ndarray,
     BE: np.ndarray,
     *,
-    heat: float = 4.0,
+    heat: float = DEFAULT_HEAT,
     tie: float = 1.0001,
     return_report: bool = False,
 ) -> np.ndarray | tuple[np.ndarray, WeightsReport]:

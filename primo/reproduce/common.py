@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
+import os
 import platform
-import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -11,8 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from embedding.surface import crop_faces
+from primo.cage import TrilinearEmbedding
 from primo.data import scenes_dir
+from primo.deformers import rbf_embedding
 from primo.errors import InputError
+from primo.pipeline import frames
+from primo.run import frame_threads
+from primo.scene import load_scene, Scene
 
 SCENES = scenes_dir()
 
@@ -43,8 +49,6 @@ def load_reproduction_scene(name: str, fallback: dict | None, overrides: dict | 
     note : str or None
         Why the fallback was used (``None`` when the scene's own data was there).
     """
-    from primo.scene import load_scene
-
     path = SCENES / f"{name}.toml"
     if not path.is_file():
         raise InputError(f"{path}: no such scene file")
@@ -57,59 +61,22 @@ def load_reproduction_scene(name: str, fallback: dict | None, overrides: dict | 
     raw = copy.deepcopy(raw)
     raw.update(copy.deepcopy(fallback))
     note = f"shared data absent ({Path(missing[0]).name}): built-in model used instead"
-    with tempfile.TemporaryDirectory() as tmp:
-        p = Path(tmp) / f"{name}.toml"
-        p.write_text(_to_toml(raw))
-        return load_scene(p, overrides), note
+    scene = Scene.from_dict(raw, base_dir=path.parent, overrides=overrides, name=str(path))
+    return dataclasses.replace(scene, path=path), note
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(type(v))
+def solve_frames(pipe, which=None, *, label: str = "frames"):
+    """Run the pipeline's frames in order (warm-started, :func:`primo.pipeline.frames`); return the FrameResults."""
+    from tqdm import tqdm  # 90 ms of imports, for the progress bar only
 
-
-def _to_toml(raw: dict) -> str:
-    """A minimal TOML writer for scene tables (scalars, lists and arrays of tables)."""
-    lines = []
-    for sec, table in raw.items():
-        lines.append(f"[{sec}]")
-        subs = []
-        for k, v in table.items():
-            if isinstance(v, list) and v and isinstance(v[0], dict):
-                subs.append((k, v))
-            else:
-                lines.append(f"{k} = {_toml_value(v)}")
-        for k, items in subs:
-            for it in items:
-                lines.append(f"[[{sec}.{k}]]")
-                lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in it.items()]
-        lines.append("")
-    return "\n".join(lines)
-
-
-def solve_frames(pipe, frames=None, *, label: str = "frames"):
-    """Run the pipeline's frames in order (warm-started); return the FrameResults."""
-    from tqdm import tqdm
-
-    from primo.run import frame_threads
-
-    frames = range(pipe.n_frames) if frames is None else frames
+    which = list(range(pipe.n_frames) if which is None else which)
     out = []
-    bar = tqdm(list(frames), desc=f"  {label}", unit="frame", leave=False, mininterval=5.0)
+    bar = tqdm(total=len(which), desc=f"  {label}", unit="frame", leave=False, mininterval=5.0)
     # The scene's thread limit (one BLAS/MKL thread by default), as in `primo run`.
     with frame_threads(pipe.scene):
-        for f in bar:
-            r = pipe.frame(f)
-            if not np.isfinite(r.V).all():
-                raise FloatingPointError(f"frame {f}: the deformed surface has NaN or infinite coordinates")
+        for r in frames(pipe, which):
             out.append(r)
+            bar.update()
             bar.set_postfix_str(f"primo {r.primo_ms:.0f} ms, {r.iterations} it")
     bar.close()
     return out
@@ -117,26 +84,18 @@ def solve_frames(pipe, frames=None, *, label: str = "frames"):
 
 def centre_displacements(pipe, result) -> np.ndarray:
     """Displacements of the pipeline's RBF centres under a solved frame's cell motions."""
-    from primo.cage import rigid_transform_points
-
-    X = rigid_transform_points(pipe.cage, result.R, result.t, pipe.centres.C, pipe.centre_cells)
-    return X - pipe.centres.C
+    return pipe.deformer.centre_positions(result.R, result.t) - pipe.centres.C
 
 
 def embedding_variant(pipe, **changes):
     """The scene's embedding with some ``[embedding]`` keys changed, on the pipeline's centres; and its set-up ms."""
-    from primo.pipeline import build_embedding
-
-    e = dict(pipe.scene.embedding)
-    e.update(changes)
+    e = dataclasses.replace(pipe.scene.embedding, **changes)
     t = time.perf_counter()
-    emb = build_embedding(pipe.model, pipe.centres, e)
+    emb = rbf_embedding(pipe.model, pipe.centres, e)
     return emb, (time.perf_counter() - t) * 1e3
 
 
 def trilinear(pipe):
-    from primo.cage import TrilinearEmbedding
-
     return TrilinearEmbedding(pipe.cage, pipe.model.V)
 
 
@@ -152,7 +111,7 @@ def closeup(V, F, centre, radius):
 
 def displacement_colors(d: np.ndarray, vmax: float, grey_mask=None, cmap: str = "magma_r") -> np.ndarray:
     """RGB per vertex: displacement ``d`` through ``cmap`` over [0, vmax]; ``grey_mask`` vertices light grey."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # heavy: only for the pictures
 
     c = colormaps[cmap](np.clip(np.asarray(d) / vmax, 0, 1) * 0.85)[:, :3]
     if grey_mask is not None:
@@ -161,8 +120,6 @@ def displacement_colors(d: np.ndarray, vmax: float, grey_mask=None, cmap: str = 
 
 
 def machine() -> str:
-    import os
-
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores shared with other work "
             f"(1-minute load {load:.1f} at the end of the run), Python {platform.python_version()}")

@@ -19,9 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.domains import seam_band
+from embedding.sampling import poisson_disk_centres
+from primo.cage import point_cells, rigid_transform_points
+from primo.deformers import rbf_embedding
 from primo.output import atomic_dir, atomic_write_text
+from primo.pipeline import pipeline_precompute
 from primo.reproduce.common import load_reproduction_scene, machine, say, solve_frames
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
+from primo.run import frame_threads
+from primo.skinning import dqs, lbs
 from primo.threads import thread_limit
 
 #: Built-in Armadillo-like character with a keyframed animation when ../shared/data is absent.
@@ -48,7 +55,7 @@ def _stats(results, pipe, run, centres, extra_embed=None):
     embed = np.array(extra_embed if extra_embed is not None else [r.embed_ms for r in results])
     its = np.array([r.iterations for r in results])
     return {
-        "run": run, "method": "multi", "cells": pipe.scene.cage["cells"], "n_cells": pipe.cage.n_cells,
+        "run": run, "method": "multi", "cells": pipe.scene.cage.cells, "n_cells": pipe.cage.n_cells,
         "centres": centres, "frames": len(results),
         "primo_ms_mean": float(primo.mean()), "primo_ms_median": float(np.median(primo)),
         "primo_ms_p95": float(np.percentile(primo, 95)),
@@ -62,15 +69,10 @@ def _stats(results, pipe, run, centres, extra_embed=None):
 
 def _embed_with(pipe, results, n_centres):
     """Per-frame ms of the embedding stage with ``n_centres`` centres on already solved frames."""
-    from embedding.sampling import poisson_disk_centres
-    from primo.cage import point_cells, rigid_transform_points
-    from primo.pipeline import build_embedding
-
     m = pipe.model
-    C = poisson_disk_centres(m.V, m.F, n_centres, seed=pipe.scene.embedding["seed"])
+    C = poisson_disk_centres(m.V, m.F, n_centres, seed=pipe.scene.embedding.seed)
     cells = point_cells(pipe.cage, C.C)
-    emb = build_embedding(m, C, pipe.scene.embedding)
-    from primo.run import frame_threads
+    emb = rbf_embedding(m, C, pipe.scene.embedding)
 
     emb.deform(np.zeros_like(C.C))  # warm-up
     out = []
@@ -93,10 +95,7 @@ def run(out_dir: Path) -> dict:
 
 
 def _run(out_dir: Path) -> dict:
-    from embedding.domains import seam_band
-    from primo.pipeline import pipeline_precompute
     from primo.render import render_meshes_grid
-    from primo.skinning import dqs, lbs
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -106,9 +105,9 @@ def _run(out_dir: Path) -> dict:
         say(note)
     pipe = pipeline_precompute(scene, progress=True)
     m = pipe.model
-    say(f"main run: {pipe.n_frames} frames, {scene.cage['cells']} cells, {scene.embedding['centres']} centres")
+    say(f"main run: {pipe.n_frames} frames, {scene.cage.cells} cells, {scene.embedding.centres} centres")
     results = solve_frames(pipe, label="main run")
-    rows = [_stats(results, pipe, "main", scene.embedding["centres"])]
+    rows = [_stats(results, pipe, "main", scene.embedding.centres)]
     fs = frame_stats(results)
     say(f"main: PriMO {rows[0]['primo_ms_mean']:.0f} ms, embedding {rows[0]['embed_ms_mean']:.2f} ms a frame")
 
@@ -129,7 +128,7 @@ def _run(out_dir: Path) -> dict:
 
     # the sweep
     sweep = []
-    if scene.animation["file"] is not None:
+    if scene.animation.file is not None:
         base = {"animation.file_step": 1, "animation.file_start": SWEEP_START, "animation.frames": SWEEP_FRAMES,
                 "output.dir": str(out_dir)}
     else:
@@ -155,7 +154,7 @@ def _run(out_dir: Path) -> dict:
         n = pipe.n_frames
         shots = sorted({0, n // 4, n // 2, (3 * n) // 4, n - 1})
         front = (0.0, 0.0, 1.0) if note is None else (0.0, 0.0, -1.0)  # the elephant faces +Z
-        items = [(results[f].V, m.F, {}, f"frame {f * scene.animation['file_step'] + scene.animation['file_start']}")
+        items = [(results[f].V, m.F, {}, f"frame {f * scene.animation.file_step + scene.animation.file_start}")
                  for f in shots]
         render_meshes_grid(tmp / "frames.png", items, views=["front"], front=front, ncols=len(items),
                            cell_size=(260, 300), title="elephant: PriMO + multi-domain embedding, animation frames")
@@ -182,7 +181,7 @@ def _save(fig, path):
 def _timing_plot(path, results, scene):
     fig = _fig(8, 3.6)
     ax = fig.add_subplot(1, 1, 1)
-    f = np.arange(len(results)) * scene.animation["file_step"] + scene.animation["file_start"]
+    f = np.arange(len(results)) * scene.animation.file_step + scene.animation.file_start
     ax.semilogy(f, [r.primo_ms for r in results], "-", lw=1, label="PriMO solve")
     ax.semilogy(f, [r.embed_ms for r in results], "-", lw=1, label="embedding (centres + RBF + smoothing)")
     ax.set_xlabel("animation frame")
@@ -231,16 +230,16 @@ def _readme(scene, pipe, note, table, rows, fs, peak, seconds) -> str:
             emb_text += (f". The jump from {lo} to {hi} centres is larger than the centre count explains: with {hi} centres "
                          "the body's domain holds more than 128 of them, and embedding/rbf.py solves domains that large "
                          "with their LU factors each frame instead of a precomputed operator (LU_SOLVE_MIN)")
-    step = scene.animation["file_step"]
-    anim = (f"`{Path(scene.animation['file']).name}`, " + ("every one of its frames" if step == 1 else f"every {step}th of its frames")
-            if scene.animation["file"] else "a keyframed animation")
+    step = scene.animation.file_step
+    anim = (f"`{Path(scene.animation.file).name}`, " + ("every one of its frames" if step == 1 else f"every {step}th of its frames")
+            if scene.animation.file else "a keyframed animation")
     return f"""# Timing study: the elephant
 
 `primo reproduce elephant` (scene `scenes/elephant.toml`, {seconds:.0f} s on {machine()}).
 
 {m.name}: {m.n_vertices} vertices, {len(m.F)} triangles, {m.n_bones} bones{' — ' + note if note else ''}; {anim}:
 {pipe.n_frames} frames, every bone driven ({len(pipe.handle_cells)} handle cells of {pipe.cage.n_cells}).
-PriMO tolerance {scene.cage['tolerance']:g} (Newton decrement relative to the energy), at most {scene.cage['max_iterations']} Gauss-Newton
+PriMO tolerance {scene.cage.tolerance:g} (Newton decrement relative to the energy), at most {scene.cage.max_iterations} Gauss-Newton
 iterations a frame, warm-started. Times in ms a frame; volume in %; seams in degrees at the most deformed frame.
 Sweep: frames {SWEEP_START}-{SWEEP_START + SWEEP_FRAMES - 1}, solved with each cell count, embedded with each centre count
 (the sweep's embedding times are the best of 3 a frame; the main run's are single measurements, so
@@ -261,7 +260,7 @@ they carry the noise of the shared machine).
 - The solve's cost grows with the cells ({small['n_cells']} cells: {small['primo_ms_mean']:.0f} ms; {big['n_cells']} cells:
   {big['primo_ms_mean']:.0f} ms) and with how far a frame moves (frames with fast motion need more iterations; with all 24
   bones prescribed the handle motions are not mutually rigid and the energy never reaches 0;
-  {main['max_iter_frames']} of {main['frames']} frames stop at the iteration cap of {scene.cage['max_iterations']}).
+  {main['max_iter_frames']} of {main['frames']} frames stop at the iteration cap of {scene.cage.max_iterations}).
 - The embedding's cost is set by the centres (the cells only place them):
   {emb_text}
 - Volume: the PriMO-driven multi-domain surface changes its volume by up to {main['volume_change_max_abs_pct']:.2f} %,

@@ -32,17 +32,31 @@ plain against quota sampling on the hand and on a 32-bone chain.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from embedding.domains import seam_band
+from embedding.baselines import centre_geodesics, single_rbf_precompute
+from embedding.domains import MIN_CENTRES, seam_band
+from embedding.rbf import multi_domain_rbf_precompute
+from embedding.sampling import barycentric_interpolate, poisson_disk_centres, poisson_disk_quota_centres
+from embedding.surface import surface_precompute
+from primo.cage import point_cells, rigid_transform_points
+from primo.deformers import rbf_embedding
+from primo.errors import InputError
+from primo.models.characters import capsule_model
+from primo.models.paper import table1_model
 from primo.output import atomic_dir, atomic_write_text
+from primo.pipeline import pipeline_precompute
+from primo.pose import descendants
 from primo.reproduce.common import (centre_displacements, closeup, displacement_colors, load_reproduction_scene,
                                     machine, say, solve_frames)
-from primo.reproduce.measures import (frame_stats, interplay, markdown_table, seam_measure,
-                                      static_vertices, volume_change, write_table)
+from primo.reproduce.measures import (frame_stats, interplay, markdown_table, seam_measure, static_vertices,
+                                      volume_change, write_table)
+from primo.reproduce.table1 import bend_pose, lbs_centre_frames
+from primo.skinning import lbs
 
 #: Built-in hand (16 bones, no files) when ../shared/data is absent.
 FALLBACK = {
@@ -84,26 +98,20 @@ DOMAIN_COLUMNS = ["model", "bones", "centres", "sampling", "min_centres", "domai
 
 def embedding_variant(pipe, centres=None, **changes):
     """The scene's embedding with some ``[embedding]`` keys changed (on ``centres``, default the pipeline's); its ms."""
-    from primo.pipeline import build_embedding
-
-    e = dict(pipe.scene.embedding)
-    e.update(changes)
+    e = dataclasses.replace(pipe.scene.embedding, **changes)
     t = time.perf_counter()
-    emb = build_embedding(pipe.model, pipe.centres if centres is None else centres, e)
+    emb = rbf_embedding(pipe.model, pipe.centres if centres is None else centres, e)
     return emb, (time.perf_counter() - t) * 1e3
 
 
 def _unclamped(pipe):
     """The scene's multi-domain embedding smoothed with raw cotangent weights; how many band weights the clamp raises."""
-    from embedding.rbf import multi_domain_rbf_precompute
-    from embedding.surface import surface_precompute
-
     m, c, e = pipe.model, pipe.centres, pipe.scene.embedding
     raw = surface_precompute(m.V, m.F, clamp=None)
     t = time.perf_counter()
-    kw = {} if e.get("sigma_factor") is None else {"sigma_factor": e["sigma_factor"]}
-    emb = multi_domain_rbf_precompute(m.V, m.F, m.W, c.C, c.fid, c.B, surface=raw, band=e["band"],
-                                      smoothing_iterations=e["smoothing_iterations"], smooth=e["smoothing"], **kw)
+    kw = {} if e.sigma_factor is None else {"sigma_factor": e.sigma_factor}
+    emb = multi_domain_rbf_precompute(m.V, m.F, m.W, c.C, c.fid, c.B, surface=raw, band=e.band,
+                                      smoothing_iterations=e.smoothing_iterations, smooth=e.smoothing, **kw)
     setup = (time.perf_counter() - t) * 1e3
     band = emb.partition.band_mask
     idx = np.flatnonzero(band)
@@ -113,21 +121,15 @@ def _unclamped(pipe):
 
 def quota_centres(pipe, result):
     """Per-domain quota centres on the pipeline's model, and their displacements under a solved frame."""
-    from embedding.domains import MIN_CENTRES
-    from embedding.sampling import poisson_disk_quota_centres
-    from primo.cage import point_cells, rigid_transform_points
-
     e = pipe.scene.embedding
-    least = MIN_CENTRES if e.get("min_centres") is None else e["min_centres"]
-    c = poisson_disk_quota_centres(pipe.model.V, pipe.model.F, pipe.model.W, e["centres"], minimum=least, seed=e["seed"])
+    least = MIN_CENTRES if e.min_centres is None else e.min_centres
+    c = poisson_disk_quota_centres(pipe.model.V, pipe.model.F, pipe.model.W, e.centres, minimum=least, seed=e.seed)
     U = rigid_transform_points(pipe.cage, result.R, result.t, c.C, point_cells(pipe.cage, c.C)) - c.C
     return c, U
 
 
 def geodesic_difference(pipe) -> dict:
     """Heat against exact geodesics from the pipeline's centres to every vertex: relative differences and times."""
-    from embedding.baselines import centre_geodesics
-
     c, V = pipe.centres, pipe.model.V
     t0 = time.perf_counter()
     _, H = centre_geodesics(V, pipe.model.F, c.fid, c.B, geodesics="heat", progress=True)
@@ -144,8 +146,6 @@ def geodesic_difference(pipe) -> dict:
 
 def _bend_measures(V, F, W, c, emb):
     """Seam p99 and interplay of the Table 1 bend (one extremity bone, 60 degrees, LBS of the centres)."""
-    from primo.reproduce.table1 import bend_pose, lbs_centre_frames
-
     bone, _, _ = bend_pose(V, F, W)
     U = lbs_centre_frames(V, F, W, c.C, c.fid, c.B, 1)[0]
     r = emb.deform(U)
@@ -160,12 +160,6 @@ def _bend_measures(V, F, W, c, emb):
 
 def table1_sigma_rows(n: int = 350) -> list[dict]:
     """The sigma rules on the Table 1 model (its bend, ``n`` centres): widths, conditioning, seam, interplay."""
-    from embedding.baselines import single_rbf_precompute
-    from embedding.rbf import multi_domain_rbf_precompute
-    from embedding.sampling import poisson_disk_centres
-    from primo.errors import InputError
-    from primo.models.paper import table1_model
-
     try:
         model = table1_model()
     except InputError as ex:
@@ -193,11 +187,6 @@ def table1_sigma_rows(n: int = 350) -> list[dict]:
 
 def small_domain_rows(hand) -> list[dict]:
     """Plain against per-domain quota sampling: domains kept, merges, seam and interplay of a bend."""
-    from embedding.domains import MIN_CENTRES
-    from embedding.rbf import multi_domain_rbf_precompute
-    from embedding.sampling import poisson_disk_centres, poisson_disk_quota_centres
-    from primo.models.characters import capsule_model
-
     Vc, Fc, Wc = capsule_model(60, n_bones=32)
     cases = [(hand.name, hand.V, hand.F, hand.W, list(hand.bone_names), 300),
              ("32-bone chain (synthetic capsule)", Vc, Fc, Wc, [f"seg{k}" for k in range(32)], 330)]
@@ -211,7 +200,6 @@ def small_domain_rows(hand) -> list[dict]:
             emb = multi_domain_rbf_precompute(V, F, W, c.C, c.fid, c.B, centre_bone=c.bone,
                                               bone_names=names if len(names) == W.shape[1] else None)
             p = emb.partition
-            from primo.reproduce.table1 import bend_pose
 
             bent = bend_pose(V, F, W)[0]
             rows.append({"bent_bone_merged": any(len(b) > 1 and bent in b for b in p.domain_bones),"model": name, "bones": int(W.shape[1]), "centres": n, "sampling": sampling,
@@ -233,10 +221,7 @@ def _ancestors(parents, bones):
 
 
 def run(out_dir: Path) -> dict:
-    from primo.pipeline import bone_index, pipeline_precompute
-    from primo.pose import descendants
     from primo.render import render_meshes_grid
-    from primo.skinning import lbs
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -246,7 +231,7 @@ def run(out_dir: Path) -> dict:
         say(note)
     pipe = pipeline_precompute(scene, progress=True)
     m = pipe.model
-    keyed = [bone_index(m, k["bone"], "fig2") for k in scene.animation["keys"]]
+    keyed = pipe.keyed_bones.tolist()
     moving = descendants(pipe.parents, keyed)
     results = solve_frames(pipe, label="cage solve")
     last = results[-1]
@@ -260,7 +245,6 @@ def run(out_dir: Path) -> dict:
     others = static & ~np.isin(dom, list(own))
     band = seam_band(m.F, m.W, 3, between=(moving, [b for b in range(m.n_bones) if b not in moving]))
     # centres that the skeleton keeps still: how much interplay the cage itself brings
-    from embedding.sampling import barycentric_interpolate
 
     Wc = barycentric_interpolate(m.W, m.F, pipe.centres.fid, pipe.centres.B)
     cstat = Wc[:, moving].sum(1) < 1e-3
@@ -270,7 +254,7 @@ def run(out_dir: Path) -> dict:
     surfaces = [("lbs", "LBS (skeleton reference)", lbs(m.V, m.W, R, t), None, None, None, None)]
     quota = None
     for meth, label, changes in [(mm, ll, {"method": mm}) for mm, ll in METHODS] + list(VARIANTS):
-        if changes == {"method": scene.embedding["method"]}:
+        if changes == {"method": scene.embedding.method}:
             emb, setup, Uv = pipe.embedding, pipe.setup_ms["embedding"], U
         else:
             say(f"embedding {meth}: precompute")
@@ -411,11 +395,11 @@ def _readme(scene, m, note, table, r, centre_drag, diag, n_centres, pipe, fs, se
 
 Model: {m.name}, {m.n_vertices} vertices, {len(m.F)} triangles, {m.n_bones} bones{' — ' + note if note else ''}.
 The middle finger bends 60 degrees toward the palm at the knuckle over {pipe.n_frames} frames; every
-other bone is fixed. Cage: {pipe.cage.n_cells} cells ({scene.cage['cells']} along the longest axis), PriMO
+other bone is fixed. Cage: {pipe.cage.n_cells} cells ({scene.cage.cells} along the longest axis), PriMO
 {fs['primo_ms']:.0f} ms a frame, at most {fs['iterations_max']} solver iterations. {n_centres} Poisson-disk
 centres; every embedding gets the same centre displacements (the quota rows: their own centres, moved by
 the same cage) and, unless the row says otherwise, the scene's seam smoothing
-({scene.embedding['smoothing_iterations']} cotangent iterations of the {scene.embedding['smoothing']}, band {scene.embedding['band']},
+({scene.embedding.smoothing_iterations} cotangent iterations of the {scene.embedding.smoothing}, band {scene.embedding.band},
 the paper's numbers). LBS of the same skeleton pose is the reference for what should move.
 
 {markdown_table(rows, MAIN)}

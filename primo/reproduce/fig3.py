@@ -36,10 +36,13 @@ import numpy as np
 
 from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import (closeup, load_reproduction_scene, machine, say, solve_frames,
-                                    centre_displacements, trilinear)
+from primo.pipeline import pipeline_precompute
+from primo.pose import descendants
+from primo.reproduce.common import (centre_displacements, closeup, load_reproduction_scene, machine, say,
+                                    solve_frames, trilinear)
 from primo.reproduce.fig2 import embedding_variant, quota_centres
 from primo.reproduce.measures import edge_dihedrals, frame_stats, seam_measure, volume_change, write_table
+from primo.skinning import dqs, lbs
 
 # The built-in Armadillo-like character's right forearm runs elbow (0.68, 1.585, -0.165) ->
 # wrist (0.88, 1.70, -0.40): unit axis (0.608, 0.350, -0.714); 150 degrees about it.
@@ -97,10 +100,7 @@ def _view_dirs(model, bone):
 
 
 def run_case(scene_name, fallback, paper_iters, title, view, tmp):
-    from primo.pipeline import bone_index, pipeline_precompute
-    from primo.pose import descendants
     from primo.render import render_meshes_grid
-    from primo.skinning import dqs, lbs
 
     print(f"fig3: {title} (scene {scene_name})", flush=True)
     scene, note = load_reproduction_scene(scene_name, fallback)
@@ -108,7 +108,7 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
         say(note)
     pipe = pipeline_precompute(scene, progress=True)
     m = pipe.model
-    keyed = [bone_index(m, k["bone"], scene_name) for k in scene.animation["keys"]]
+    keyed = pipe.keyed_bones.tolist()
     moving = descendants(pipe.parents, keyed)
     results = solve_frames(pipe, label="cage solve")
     fs = frame_stats(results)
@@ -124,7 +124,7 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
         it = changes["smoothing_iterations"]
         Uv, centres = U, None
         try:
-            if meth == "multi" and it == scene.embedding["smoothing_iterations"]:
+            if meth == "multi" and it == scene.embedding.smoothing_iterations:
                 emb, setup = pipe.embedding, pipe.setup_ms["embedding"]
             else:
                 if changes.get("sampling") == "quota":

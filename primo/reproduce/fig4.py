@@ -20,9 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
+from primo.pipeline import pipeline_precompute
 from primo.reproduce.common import load_reproduction_scene, machine, say, trilinear
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
+from primo.skinning import dqs, lbs
 from primo.threads import thread_limit
 
 PAPER_PRIMO_MS = 1640.0
@@ -41,10 +44,7 @@ def run(out_dir: Path) -> dict:
 def _run(out_dir: Path) -> dict:
     from tqdm import tqdm
 
-    from embedding.domains import seam_band
-    from primo.pipeline import pipeline_precompute
     from primo.render import render_meshes_grid
-    from primo.skinning import dqs, lbs
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -105,7 +105,7 @@ def _run(out_dir: Path) -> dict:
         say(f"{name:9s} embed {rows[-1]['embed_ms_mean']:.2f} ms, volume at peak {vol[peak]:+.2f} %, "
             f"seam max {sm['max_deg']:.1f} deg")
 
-    shots = [f for f in (scene.output["pictures"] or [0, n // 2, n - 1]) if 0 <= f < n]
+    shots = [f for f in (scene.output.pictures or [0, n // 2, n - 1]) if 0 <= f < n]
     with atomic_dir(out_dir) as tmp:
         table = write_table(tmp, rows, COLUMNS)
         items = [(V["multi"][f], m.F, {}, f"frame {f}") for f in shots]
@@ -151,7 +151,7 @@ def _readme(scene, pipe, note, table, rows, fs, peak, shots, seconds) -> str:
 `primo reproduce fig4` (scene `scenes/fig4.toml`, {seconds:.0f} s on {machine()}).
 
 {m.name}: {m.n_vertices} vertices, {len(m.F)} triangles, {m.n_bones} bones{' — ' + note if note else ''}.
-Cage {pipe.cage.n_cells} cells ({scene.cage['cells']} along the longest axis, {len(pipe.handle_cells)} handle cells),
+Cage {pipe.cage.n_cells} cells ({scene.cage.cells} along the longest axis, {len(pipe.handle_cells)} handle cells),
 solver back-end {pipe.solver.backend}; {len(pipe.centres)} centres; {pipe.n_frames} frames, warm-started.
 Times are per frame, in ms; volume in % of the rest volume; seam in degrees at frame {peak} (the most deformed).
 

@@ -26,7 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as _np
 import numpy as np
+import scipy
+from scipy.interpolate import RBFInterpolator
 
 from embedding.baselines import single_rbf_precompute
 from embedding.domains import dominant_bone, seam_vertices
@@ -34,6 +37,7 @@ from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import barycentric_interpolate, poisson_disk_centres
 from embedding.sigma import SIGMA_FACTOR
 from embedding.surface import crop_faces, surface_precompute
+from primo.models.catalogue import character_model
 from primo.output import check_files_into, write_into
 from primo.threads import thread_limit
 
@@ -106,8 +110,6 @@ def lbs_centre_frames(
 
 def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, sigma_factor, smooth, init_repeats,
              min_centres):
-    from scipy.interpolate import RBFInterpolator
-
     load0 = os.getloadavg()[0]
     s = poisson_disk_centres(V, F, n, seed=seed)
     Us = lbs_centre_frames(V, F, W, s.C, s.fid, s.B, frames)
@@ -341,9 +343,6 @@ def table1(
 
 
 def _markdown(results, samples, V, F, W, model_name, settings) -> str:
-    import numpy as _np
-    import scipy
-
     loads = [x for n in samples for x in results[n]["load"]]
     L = [f"# Table 1: embedding timings ({model_name})", ""]
     L += [
@@ -552,7 +551,5 @@ def _plot(results, samples) -> bytes:
 
 def run(out_dir: str | os.PathLike = "results/table1", **kw) -> list[dict]:
     """Table 1 on the paper's model (``primo.models.paper.table1_model()``), written to ``out_dir``."""
-    from primo.models.catalogue import character_model
-
     model = character_model("table1")  # built once, then read from the model cache
     return table1(out_dir, model.V, model.F, model.W, model_name=model.name, **kw)

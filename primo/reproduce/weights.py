@@ -18,10 +18,13 @@ import time
 import numpy as np
 
 from primo.data import shared_file
+from primo.models.characters import bone_parents, hand_like
 from primo.models.io import read_model
 from primo.models.model import Model
+from primo.models.paper import builtin_armadillo, paper_armadillo
 from primo.models.weights import bone_heat_weights, dominant_bone_agreement
 from primo.output import atomic_dir, atomic_write_text
+from primo.pose import bone_parents_from_joints
 
 SHIPPED = {
     "arm": ("libigl-tutorial-data/arm.obj", "libigl-tutorial-data/arm.tgf", "libigl-tutorial-data/arm-weights.dmat"),
@@ -54,8 +57,6 @@ def finger_spill(model: Model, W: np.ndarray, W_ref: np.ndarray | None = None, *
 
     Returns the largest and the mean spilled weight.
     """
-    from primo.pose import bone_parents_from_joints
-
     P = bone_parents_from_joints(model.BE) if parents is None else np.asarray(parents)
     children = {b: [c for c in range(len(P)) if P[c] == b] for b in range(len(P))}
     hub = max(children, key=lambda b: len(children[b]))
@@ -77,7 +78,6 @@ def finger_spill(model: Model, W: np.ndarray, W_ref: np.ndarray | None = None, *
 
 def run(out_dir: str | os.PathLike = "results/weights", repeats: int = 5) -> dict:
     """Measure automatic weights and write ``weights.csv``, ``weights.md`` and pictures into ``out_dir``."""
-    from primo.models.paper import builtin_armadillo, paper_armadillo
     from primo.render import render_meshes_grid
 
     rows, notes = [], []
@@ -89,9 +89,6 @@ def run(out_dir: str | os.PathLike = "results/weights", repeats: int = 5) -> dic
     W_arma, s_arma = timed_weights(arma, repeats)
     rows.append({"model": arma.name, "vertices": arma.n_vertices, "bones": arma.n_bones, "seconds": s_arma,
                  "heat": 4.0, "agreement": "", "l1": "", "spill_max": "", "spill_mean": ""})
-    from primo.models.characters import hand_like
-
-    from primo.models.characters import bone_parents
 
     builtin_hand = None
     for m in (builtin_armadillo(None, bones="full"), hand_like()):
