@@ -10,8 +10,8 @@ import dataclasses
 
 import numpy as np
 
-from embedding.synthetic import uv_sphere
 from primo import InputError, Model, Scene, frames, load_scene, pipeline_precompute
+from primo.models.characters import uv_sphere
 
 scene = Scene.from_dict({
     "model": {"character": "armadillo", "vertices": 1500},

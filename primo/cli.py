@@ -209,7 +209,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     else:
         from primo.scene import load_scene
 
-        d = Path(os.path.abspath(load_scene(sw.scene, sw.fixed).output["dir"]))
+        d = Path(os.path.abspath(load_scene(sw.scene, sw.fixed).output.dir))
         out = d.with_name(d.name + "_sweep")
     with _output_folder(out, args.force, f"sweep {portable_path(args.scene)}") as out:
         t0 = time.perf_counter()

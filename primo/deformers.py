@@ -23,9 +23,9 @@ import numpy as np
 
 from embedding.baselines import geodesic_rbf_precompute, single_rbf_precompute
 from embedding.domains import partition_domains, seam_band
-from embedding.rbf import multi_domain_rbf_precompute, RBFEmbedding
-from embedding.sampling import max_poisson_samples, poisson_disk_centres, poisson_disk_quota_centres, SurfaceSamples
-from primo.cage import Cage, rigid_transform_points, surface_point_cells, TrilinearEmbedding
+from embedding.rbf import RBFEmbedding, multi_domain_rbf_precompute
+from embedding.sampling import SurfaceSamples, max_poisson_samples, poisson_disk_centres, poisson_disk_quota_centres
+from primo.cage import Cage, TrilinearEmbedding, rigid_transform_points, surface_point_cells
 from primo.errors import InputError
 from primo.models.model import Model
 from primo.scene import EmbeddingSpec

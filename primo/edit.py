@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from primo.errors import InputError
 from primo.animation import bone_index
 from primo.pipeline import FrameResult, Pipeline, frames, pipeline_precompute
-from primo.scene import SCHEMA, Scene, load_scene
+from primo.scene import SCHEMA, HandleSpec, Scene, load_scene
 from primo.solver import extrapolate
 
 UP_AXES = ("+x", "+y", "+z", "-x", "-y", "-z")
@@ -204,13 +204,13 @@ class EditSession:
         self.edited = True
         self._moved.add(("handle", i))
 
-    def _handle_spec(self, i: int) -> dict:
+    def _handle_spec(self, i: int) -> HandleSpec:
         """Handle ``i``'s keys as the motion keys of a ``[[animation.handles]]`` table."""
         k = self.handle_keys[i]
         fr = sorted(k)
-        return {"fixed": False, "frames": fr, "targets": None, "rotation_mode": "axis-angle",
-                "offsets": [[float(x) for x in k[f][1]] for f in fr],
-                "rotations": [[float(x) for x in np.rad2deg(Rotation.from_matrix(k[f][0]).as_rotvec())] for f in fr]}
+        return HandleSpec(frames=tuple(fr), offsets=tuple(tuple(float(x) for x in k[f][1]) for f in fr),
+                          rotations=tuple(tuple(float(x) for x in np.rad2deg(Rotation.from_matrix(k[f][0]).as_rotvec()))
+                                          for f in fr))
 
     # ------------------------------------------------------------------ solving
     def solve(self, f: int | None = None) -> FrameResult:
@@ -304,8 +304,8 @@ class EditSession:
                     t["group"] = os.path.relpath(spec.group, here)
                 if h.fixed or not self.handle_keys[i]:
                     continue
-                t.update({k: v for k, v in self._handle_spec(i).items() if k in ("frames", "offsets", "rotations",
-                                                                                  "rotation_mode")})
+                keys = self._handle_spec(i)
+                t.update({k: getattr(keys, k) for k in ("frames", "offsets", "rotations", "rotation_mode")})
                 t.pop("targets", None)  # the keys are offsets now (no jump to check)
                 t.pop("jump", None)
             anim["handles"] = tables

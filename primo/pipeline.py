@@ -25,10 +25,10 @@ import numpy as np
 
 from primo.animation import bone_poses, driving_bones
 from primo.cage import Cage, voxelize
-from primo.deformers import deformer_precompute, RBFDeformer, TrilinearDeformer
+from primo.deformers import RBFDeformer, TrilinearDeformer, deformer_precompute
 from primo.errors import InputError
-from primo.handles import (bone_handle_cells, bone_handle_motion, domain_weights, Drags, drags_precompute,
-                           handles_precompute, HandleSet, soft_point_weights)
+from primo.handles import (Drags, HandleSet, bone_handle_cells, bone_handle_motion, domain_weights, drags_precompute,
+                           handles_precompute, soft_point_weights)
 from primo.limits import MAX_CELLS
 from primo.linalg import available_backends
 from primo.models.characters import bone_parents
@@ -36,7 +36,7 @@ from primo.models.load import load_model
 from primo.models.model import Model
 from primo.pose import topological_order
 from primo.scene import Scene
-from primo.solver import extrapolate, PrimoSolver
+from primo.solver import PrimoSolver, extrapolate
 
 __all__ = ["FrameResult", "Pipeline", "pipeline_precompute", "frames"]
 

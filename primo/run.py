@@ -14,7 +14,7 @@ from primo.export import Exporter
 from primo.linalg import available_backends
 from primo.output import (atomic_dir, atomic_write_json, atomic_write_text, check_output_dir, portable_path,
                           strict_json)
-from primo.pipeline import FrameResult, frames, Pipeline, pipeline_precompute
+from primo.pipeline import FrameResult, Pipeline, frames, pipeline_precompute
 from primo.scene import Scene
 from primo.threads import thread_limit
 

@@ -58,10 +58,10 @@ import numpy as np
 import embedding
 import primo
 from primo.errors import InputError
-from primo.output import atomic_dir, atomic_write_json, OutputError, portable_path
+from primo.output import OutputError, atomic_dir, atomic_write_json, portable_path
 from primo.pipeline import frames, pipeline_precompute
 from primo.reproduce.measures import markdown_table, seam_measure, volume_change
-from primo.run import frame_threads, TIMING_COLUMNS, timing_row
+from primo.run import TIMING_COLUMNS, frame_threads, timing_row
 from primo.scene import load_scene, parse_override
 from primo.threads import thread_limit
 

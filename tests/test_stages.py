@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from embedding.domains import MIN_CENTRES
-from embedding.synthetic import uv_sphere
 from primo.cage import voxelize
 from primo.constraints import rigid_handle_motion
 from primo.deformers import RBFDeformer, TrilinearDeformer, deformer_precompute
 from primo.errors import InputError
 from primo.handles import DEFAULT_HANDLE_RADIUS, bone_handle_motion
+from primo.models.characters import uv_sphere
 from primo.models.load import load_model
 from primo.models.model import Model
 from primo.models.weights import DEFAULT_HEAT

@@ -18,7 +18,7 @@ from primo.deformers import rbf_embedding
 from primo.errors import InputError
 from primo.pipeline import frames
 from primo.run import frame_threads
-from primo.scene import load_scene, Scene
+from primo.scene import Scene, load_scene
 
 SCENES = scenes_dir()
 
