@@ -782,8 +782,8 @@ def mesh_scene(mesh: Path, skeleton: Path | None = None, handles: list[str] = ()
         child = {int(j): b for b, j in enumerate(BE[:, 1])}
         roots = [b for b in range(len(BE)) if int(BE[b, 0]) not in child]
         anim["keys"] = [{"bone": f"bone{b}", "frames": [0], "rotations": [[0.0, 0.0, 0.0]]} for b in roots]
-    elif not tables:
-        V, _ = read_mesh(mesh)
+    V, _ = read_mesh(mesh)
+    if skeleton is None and not tables:
         lo, hi = V.min(axis=0), V.max(axis=0)
         c, r = (lo + hi) / 2, 0.15 * float(np.linalg.norm(hi - lo))
         raise InputError(f"--mesh {mesh.name}: without --skeleton give the handles to drag, e.g. --handle "
@@ -792,8 +792,9 @@ def mesh_scene(mesh: Path, skeleton: Path | None = None, handles: list[str] = ()
                          f"{', '.join(f'{a:.3g}..{b:.3g}' for a, b in zip(lo, hi))})")
     if tables:
         anim["handles"] = tables
-    return {"scene": {"name": mesh.stem}, "model": model, "animation": anim,
-            "output": {"dir": str(Path.cwd() / f"{mesh.stem}-primo")}}
+    # the scene's default of 300 centres, or a third of a small mesh's vertices
+    return {"scene": {"name": mesh.stem}, "model": model, "embedding": {"centres": int(min(300, max(8, len(V) // 3)))},
+            "animation": anim, "output": {"dir": str(Path.cwd() / f"{mesh.stem}-primo")}}
 
 
 def edit_main(scene_path: Path | None, overrides: dict, *, host: str, port: int, up: str, save: Path | None,

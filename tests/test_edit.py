@@ -261,6 +261,12 @@ def _bar(tmp_path):
     return tmp_path / "bar.obj"
 
 
+def _read(mesh):
+    from primo.models.io import read_mesh
+
+    return read_mesh(mesh)[0]
+
+
 def test_mesh_without_scene_handles_move_turn_and_save(tmp_path, monkeypatch):
     """--mesh with a moved-and-turned sphere region and a fixed box: Save writes a scene primo run reproduces."""
     from primo.edit import EditSession, mesh_scene
@@ -270,6 +276,7 @@ def test_mesh_without_scene_handles_move_turn_and_save(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     mesh = _bar(tmp_path)
     raw = mesh_scene(mesh, handles=["tip=sphere:4,0,0,0.8"], fixed=["box:-1,-1,-1,0.5,1,1"], frames=3)
+    assert raw["embedding"]["centres"] == len(_read(mesh)) // 3  # a small mesh: a third of its vertices
     raw["cage"] = {"cells": 8}
     raw["embedding"] = {"centres": 30}
     s = EditSession(scene_from_dict(raw, name="--mesh bar.obj"), raw, source="--mesh bar.obj")
