@@ -81,7 +81,7 @@ class EditSession:
         for k, b in zip(a["keys"], keyed):
             rot = rotations_from_degrees(np.asarray(k["rotations"]), k["mode"] or a["rotation_mode"]).as_matrix()
             self.keys.setdefault(b, {}).update({int(f): r for f, r in zip(k["frames"], rot)})
-            if k.get("translations") is not None:
+            if k["translations"] is not None:
                 self.tkeys[b] = {int(f): np.asarray(u, dtype=np.float64) for f, u in zip(k["frames"], k["translations"])}
         self.editable_bones = [] if self.file_animation else [int(b) for b in driving if b not in set(fixed)]
         self.movable_bones = [b for b in self.editable_bones if p.parents[b] < 0]  # roots: they also translate
