@@ -36,10 +36,10 @@ def main(argv=None) -> int:
     with threadpool_limits(1):
         pipe = pipeline_precompute(load_scene(ROOT / "scenes" / "default.toml"))
         m, labels = pipe.model, vertex_domains(pipe)
-        kept = {f: pipe.frame(f) for f in range(max(pipe.scene.output["pictures"]) + 1)}
+        kept = {f: pipe.frame(f) for f in range(max(pipe.scene.output.pictures) + 1)}
         items = [(m.V, m.F, {"vertex_labels": labels, "points": pipe.centres.C}, "rest, with RBF centres")]
         items += [(kept[f].V, m.F, {"vertex_labels": labels, "ghost": m.V}, f"frame {f}")
-                  for f in pipe.scene.output["pictures"]]
+                  for f in pipe.scene.output.pictures]
         out = args.out or Path(tempfile.mkdtemp())
         out.mkdir(parents=True, exist_ok=True)
         times = {b: {"wall": [], "cpu": []} for b in ("raster", "matplotlib")}
