@@ -29,11 +29,10 @@ from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from embedding._open3d import open3d_core
 from embedding._validate import as_mesh
 from embedding.surface import check_closed, half_edges
 
-from .pieces import voxel_pieces
+from .pieces import column_crossings, voxel_pieces
 
 DEFAULT_MAX_GRID_CELLS = 4_000_000
 #: Sub-voxel samples per cell edge for finding the pieces of solid in a voxel: gaps wider
@@ -194,17 +193,18 @@ def _surface_cells(V, F, origin, h, shape, chunk=400_000):
     return np.unique(np.concatenate(out)) if out else np.zeros(0, np.int64)
 
 
-def _inside(V, F, P):
-    o3d = open3d_core()  # its compiled core only: the full import pulls dash and plotly
+def _centres_inside(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float, shape: np.ndarray) -> np.ndarray:
+    """Whether each grid cell's centre is inside the closed surface, flat in C order: (prod(shape),) bool.
 
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(V.astype(np.float32))
-    mesh.triangle.indices = o3d.core.Tensor(F.astype(np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(mesh)
-    # three rays per point with a majority vote makes the parity test robust to grazing hits
-    occ = scene.compute_occupancy(o3d.core.Tensor(P.astype(np.float32)), nsamples=3).numpy()
-    return occ > 0.5
+    Exact parity along the vertical column through each centre
+    (:func:`primo.pieces.column_crossings`: a column through a mesh vertex or
+    edge is counted once, by a fixed symbolic perturbation)."""
+    nx, ny, nz = (int(x) for x in shape)
+    col, z = column_crossings(V, F, float(origin[0]), float(origin[1]), h, nx, ny)
+    # a crossing at height z flips the parity of every centre above it
+    k = np.clip(np.ceil((z - origin[2]) / h - 0.5), 0, nz).astype(np.int64)
+    flips = np.bincount(col * (nz + 1) + k, minlength=nx * ny * (nz + 1)).reshape(nx * ny, nz + 1)
+    return ((np.cumsum(flips[:, :nz], axis=1) & 1) == 1).reshape(-1)
 
 
 def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, cells_per_axis: int | None = None, *,
@@ -265,8 +265,7 @@ def voxelize(V: np.ndarray, F: np.ndarray, h: float | None = None, cells_per_axi
                          f"max_grid_cells={max_grid_cells}; use a larger cell size")
     origin = bmin.copy()
     surf = _surface_cells(V, F, origin, h, shape)
-    all_ijk = np.indices(tuple(shape)).reshape(3, -1).T
-    inside = np.flatnonzero(_inside(V, F, origin + (all_ijk + 0.5) * h))
+    inside = np.flatnonzero(_centres_inside(V, F, origin, h, shape))
     flat = np.union1d(surf, inside)
     if flat.size < 2:
         raise ValueError(f"h: cell size {h:.4g} gives {flat.size} cell(s); the cage needs at least two")

@@ -173,3 +173,16 @@ def topology_report(V, F) -> dict:
         "mean_area": float(areas.mean()),
         "unreferenced": int(m - len(np.unique(F))),
     }
+
+
+def open3d_inside(V: np.ndarray, F: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Points inside a closed surface by Open3D's ray casting (three rays, majority vote): an independent reference."""
+    from embedding._open3d import open3d_core
+
+    o3d = open3d_core()
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(V.astype(np.float32))
+    mesh.triangle.indices = o3d.core.Tensor(F.astype(np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(mesh)
+    return scene.compute_occupancy(o3d.core.Tensor(P.astype(np.float32)), nsamples=3).numpy() > 0.5

@@ -114,3 +114,19 @@ def test_box_cage_and_region_selection():
     c = box_cage((3, 2, 2), h=2.0)
     assert c.n_cells == 12 and c.n_faces == 2 * 2 * 2 + 3 * 1 * 2 + 3 * 2 * 1
     assert len(cells_in_box(c, hi=(2.0, 10, 10))) == 4
+
+
+@pytest.mark.parametrize("name,cells", [("armadillo", 24), ("hand", 40)])
+def test_cell_centres_inside_agree_with_open3d_ray_casting(name, cells):
+    """The cage's exact column parity against an independent test: Open3D's ray-cast occupancy."""
+    from meshes import open3d_inside
+    from primo.cage import _centres_inside
+    from primo.models.catalogue import character_model
+
+    m = character_model(name, None)
+    h = float(np.ptp(m.V, 0).max()) / cells
+    shape = np.maximum(1, np.ceil(np.ptp(m.V, 0) / h - 1e-9)).astype(np.int64)
+    P = m.V.min(0) + (np.indices(tuple(shape)).reshape(3, -1).T + 0.5) * h
+    ref = open3d_inside(m.V, m.F, P)
+    got = _centres_inside(m.V, m.F, m.V.min(0), h, shape)
+    assert got.sum() > 50 and (got == ref).all()

@@ -268,7 +268,7 @@ def test_column_parity_is_exact_through_vertices_and_edges():
 
 def test_column_parity_agrees_with_ray_casting():
     pytest.importorskip("open3d")
-    from primo.cage import _inside
+    from meshes import open3d_inside
 
     V, F = u_tube(gap=0.012, n_along=30)
     d = 0.013
@@ -280,7 +280,7 @@ def test_column_parity_agrees_with_ray_casting():
     zq = rng.uniform(V[:, 2].min(), V[:, 2].max(), 4000)
     mine = np.array([(np.sum((col == a * ny + b) & (z < q)) % 2) == 1 for a, b, q in zip(i, j, zq)])
     P = np.stack([lo[0] + (i + 0.5) * d, lo[1] + (j + 0.5) * d, zq], 1)
-    assert (mine == _inside(V, F, P)).mean() > 0.999
+    assert (mine == open3d_inside(V, F, P)).mean() > 0.999
 
 
 def test_bad_sub_is_a_clear_error():
