@@ -33,8 +33,9 @@ from .energy import rodrigues
 from .errors import InputError
 from .linalg import available_backends, mkl_library
 from .models.characters import armadillo_like
-from .models.io import read_mesh
+from .models.load import load_model
 from .output import check_files_into, write_into
+from .scene import ModelSpec
 from .solver import PrimoSolver, extrapolate
 from .threads import thread_limit
 
@@ -56,8 +57,8 @@ def load_armadillo() -> tuple[np.ndarray, np.ndarray, str]:
     """(V, F, source): the shared 5k Armadillo, else the built-in Armadillo-like character."""
     path = shared_file("armadillo_5k.obj")
     if path is not None:
-        V, F = read_mesh(path)
-        return V, F, str(path.name)
+        m = load_model(ModelSpec(mesh=path))  # the one model loader (a mesh alone: no skeleton, no weights)
+        return m.V, m.F, str(path.name)
     m = armadillo_like()
     return np.asarray(m.V, float), np.asarray(m.F, np.int64), "armadillo_like (built-in)"
 

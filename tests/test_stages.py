@@ -68,6 +68,17 @@ def test_scene_is_frozen_and_derives_after_checking(tmp_path):
             {"name": "handle1", "centre": [0, 0, 0], "radius": 0.1, "fixed": True}]}})
 
 
+def test_a_model_in_memory_refuses_file_keys_and_bad_arrays():
+    with pytest.raises(InputError, match=r"--set 'model.mesh': \[model\] in <dict> is an in-memory model"):
+        Scene.from_dict(_bar_scene(_bar()), overrides={"model.mesh": "x.obj"})
+    with pytest.raises(InputError, match=r"^<dict>: \[model\]: bone keys, fixed bones and animation files need a skeleton"):
+        Scene.from_dict(_bar_scene(dataclasses.replace(_bar(), C=None, BE=None, bone_names=[])))
+    bad = _bar()
+    bad.V[3] = np.nan
+    with pytest.raises(InputError, match=r"scene.toml: \[model\] \(bar\): vertices contains NaN"):
+        pipeline_precompute(Scene.from_dict(_bar_scene(bad)))
+
+
 def test_load_model_in_memory_is_checked_and_copied():
     bar = _bar()
     m = load_model(bar)
