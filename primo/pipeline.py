@@ -210,7 +210,7 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
         leaves ``Pipeline.solver`` None: such a pipeline describes, it cannot run frames.
     """
     say = (lambda msg: print(f"  {msg}", flush=True)) if progress else (lambda msg: None)
-    where = f"{scene.path}: "
+    where = f"{scene.source or scene.path}: "
     ms = {}
     t = time.perf_counter()
     model = load_model(scene.model, where=f"{where}[model]")
@@ -242,10 +242,10 @@ def pipeline_precompute(scene: Scene, *, progress: bool = False, solver: bool = 
     a = scene.animation
     pose_R, pose_t = bone_poses(scene.animation, model, parents, keyed, where)
     n_frames = pose_R.shape[0]
-    drags = drags_precompute(a.drag, model.V, cage, n_frames, str(scene.path))
+    drags = drags_precompute(a.drag, model.V, cage, n_frames, where[:-2])
     regions = None
     if a.handles:
-        regions = handles_precompute(a.handles, model.V, cage, n_frames, str(scene.path), taken=handle_cells)
+        regions = handles_precompute(a.handles, model.V, cage, n_frames, where[:-2], taken=handle_cells)
         say("handles: " + ", ".join(f"{h.name} ({len(h.cells)} cells, {'hard' if h.weight is None else f'weight {h.weight:g}'})"
                                     for h in regions.handles))
     # Soft points: the drags', then the soft handles'; each drag and each soft handle is a group whose
@@ -295,7 +295,7 @@ def _build_cage(scene: Scene, model: Model) -> Cage:
         key, value = "cell_size", f"{c.cell_size:g}"
         n = extent / c.cell_size
         if not 2 <= n <= MAX_CELLS:
-            raise InputError(f"{scene.path}: [cage] cell_size: {value} gives {n:.3g} cells along the model's "
+            raise InputError(f"{scene.source or scene.path}: [cage] cell_size: {value} gives {n:.3g} cells along the model's "
                              f"longest axis ({extent:.4g} long); choose it for 2..{MAX_CELLS} cells "
                              f"({extent / MAX_CELLS:.4g}..{extent / 2:.4g})")
     else:
@@ -311,4 +311,4 @@ def _build_cage(scene: Scene, model: Model) -> Cage:
         reason = re.sub(r"^(h|cells_per_axis|V, F|V|F): ", "", reason)
         advice = ("the cage must be one connected piece: if the mesh is in several parts, join them; "
                   "else use smaller cells" if "connected" in reason else "try other cells or cell_size")
-        raise InputError(f"{scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); {advice}") from None
+        raise InputError(f"{scene.source or scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); {advice}") from None

@@ -210,10 +210,12 @@ class Scene:
     """A validated scene: its sections, paths made absolute.
 
     ``path`` is the scene file (for a dict, ``base_dir/scene.toml``, which need not
-    exist); ``name``, ``seed`` and ``threads`` are the ``[scene]`` table.
+    exist); ``source`` is how messages name the scene (the file, or ``<dict>``);
+    ``name``, ``seed`` and ``threads`` are the ``[scene]`` table.
     """
 
     path: Path
+    source: str = ""
     name: str = _key("str", "scene")
     seed: int = _key("int", 0)
     threads: int = _key("int", 1)
@@ -728,7 +730,7 @@ def _validate(raw: dict, overrides: dict[str, Any] | None, name: str, path: Path
         if key in anim:
             anim[key] = tuple(_build(cls, item) for item in anim[key])
     sections = {sec: _build(cls, conv[sec]) for sec, cls in SECTIONS.items() if sec not in ("model", "animation")}
-    s = Scene(path=path, **{"name": default_name[:MAX_NAME] or "scene", **conv["scene"]},
+    s = Scene(path=path, source=name, **{"name": default_name[:MAX_NAME] or "scene", **conv["scene"]},
               model=model if in_memory else _build(ModelSpec, conv["model"]),
               animation=_build(AnimationSpec, anim), **sections)
     _check(s, name, given)

@@ -54,7 +54,8 @@ def test_scene_from_dict_equals_load_scene_of_the_same_file():
     a = load_scene(path)
     b = Scene.from_dict(raw, base_dir=path.parent)
     assert b.path == path.parent / "scene.toml" and b != a
-    assert dataclasses.replace(b, path=a.path) == a
+    assert b.source == "<dict>" and a.source == str(path)  # how messages name them
+    assert dataclasses.replace(b, path=a.path, source=a.source) == a
     assert scene_from_dict(raw, path.parent) == b  # the older spelling
 
 

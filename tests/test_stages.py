@@ -75,7 +75,7 @@ def test_a_model_in_memory_refuses_file_keys_and_bad_arrays():
         Scene.from_dict(_bar_scene(dataclasses.replace(_bar(), C=None, BE=None, bone_names=[])))
     bad = _bar()
     bad.V[3] = np.nan
-    with pytest.raises(InputError, match=r"scene.toml: \[model\] \(bar\): vertices contains NaN"):
+    with pytest.raises(InputError, match=r"^<dict>: \[model\] \(bar\): vertices contains NaN"):
         pipeline_precompute(Scene.from_dict(_bar_scene(bad)))
 
 
