@@ -413,3 +413,34 @@ def test_polar_extrapolation_matches_the_svd_projection():
     assert np.abs(extrapolate(Ra[1], Ra[0])[0] - rodrigues(3 * w) @ R0).max() <= 1e-14
     assert extrapolate(Ra[1], None)[0] is Ra[1].R
 
+
+
+def test_pcg_decrement_identity_and_estimate():
+    # for a CG iterate x with residual r (b = -g), lambda^2 = b^T H^-1 b = b.x + r^T H^-1 r exactly (r is
+    # orthogonal to x); the stopping test's estimate replaces r^T H^-1 r by r.z. Checked against a dense
+    # solve, with a stale preconditioner (rest factor, cells rotated) and CG cut short after two steps
+    c = bar(8, 2, 2)
+    a, b_ = ends(c)
+    # a double-precision factor: a single-precision one is linear and symmetric only to 1e-7
+    s = PrimoSolver(c, np.r_[a, b_], hessian="gn", precond="rest", cg_maxiter=2, precond_single=False)
+    R = rodrigues(np.random.default_rng(3).normal(size=(c.n_cells, 3)) * 0.4)
+    data = s._bsr(R)
+    H = s.pattern.bsr(data).toarray()
+    b = np.random.default_rng(4).normal(size=H.shape[0])
+    s._eta, s._dec_target = 1e-14, 0.0
+    x, k, neg = s._pcg(data, b, R[s.free])
+    assert k == 2 and not neg
+    r = b - H @ x
+    exact = float(b @ np.linalg.solve(H, b))
+    assert abs(float(b @ x) + float(r @ np.linalg.solve(H, r)) - exact) <= 1e-9 * exact
+    assert float(b @ x) < s._dec  # the estimate adds the residual's part to CG's lower bound
+
+
+def test_pcg_converged_solves_pass_the_tight_first_order_test():
+    # a solve that says "decrement" with PCG (estimate, early CG exit) is confirmed by the certificate's
+    # tight solve at its end point, on the bend of the large-deformation test
+    *_, s, a, b, axis, out = large_deformation("bend150")
+    for r in out:
+        assert r.stop_reason in ("decrement", "gradient")
+        reason, dec = s.first_order_test(r.R, r.t, rel_tol=1e-7)
+        assert reason is not None and dec <= 1e-7
