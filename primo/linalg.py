@@ -328,7 +328,9 @@ class _Pardiso(Factorization):
 
     def _factor(self, bsr_data):
         p = self.pattern
-        self.a = np.ascontiguousarray(bsr_data.reshape(-1)[p.csr_from_bsr[p.upper]], dtype=self.dtype)
+        if not hasattr(self, "_gather"):
+            self._gather = p.csr_from_bsr[p.upper]  # flat BSR position of every upper-triangle CSR entry
+        self.a = np.ascontiguousarray(bsr_data.reshape(-1)[self._gather], dtype=self.dtype)
         dummy = np.zeros(p.shape[0], self.dtype)
         import threading
 

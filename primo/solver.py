@@ -653,7 +653,7 @@ class PrimoSolver:
             self._dec = float(b @ d)
             return d, 0, False
         if self.linear == "pcg":
-            return self._pcg(data, b, R[self.free])
+            return self._pcg(data, b, R[self.free], Kf)
         self._dec = np.inf  # set below from the step, exact for a direct solve
         try:
             self.fac.factor(data)
@@ -710,17 +710,22 @@ class PrimoSolver:
 
         return prec
 
-    def _refresh(self, data, Rf):
+    def _refresh(self, data, Rf, Kf=None):
         """Factorise the current matrix for the preconditioner: Gauss-Newton plus the positive semidefinite
-        part of the geometric stiffness (``data`` minus the Gauss-Newton diagonal is the stiffness), so
-        the factor is definite even at a saddle; it then follows the cells' rotations from ``Rf``."""
+        part of the geometric stiffness ``Kf`` (nf, 3, 3) that ``data`` holds (None: ``data`` minus the
+        Gauss-Newton diagonal, assembled again, is the stiffness), so the factor is definite even at a
+        saddle; it then follows the cells' rotations from ``Rf``."""
         tic = time.perf_counter()
-        R = np.tile(np.eye(3), (self.cage.n_cells, 1, 1))
-        R[self.free] = Rf
-        gn = self._bsr(R)  # free cells' blocks depend on free cells' rotations only
         dg = self.pattern.diag_slot
-        K = data[dg, :3, :3] - gn[dg, :3, :3]
-        gn[dg, :3, :3] += _psd(0.5 * (K + K.transpose(0, 2, 1)))
+        if Kf is not None:  # data holds this stiffness: swap it for its definite part
+            gn = data.copy()
+            gn[dg, :3, :3] += _psd(Kf) - Kf
+        else:
+            R = np.tile(np.eye(3), (self.cage.n_cells, 1, 1))
+            R[self.free] = Rf
+            gn = self._bsr(R)  # free cells' blocks depend on free cells' rotations only
+            K = data[dg, :3, :3] - gn[dg, :3, :3]
+            gn[dg, :3, :3] += _psd(0.5 * (K + K.transpose(0, 2, 1)))
         gn[dg] += RIDGE * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
         self.fac.factor(gn)
         self._Rref = Rf.copy()
@@ -728,8 +733,9 @@ class PrimoSolver:
         self.prec_stats["refresh_s"] += time.perf_counter() - tic
         self._cg_waste = 0
 
-    def _pcg(self, data, b, Rf):
+    def _pcg(self, data, b, Rf, Kf=None):
         """Preconditioned CG on ``data`` for ``b``: (x, CG steps, True if x follows negative curvature).
+        ``Kf``: the geometric stiffness inside ``data``, if any (for a refresh).
 
         The rotated factor degrades as neighbouring cells' rotations drift apart from the state it was
         factorised at (a large, bent deformation) and as the geometric stiffness grows. With
@@ -773,7 +779,7 @@ class PrimoSolver:
                     self._dec = bx + float(r @ z)
                 break
             if refresh and k >= self.cg_budget and self._cg_waste >= self.refresh_cost:
-                self._refresh(data, Rf)
+                self._refresh(data, Rf, Kf)
                 prec = self._prec(Rf)
                 refresh = False  # one refresh per step
                 z = prec(r)

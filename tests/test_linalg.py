@@ -200,3 +200,21 @@ def test_refactorisation_under_another_thread_limit_is_analysed_again():
         b = np.ones(A.shape[0])
         assert np.abs(f.solve(b) - np.linalg.solve(2 * A, b)).max() <= 1e-10 * np.abs(f.solve(b)).max()
     assert n0[0] >= 1
+
+
+def test_refresh_from_the_stiffness_given_equals_the_one_recomputed():
+    # _refresh(data, Rf, Kf) swaps the stiffness inside data for its definite part; without Kf it assembles
+    # the Gauss-Newton matrix again and takes the difference: the same matrix is factorised
+    c, hc, Rh, th = bent_bar()
+    s = PrimoSolver(c, hc, backend="splu", precond_single=False)
+    r = s.solve(Rh, th, rel_tol=1e-9)
+    t = r.t + np.random.default_rng(2).normal(size=r.t.shape) * 0.3  # off the minimum: K indefinite somewhere
+    _, _, K = s.energy.value_and_gradient(r.R, t, None, geometric=True)
+    Kf = K[s.free]
+    data = s._bsr(r.R, K=Kf)
+    got = []
+    s.fac.factor = got.append
+    s._refresh(data, r.R[s.free], Kf)
+    s._refresh(data, r.R[s.free])
+    assert np.abs(got[0] - got[1]).max() <= 1e-12 * np.abs(got[1]).max()
+    assert (np.linalg.eigvalsh(Kf) < 0).any()  # the projection did something
