@@ -418,6 +418,10 @@ class PrimoSolver:
             ts += time.perf_counter() - tic
             d = d.reshape(nf, 6)
             slope = float(np.dot(gf.reshape(-1), d.reshape(-1)))
+            if neg and slope > 0:
+                # a direction of negative curvature is one either way: take the sign that descends (with an
+                # indefinite matrix the CG iterate before it need not make b.x positive)
+                d, slope = -d, -slope
             # the Newton decrement lambda^2 = g^T H^-1 g: the quadratic model loses half of it along the full
             # step. Direct solves give it exactly (-g.d); PCG gives -g.d plus its preconditioned residual r.z
             # (:meth:`_pcg`). Negative curvature certifies nothing.

@@ -444,3 +444,31 @@ def test_pcg_converged_solves_pass_the_tight_first_order_test():
         assert r.stop_reason in ("decrement", "gradient")
         reason, dec = s.first_order_test(r.R, r.t, rel_tol=1e-7)
         assert reason is not None and dec <= 1e-7
+
+
+def test_a_negative_curvature_step_of_the_wrong_sign_is_turned_downhill():
+    # The elephant's frames 235, 313 and 375 ended on a line-search failure: PCG met negative curvature
+    # after an iterate with b.x < 0 (an indefinite matrix), so the step pointed uphill. A direction of
+    # negative curvature is one with either sign: the solver takes the descending one. Forced here by
+    # flipping every negative-curvature step the linear solve returns.
+    c = bar(12, 1, 1)
+    a, b = ends(c)
+    Rh = np.tile(np.eye(3), (len(a) + len(b), 1, 1))
+    th = np.r_[np.zeros((len(a), 3)), np.tile([-4.0, 0, 0], (len(b), 1))]
+    R0 = rodrigues(np.random.default_rng(1).normal(size=(c.n_cells, 3)) * 1e-3)
+    s = PrimoSolver(c, np.r_[a, b], linear="pcg")
+    ref = s.solve(Rh, th, init=(R0, np.zeros((c.n_cells, 3))), rel_tol=1e-12, max_iter=60)
+    step = s._step
+    flipped = []
+
+    def uphill(*args):
+        d, k, neg = step(*args)
+        if neg:
+            flipped.append(k)
+            return -d, k, neg
+        return d, k, neg
+
+    s._step = uphill
+    r = s.solve(Rh, th, init=(R0, np.zeros((c.n_cells, 3))), rel_tol=1e-12, max_iter=60)
+    assert flipped and r.converged and (np.diff(r.energies) <= 0).all()
+    assert abs(r.energy - ref.energy) <= 1e-6 * ref.energy
