@@ -29,10 +29,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from primo.animation import bone_index, root_offsets
 from primo.errors import InputError
-from primo.animation import bone_index
+from primo.handles import keyframe_motion
+from primo.models.io import read_mesh, read_tgf
+from primo.output import OutputError, atomic_write_text
 from primo.pipeline import FrameResult, Pipeline, frames, pipeline_precompute
-from primo.scene import SCHEMA, HandleSpec, Scene, load_scene
+from primo.pose import BoneKeys, forward_kinematics, local_rotations, rotations_from_degrees
+from primo.render import _palette, cage_lines, split_label_borders
+from primo.run import frame_threads, posed_skeleton, vertex_domains
+from primo.scene import SCHEMA, HandleSpec, Scene, load_scene, scene_from_dict
 from primo.solver import extrapolate
 
 UP_AXES = ("+x", "+y", "+z", "-x", "-y", "-z")
@@ -65,8 +71,6 @@ class EditSession:
 
     def __init__(self, scene: Scene, raw: dict | None = None, pipe: Pipeline | None = None, *,
                  source: str | None = None):
-        from primo.pose import rotations_from_degrees
-
         self.scene = scene
         self.source = source  # what Save's header says the scene came from (default: the scene file)
         self.raw = raw if raw is not None else tomllib.loads(Path(scene.path).read_text())
@@ -115,8 +119,6 @@ class EditSession:
     # ------------------------------------------------------------------ poses
     def _repose(self) -> None:
         """Local rotations of every frame from the keys, then world transforms (forward kinematics)."""
-        from primo.pose import BoneKeys, forward_kinematics, local_rotations
-
         m = self.pipe.model
         keys = [BoneKeys(bone=b, frames=np.array(sorted(k)), rotations=Rotation.from_matrix(
             np.stack([k[f] for f in sorted(k)])).as_quat()) for b, k in self.keys.items() if k]
@@ -126,8 +128,6 @@ class EditSession:
         self.pipe.pose_t[...] = t + self._root_offsets()
 
     def _root_offsets(self) -> np.ndarray:
-        from primo.animation import root_offsets
-
         tracks = {b: (sorted(k), np.stack([k[f] for f in sorted(k)])) for b, k in self.tkeys.items() if k}
         return root_offsets(self.pipe.parents, self.n_frames, tracks)
 
@@ -189,8 +189,6 @@ class EditSession:
 
     def set_handle_pose(self, i: int, R: np.ndarray, position: np.ndarray) -> None:
         """Turn region handle ``i`` to rotation ``R`` and move its pivot to ``position`` at the current frame (a key)."""
-        from primo.handles import keyframe_motion
-
         if i not in self.editable_handles:
             names = ", ".join(self.regions[k].name for k in self.editable_handles) or "none"
             raise InputError(f"handle {i} is not editable (editable: {names})")
@@ -215,8 +213,6 @@ class EditSession:
     # ------------------------------------------------------------------ solving
     def solve(self, f: int | None = None) -> FrameResult:
         """Solve frame ``f`` (default: the current one), warm-started from the current state."""
-        from primo.run import frame_threads
-
         if f is not None:
             if not 0 <= f < self.n_frames:
                 raise InputError(f"frame {f} out of range 0..{self.n_frames - 1}")
@@ -247,8 +243,6 @@ class EditSession:
 
     def hold_thread_limit(self, hold: bool = True) -> None:
         """Keep ``[scene] threads`` as the BLAS thread limit until released (for many quick solves)."""
-        from primo.run import frame_threads
-
         if hold and self._held is None:
             self._held = frame_threads(self.scene)
             self._held.__enter__()
@@ -314,8 +308,6 @@ class EditSession:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the edited scene to ``path`` (atomically) and check that it loads."""
-        from primo.output import atomic_write_text
-
         path = check_save_path(path)
         atomic_write_text(path, self.scene_toml(path))
         load_scene(path)  # what was written must be a valid scene
@@ -327,8 +319,6 @@ SAVE_HEADER = "# Written by primo edit"
 
 def check_save_path(path: str | os.PathLike) -> Path:
     """``path`` if "Save" may write there: absent, or a file an earlier Save wrote (never a user's file or a link)."""
-    from primo.output import OutputError
-
     path = Path(path)
     if not os.path.lexists(path):
         return path
@@ -414,10 +404,7 @@ class Editor:
 
     def __init__(self, session: EditSession, *, host: str = "127.0.0.1", port: int = 8080, up: str = "+y",
                  save_path: str | os.PathLike | None = None, verbose: bool = False):
-        import viser
-
-        from primo.render import _palette, split_label_borders
-        from primo.run import vertex_domains
+        import viser  # heavy (its web server and client): only when the page is served
 
         if up not in UP_AXES:
             raise InputError(f"--up: must be one of {', '.join(UP_AXES)}, got {up!r}")
@@ -470,8 +457,6 @@ class Editor:
         shift = np.array([-0.22, 0.0, 0.0]) * size
         self.server.initial_camera.position = tuple(centre + shift + np.array([0.0, 0.1, -0.95]) * size)
         self.server.initial_camera.look_at = tuple(centre + shift)
-        from primo.render import cage_lines
-
         self._cage = sc.add_line_segments("/cage", cage_lines(p.cage).astype(np.float32), (40, 80, 190),
                                           thickness=1.0, thickness_units="screen", visible=False)
         pts = np.zeros((1, 3)) if p.centres is None else p.centres.C
@@ -514,8 +499,6 @@ class Editor:
                                                point_size=0.004 * size)
 
     def _bone_segments(self) -> np.ndarray:
-        from primo.run import posed_skeleton
-
         if not self.s.pipe.model.n_bones:
             return np.zeros((1, 2, 3), np.float32)  # viser wants a segment; the toggle is disabled then
         C, BE = posed_skeleton(self.s.pipe, self.s.frame)
@@ -684,8 +667,6 @@ class Editor:
             return
         p = self.s.pipe
         if self._show_cage.value:
-            from primo.render import cage_lines
-
             self._cage.points = cage_lines(p.cage, r.R, r.t).astype(np.float32)
         if self._show_centres.value and p.centres is not None:
             from primo.run import _moved_centres
@@ -767,8 +748,6 @@ def mesh_scene(mesh: Path, skeleton: Path | None = None, handles: list[str] = ()
     bone drives its cells and gets a gizmo. Without one, each ``--handle`` region gets a gizmo that
     moves and turns it (a hard handle keyed at rest) and each ``--fixed`` region is held.
     """
-    from primo.models.io import read_mesh, read_tgf
-
     mesh = Path(os.path.abspath(mesh))
     anim: dict = {"frames": int(frames)}
     tables = [dict(parse_region(t), frames=[0], offsets=[[0.0, 0.0, 0.0]]) for t in handles]
@@ -802,8 +781,6 @@ def edit_main(scene_path: Path | None, overrides: dict, *, host: str, port: int,
               progress: bool = True, mesh: Path | None = None, skeleton: Path | None = None,
               handles: list[str] = (), fixed: list[str] = ()) -> int:
     """``primo edit``: build the pipeline, start the page, serve until Ctrl-C."""
-    from primo.scene import scene_from_dict
-
     try:
         import viser  # noqa: F401
     except ImportError:

@@ -36,9 +36,13 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+import scipy.sparse as sp
+from PIL import Image, ImageDraw
 
 from embedding._validate import as_mesh
+from primo.cage import cell_corners
 from primo.output import atomic_write_bytes
+from primo.raster import fill_triangles, text, to_png
 
 # matplotlib (0.4 s to import) is loaded only by the "matplotlib" backend and by colormaps other than
 # the domain palette: the default "raster" backend (primo.raster: numba + Pillow) needs neither.
@@ -177,7 +181,6 @@ def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray, *, wit
     lab : (fx,) label of every triangle
     S : (m + k, m) sparse, only with ``with_map``: ``Vx = S @ V`` for any pose ``V`` of the mesh
     """
-    import scipy.sparse as sp
 
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -236,7 +239,6 @@ def split_label_borders(V: np.ndarray, F: np.ndarray, labels: np.ndarray, *, wit
 
 def cage_lines(cage, R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
     """Edges (k, 2, 3) of the cage's outer faces, each cell moved by its rigid motion ``(R, t)``."""
-    from primo.cage import cell_corners
 
     n = cage.n_cells
     R = np.broadcast_to(np.eye(3), (n, 3, 3)) if R is None else R
@@ -434,8 +436,6 @@ class _RasterFigure:
     """
 
     def __init__(self, w: int, h: int, ss: int = _SS):
-        from PIL import Image, ImageDraw
-
         self.w, self.h, self.ss = w, h, ss
         self.img = Image.new("RGB", (w * ss, h * ss), "white")
         self.draw = ImageDraw.Draw(self.img)
@@ -448,14 +448,10 @@ class _RasterFigure:
         return x0, y0, max(int(round((fx + fw) * W)) - x0, 1), max(int(round((1 - fy) * H)) - y0, 1)
 
     def label(self, rect, s: str, fontsize: float = 9) -> None:
-        from primo.raster import text
-
         x0, y0, pw, _ = self.rect_px(rect)
         text(self.draw, (x0 + pw / 2, y0 - _pt(6, self.ss)), s, _pt(fontsize, self.ss))
 
     def suptitle(self, s: str, y: float, fontsize: float = 11) -> None:
-        from primo.raster import text
-
         text(self.draw, (self.w * self.ss / 2, (1 - y) * self.h * self.ss), s, _pt(fontsize, self.ss), anchor="mt")
 
     def final(self):
@@ -465,9 +461,7 @@ class _RasterFigure:
 def _raster_view(fig: _RasterFigure, rect, V, F, paint, view, up, front, cull, points, point_colors, point_size,
                  skeleton, label, extent=None, ghost=None, lines=None, frame_points=None) -> None:
     """One panel drawn like :func:`_draw_view`, by z-buffer: the ghost, the painted surface, the overlays."""
-    from PIL import Image, ImageDraw
 
-    from primo.raster import fill_triangles
 
     ss = fig.ss
     r, s, w = view_basis(view, up, front)
@@ -572,7 +566,6 @@ def _suptitle(fig, title: str, y: float) -> None:
 def _write(fig, path) -> Path:
     if not isinstance(fig, _RasterFigure):
         return _save(fig, path)
-    from primo.raster import to_png
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -904,9 +897,7 @@ def render_timings(path, series: dict, *, title: str = "", xlabel: str = "frame"
     path : output PNG (written atomically)
     series : ``{label: (n,) values}``; values <= 0 or not finite are left out of their line
     """
-    from PIL import Image, ImageDraw
 
-    from primo.raster import text, to_png
 
     w, h = _check_size(size)
     ss = _SS
