@@ -70,3 +70,17 @@ def test_fig3_end_to_end(tmp_path, monkeypatch):
     # every row that has a surface was timed (a sigma the condition guard refuses leaves a row with its reason)
     assert all(float(r["deform_ms"]) > 0 for r in rows if not r["note"].startswith("refused"))
     assert all(r["seam_p99_deg"] for r in rows if not r["note"].startswith("refused"))
+
+
+def test_precompute_reproduction_says_the_fallback_and_builds_its_pipeline(tmp_path, monkeypatch, capsys):
+    (tmp_path / "x.toml").write_text(
+        '[model]\nmesh = "nowhere/hand.obj"\n[cage]\ncells = 12\n[embedding]\ncentres = 60\n'
+        '[animation]\nfixed = ["wrist"]\n[output]\nmeshes = "none"\n')
+    monkeypatch.setattr(common, "SCENES", tmp_path)
+    fb = {"model": {"character": "hand"},
+          "animation": {"frames": 2, "fixed": ["palm"],
+                        "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [20, 0, 0]]}]}}
+    scene, pipe, note = common.precompute_reproduction("x", fb)
+    assert note and "hand.obj" in note and note in capsys.readouterr().out
+    assert pipe.scene is scene and pipe.n_frames == 2 and pipe.model.name.startswith("hand")
+    assert len(common.solve_frames(pipe)) == 2

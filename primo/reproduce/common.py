@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
+from embedding.domains import MIN_CENTRES
+from embedding.sampling import poisson_disk_quota_centres
 from embedding.surface import crop_faces
-from primo.cage import TrilinearEmbedding
+from primo.cage import TrilinearEmbedding, point_cells, rigid_transform_points
 from primo.data import scenes_dir
 from primo.deformers import rbf_embedding
 from primo.errors import InputError
-from primo.pipeline import frames
+from primo.pipeline import frames, pipeline_precompute
 from primo.run import frame_threads
 from primo.scene import Scene, load_scene
 
@@ -65,6 +67,22 @@ def load_reproduction_scene(name: str, fallback: dict | None, overrides: dict | 
     return dataclasses.replace(scene, path=path), note
 
 
+def precompute_reproduction(name: str, fallback: dict | None, overrides: dict | None = None):
+    """:func:`load_reproduction_scene`, say why its fallback was used, and precompute its pipeline (with progress).
+
+    Returns
+    -------
+    scene : primo.scene.Scene
+    pipe : primo.pipeline.Pipeline
+    note : str or None
+        As from :func:`load_reproduction_scene`.
+    """
+    scene, note = load_reproduction_scene(name, fallback, overrides)
+    if note:
+        say(note)
+    return scene, pipeline_precompute(scene, progress=True), note
+
+
 def solve_frames(pipe, which=None, *, label: str = "frames"):
     """Run the pipeline's frames in order (warm-started, :func:`primo.pipeline.frames`); return the FrameResults."""
     from tqdm import tqdm  # 90 ms of imports, for the progress bar only
@@ -87,12 +105,21 @@ def centre_displacements(pipe, result) -> np.ndarray:
     return pipe.deformer.centre_positions(result.R, result.t) - pipe.centres.C
 
 
-def embedding_variant(pipe, **changes):
-    """The scene's embedding with some ``[embedding]`` keys changed, on the pipeline's centres; and its set-up ms."""
+def embedding_variant(pipe, centres=None, **changes):
+    """The scene's embedding with some ``[embedding]`` keys changed (on ``centres``, default the pipeline's); its ms."""
     e = dataclasses.replace(pipe.scene.embedding, **changes)
     t = time.perf_counter()
-    emb = rbf_embedding(pipe.model, pipe.centres, e)
+    emb = rbf_embedding(pipe.model, pipe.centres if centres is None else centres, e)
     return emb, (time.perf_counter() - t) * 1e3
+
+
+def quota_centres(pipe, result):
+    """Per-domain quota centres on the pipeline's model, and their displacements under a solved frame."""
+    e = pipe.scene.embedding
+    least = MIN_CENTRES if e.min_centres is None else e.min_centres
+    c = poisson_disk_quota_centres(pipe.model.V, pipe.model.F, pipe.model.W, e.centres, minimum=least, seed=e.seed)
+    U = rigid_transform_points(pipe.cage, result.R, result.t, c.C, point_cells(pipe.cage, c.C)) - c.C
+    return c, U
 
 
 def trilinear(pipe):

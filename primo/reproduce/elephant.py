@@ -25,7 +25,7 @@ from primo.cage import point_cells, rigid_transform_points
 from primo.deformers import rbf_embedding
 from primo.output import atomic_dir, atomic_write_text
 from primo.pipeline import pipeline_precompute
-from primo.reproduce.common import load_reproduction_scene, machine, say, solve_frames
+from primo.reproduce.common import load_reproduction_scene, machine, precompute_reproduction, say, solve_frames
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 from primo.run import frame_threads
 from primo.skinning import dqs, lbs
@@ -100,10 +100,7 @@ def _run(out_dir: Path) -> dict:
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
     print("elephant: timing study (whole pipeline, then cells x centres sweep)", flush=True)
-    scene, note = load_reproduction_scene("elephant", FALLBACK)
-    if note:
-        say(note)
-    pipe = pipeline_precompute(scene, progress=True)
+    scene, pipe, note = precompute_reproduction("elephant", FALLBACK)
     m = pipe.model
     say(f"main run: {pipe.n_frames} frames, {scene.cage.cells} cells, {scene.embedding.centres} centres")
     results = solve_frames(pipe, label="main run")

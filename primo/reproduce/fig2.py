@@ -32,7 +32,6 @@ plain against quota sampling on the hand and on a 32-bone chain.
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -43,16 +42,13 @@ from embedding.domains import MIN_CENTRES, seam_band
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import barycentric_interpolate, poisson_disk_centres, poisson_disk_quota_centres
 from embedding.surface import surface_precompute
-from primo.cage import point_cells, rigid_transform_points
-from primo.deformers import rbf_embedding
 from primo.errors import InputError
 from primo.models.characters import capsule_model
 from primo.models.paper import table1_model
 from primo.output import atomic_dir, atomic_write_text
-from primo.pipeline import pipeline_precompute
 from primo.pose import descendants
-from primo.reproduce.common import (centre_displacements, closeup, displacement_colors, load_reproduction_scene,
-                                    machine, say, solve_frames)
+from primo.reproduce.common import (centre_displacements, closeup, displacement_colors, embedding_variant, machine,
+                                    precompute_reproduction, quota_centres, say, solve_frames)
 from primo.reproduce.measures import (frame_stats, interplay, markdown_table, seam_measure, static_vertices,
                                       volume_change, write_table)
 from primo.reproduce.table1 import bend_pose, lbs_centre_frames
@@ -96,14 +92,6 @@ DOMAIN_COLUMNS = ["model", "bones", "centres", "sampling", "min_centres", "domai
                   "bent_bone_merged", "seam_p99_deg", "interplay_max_pct", "cond_max", "first_merge"]
 
 
-def embedding_variant(pipe, centres=None, **changes):
-    """The scene's embedding with some ``[embedding]`` keys changed (on ``centres``, default the pipeline's); its ms."""
-    e = dataclasses.replace(pipe.scene.embedding, **changes)
-    t = time.perf_counter()
-    emb = rbf_embedding(pipe.model, pipe.centres if centres is None else centres, e)
-    return emb, (time.perf_counter() - t) * 1e3
-
-
 def _unclamped(pipe):
     """The scene's multi-domain embedding smoothed with raw cotangent weights; how many band weights the clamp raises."""
     m, c, e = pipe.model, pipe.centres, pipe.scene.embedding
@@ -117,15 +105,6 @@ def _unclamped(pipe):
     idx = np.flatnonzero(band)
     W = raw.cot[idx][:, idx]
     return emb, setup, f"{int((W.data < 1e-3).sum())} of {W.nnz}"
-
-
-def quota_centres(pipe, result):
-    """Per-domain quota centres on the pipeline's model, and their displacements under a solved frame."""
-    e = pipe.scene.embedding
-    least = MIN_CENTRES if e.min_centres is None else e.min_centres
-    c = poisson_disk_quota_centres(pipe.model.V, pipe.model.F, pipe.model.W, e.centres, minimum=least, seed=e.seed)
-    U = rigid_transform_points(pipe.cage, result.R, result.t, c.C, point_cells(pipe.cage, c.C)) - c.C
-    return c, U
 
 
 def geodesic_difference(pipe) -> dict:
@@ -226,10 +205,7 @@ def run(out_dir: Path) -> dict:
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
     print("fig2: finger interplay (single Euclidean / single geodesic / multi-domain RBF)", flush=True)
-    scene, note = load_reproduction_scene("fig2", FALLBACK)
-    if note:
-        say(note)
-    pipe = pipeline_precompute(scene, progress=True)
+    scene, pipe, note = precompute_reproduction("fig2", FALLBACK)
     m = pipe.model
     keyed = pipe.keyed_bones.tolist()
     moving = descendants(pipe.parents, keyed)

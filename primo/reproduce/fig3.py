@@ -36,11 +36,9 @@ import numpy as np
 
 from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
-from primo.pipeline import pipeline_precompute
 from primo.pose import descendants
-from primo.reproduce.common import (centre_displacements, closeup, load_reproduction_scene, machine, say,
-                                    solve_frames, trilinear)
-from primo.reproduce.fig2 import embedding_variant, quota_centres
+from primo.reproduce.common import (centre_displacements, closeup, embedding_variant, machine, precompute_reproduction,
+                                    quota_centres, say, solve_frames, trilinear)
 from primo.reproduce.measures import edge_dihedrals, frame_stats, seam_measure, volume_change, write_table
 from primo.skinning import dqs, lbs
 
@@ -103,10 +101,7 @@ def run_case(scene_name, fallback, paper_iters, title, view, tmp):
     from primo.render import render_meshes_grid
 
     print(f"fig3: {title} (scene {scene_name})", flush=True)
-    scene, note = load_reproduction_scene(scene_name, fallback)
-    if note:
-        say(note)
-    pipe = pipeline_precompute(scene, progress=True)
+    scene, pipe, note = precompute_reproduction(scene_name, fallback)
     m = pipe.model
     keyed = pipe.keyed_bones.tolist()
     moving = descendants(pipe.parents, keyed)

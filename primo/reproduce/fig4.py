@@ -22,8 +22,7 @@ import numpy as np
 
 from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
-from primo.pipeline import pipeline_precompute
-from primo.reproduce.common import load_reproduction_scene, machine, say, trilinear
+from primo.reproduce.common import machine, precompute_reproduction, say, trilinear
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 from primo.skinning import dqs, lbs
 from primo.threads import thread_limit
@@ -49,8 +48,7 @@ def _run(out_dir: Path) -> dict:
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
     print("fig4: Armadillo, volumetric PriMO + multi-domain embedding", flush=True)
-    scene, note = load_reproduction_scene("fig4", None)
-    pipe = pipeline_precompute(scene, progress=True)
+    scene, pipe, note = precompute_reproduction("fig4", None)
     m = pipe.model
     if m.n_vertices != 5406:
         note = f"shared Armadillo absent: built-in {m.name} ({m.n_vertices} vertices) used instead"
