@@ -108,3 +108,22 @@ def as_surface_points(fid, B, n_faces: int, n: int | None = None) -> tuple[np.nd
     if not np.isfinite(B).all() or (B < -1e-9).any() or (np.abs(B.sum(axis=1) - 1) > 1e-6).any():
         raise ValueError("B must hold barycentric coordinates: finite, non-negative, rows summing to 1")
     return fid.astype(np.int64), B
+
+
+def as_domain_inputs(V, F, W, C, fid, B) -> tuple[np.ndarray, ...]:
+    """The inputs of a domain partition checked: a mesh, its weights, and centres on it.
+
+    Parameters
+    ----------
+    V : (m, 3), F : (f, 3), W : (m, b), C : (n, 3), fid : (n,), B : (n, 3)
+
+    Returns
+    -------
+    V, F, W, C, fid, B
+        As from :func:`as_mesh`, :func:`as_weights`, :func:`as_points` and :func:`as_surface_points`.
+    """
+    V, F = as_mesh(V, F)
+    W = as_weights(W, V.shape[0])
+    C = as_points(C, "C")
+    fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
+    return V, F, W, C, fid, B

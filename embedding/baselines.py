@@ -33,6 +33,27 @@ def _smoother(V, F, C, band_mask, iterations, smooth, groups=None):
     return seam_smoothing_precompute(V, F, band_mask, iterations=iterations, mode=smooth, C=C, vertex_groups=vg, centre_groups=cg)
 
 
+def _one_block_embedding(method, V, F, C, block, rule, t0, stages_ms, *, band_mask, iterations, smooth,
+                         groups) -> RBFEmbedding:
+    """A baseline's RBFEmbedding: one block over all centres and vertices, and its seam smoother.
+
+    ``block`` is ``(sigma, factors, frame, K)`` as in :func:`embedding.rbf._assemble`; ``stages_ms``
+    the set-up stages timed since ``t0``, to which ``smoothing`` and ``assemble`` are added.
+    """
+    t1 = time.perf_counter()
+    smoother = _smoother(V, F, C, band_mask, iterations, smooth, groups)
+    t2 = time.perf_counter()
+    m, n = V.shape[0], C.shape[0]
+    emb = _assemble(
+        method, V, C, np.zeros(m, dtype=np.int64), np.zeros(n, dtype=np.int64), [(np.arange(n), np.arange(m), *block)],
+        sigma_rule=rule, init_ms=0.0, init_stages_ms={}, partition=None, smoothing=smoother, loo=None,
+    )
+    t3 = time.perf_counter()
+    emb.init_stages_ms = {**stages_ms, "smoothing": (t2 - t1) * 1e3, "assemble": (t3 - t2) * 1e3}
+    emb.init_ms = (t3 - t0) * 1e3
+    return emb
+
+
 def _one_sigma(sigma, sigma_factor: float, by_rule, over: str) -> tuple[float, str]:
     """The one kernel width of a baseline and how it was chosen: by a rule (``by_rule(name)``) or given."""
     if sigma is None or (isinstance(sigma, str) and sigma in SIGMA_RULES):
@@ -93,18 +114,8 @@ def single_rbf_precompute(
     fac = factor_system(A, C.shape[0], cond_max=cond_max, label=f"single RBF ({C.shape[0]} centres, sigma={s:.4g})")
     K = vertex_values(V - frame.shift, C - frame.shift, s, frame.scale)
     t1 = time.perf_counter()
-    smoother = _smoother(V, F, C, band_mask, smoothing_iterations, smooth, groups)
-    t2 = time.perf_counter()
-    allv, allc = np.arange(V.shape[0]), np.arange(C.shape[0])
-    emb = _assemble(
-        "single", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(C.shape[0], dtype=np.int64),
-        [(allc, allv, s, fac, frame, K)],
-        sigma_rule=rule, init_ms=0.0, init_stages_ms={}, partition=None, smoothing=smoother, loo=None,
-    )
-    t3 = time.perf_counter()
-    emb.init_stages_ms = {"systems": (t1 - t0) * 1e3, "smoothing": (t2 - t1) * 1e3, "assemble": (t3 - t2) * 1e3}
-    emb.init_ms = (t3 - t0) * 1e3
-    return emb
+    return _one_block_embedding("single", V, F, C, (s, fac, frame, K), rule, t0, {"systems": (t1 - t0) * 1e3},
+                                band_mask=band_mask, iterations=smoothing_iterations, smooth=smooth, groups=groups)
 
 
 def insert_surface_points(
@@ -310,16 +321,6 @@ def geodesic_rbf_precompute(
     fac = factor_system(A, n, cond_max=cond_max, label=f"geodesic RBF ({n} centres, sigma={s:.4g})")
     K = np.hstack([gaussian(Dvc**2, s), frame.P(V)])
     t2 = time.perf_counter()
-    smoother = _smoother(V, F, C, band_mask, smoothing_iterations, smooth, groups)
-    t3 = time.perf_counter()
-    emb = _assemble(
-        "geodesic", V, C, np.zeros(V.shape[0], dtype=np.int64), np.zeros(n, dtype=np.int64),
-        [(np.arange(n), np.arange(V.shape[0]), s, fac, frame, K)],
-        sigma_rule=rule, init_ms=0.0, init_stages_ms={}, partition=None, smoothing=smoother, loo=None,
-    )
-    t4 = time.perf_counter()
-    emb.init_stages_ms = {
-        "geodesics": (t1 - t0) * 1e3, "systems": (t2 - t1) * 1e3, "smoothing": (t3 - t2) * 1e3, "assemble": (t4 - t3) * 1e3,
-    }
-    emb.init_ms = (t4 - t0) * 1e3
-    return emb
+    return _one_block_embedding("geodesic", V, F, C, (s, fac, frame, K), rule, t0,
+                                {"geodesics": (t1 - t0) * 1e3, "systems": (t2 - t1) * 1e3},
+                                band_mask=band_mask, iterations=smoothing_iterations, smooth=smooth, groups=groups)

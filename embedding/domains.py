@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ._validate import as_mesh, as_points, as_surface_points, as_weights
+from ._validate import as_domain_inputs
 from .sampling import barycentric_interpolate
 from .surface import adjacency, unique_edges
 
@@ -311,11 +311,7 @@ def partition_domains(
         On malformed input, a centre outside every domain, or a domain that has
         vertices but too few centres and no neighbour to merge with.
     """
-    V, F = as_mesh(V, F)
-    m = V.shape[0]
-    W = as_weights(W, m)
-    C = as_points(C, "C")
-    fid, B = as_surface_points(fid, B, F.shape[0], C.shape[0])
+    V, F, W, C, fid, B = as_domain_inputs(V, F, W, C, fid, B)
     return _partition(V, F, W, C, fid, B, min_centres=min_centres, rings=rings, centre_bone=centre_bone, surface=surface,
                       bone_names=bone_names)
 

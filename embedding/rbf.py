@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._validate import as_displacements, as_mesh, as_points, as_surface_points, as_weights
+from ._validate import as_displacements, as_domain_inputs, as_points
 from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
 from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
@@ -407,12 +407,8 @@ def multi_domain_rbf_precompute(
         domain, its sigma and the estimate).
     """
     t0 = time.perf_counter()
-    V, F = as_mesh(V, F)
-    m = V.shape[0]
-    W = as_weights(W, m)
-    C = as_points(C, "C")
+    V, F, W, C, fid, B = as_domain_inputs(V, F, W, C, fid, B)
     n = C.shape[0]
-    fid, B = as_surface_points(fid, B, F.shape[0], n)
     if smooth is not None and smooth not in SMOOTH_MODES:
         raise ValueError(f"smooth must be one of {SMOOTH_MODES} or None, got {smooth!r}")
 

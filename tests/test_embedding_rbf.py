@@ -162,3 +162,45 @@ def test_heat_and_exact_geodesics_against_great_circles():
     assert "heat" in e.sigma_rule
     with pytest.raises(ValueError, match="geodesics must be"):
         centre_geodesics(V, F, s.fid, s.B, geodesics="fast")
+
+
+@pytest.mark.parametrize("method", ["single", "geodesic"])
+def test_baselines_report_their_setup_stages(model, method):
+    V, F, W, s = model
+    band = np.zeros(len(V), dtype=bool)
+    band[:40] = True
+    for mask in (None, band):
+        if method == "single":
+            e = single_rbf_precompute(V, s.C, F=F, band_mask=mask)
+        else:
+            e = geodesic_rbf_precompute(V, F, s.C, s.fid, s.B, band_mask=mask)
+        assert e.method == method and len(e.sigmas) == 1 and e.partition is None
+        assert (e.smoothing is None) == (mask is None)
+        first = ["geodesics"] if method == "geodesic" else []
+        assert list(e.init_stages_ms) == [*first, "systems", "smoothing", "assemble"]
+        assert all(v >= 0 for v in e.init_stages_ms.values())
+        assert sum(e.init_stages_ms.values()) <= e.init_ms
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"W": "nan"}, "W contains NaN"),
+    ({"fid": "out"}, "outside 0.."),
+    ({"C": "short"}, r"fid must have one entry per centre \(119\)"),
+])
+def test_partition_and_embedding_check_their_inputs_alike(model, change, message):
+    from embedding.domains import partition_domains
+
+    V, F, W, s = model
+    args = {"V": V, "F": F, "W": W.copy(), "C": s.C, "fid": s.fid.copy(), "B": s.B}
+    if "W" in change:
+        args["W"][3, 0] = np.nan
+    if "fid" in change:
+        args["fid"][5] = len(F)
+    if "C" in change:
+        args["C"] = s.C[:-1]
+    msgs = []
+    for f in (partition_domains, multi_domain_rbf_precompute):
+        with pytest.raises(ValueError, match=message) as err:
+            f(*args.values())
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1]
