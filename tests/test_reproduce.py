@@ -33,14 +33,19 @@ def test_scenes_load_with_data_or_fallback(name):
     assert scene.animation.keys or scene.animation.file
 
 
-def test_fallback_replaces_sections_when_data_is_absent(tmp_path, monkeypatch):
+def _scene_without_its_data(tmp_path, monkeypatch) -> dict:
+    """Scene ``x`` (in a temporary scenes folder) whose mesh is absent; returns its fallback (the built-in hand)."""
     (tmp_path / "x.toml").write_text(
-        '[model]\nmesh = "nowhere/hand.obj"\nskeleton = "nowhere/hand.tgf"\n'
-        '[animation]\nfixed = ["wrist"]\n[output]\nmeshes = "none"\n')
+        '[model]\nmesh = "nowhere/hand.obj"\nskeleton = "nowhere/hand.tgf"\n[cage]\ncells = 12\n'
+        '[embedding]\ncentres = 60\n[animation]\nfixed = ["wrist"]\n[output]\nmeshes = "none"\n')
     monkeypatch.setattr(common, "SCENES", tmp_path)
-    fb = {"model": {"character": "hand"},
-          "animation": {"frames": 3, "fixed": ["palm"],
-                        "keys": [{"bone": "middle_1", "frames": [0, 2], "rotations": [[0, 0, 0], [30, 0, 0]]}]}}
+    return {"model": {"character": "hand"},
+            "animation": {"frames": 3, "fixed": ["palm"],
+                          "keys": [{"bone": "middle_1", "frames": [0, 2], "rotations": [[0, 0, 0], [30, 0, 0]]}]}}
+
+
+def test_fallback_replaces_sections_when_data_is_absent(tmp_path, monkeypatch):
+    fb = _scene_without_its_data(tmp_path, monkeypatch)
     scene, note = common.load_reproduction_scene("x", fb)
     assert note and "hand.obj" in note
     assert scene.model.character == "hand" and scene.model.mesh is None
@@ -73,14 +78,26 @@ def test_fig3_end_to_end(tmp_path, monkeypatch):
 
 
 def test_precompute_reproduction_says_the_fallback_and_builds_its_pipeline(tmp_path, monkeypatch, capsys):
-    (tmp_path / "x.toml").write_text(
-        '[model]\nmesh = "nowhere/hand.obj"\n[cage]\ncells = 12\n[embedding]\ncentres = 60\n'
-        '[animation]\nfixed = ["wrist"]\n[output]\nmeshes = "none"\n')
-    monkeypatch.setattr(common, "SCENES", tmp_path)
-    fb = {"model": {"character": "hand"},
-          "animation": {"frames": 2, "fixed": ["palm"],
-                        "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [20, 0, 0]]}]}}
-    scene, pipe, note = common.precompute_reproduction("x", fb)
-    assert note and "hand.obj" in note and note in capsys.readouterr().out
-    assert pipe.scene is scene and pipe.n_frames == 2 and pipe.model.name.startswith("hand")
-    assert len(common.solve_frames(pipe)) == 2
+    fb = _scene_without_its_data(tmp_path, monkeypatch)
+    scene, pipe, note = common.precompute_reproduction("x: a test", "x", fb)
+    out = capsys.readouterr().out
+    assert out.startswith("x: a test\n") and note and "hand.obj" in note and note in out
+    assert pipe.scene is scene and pipe.n_frames == 3 and pipe.model.name.startswith("hand")
+    assert len(common.solve_frames(pipe)) == 3
+
+
+def test_one_blas_thread_limits_the_pools_for_the_run_only():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    @common.one_blas_thread
+    def run(out_dir):
+        """A run."""
+        return out_dir, blas_threads()
+
+    with threadpool_limits(limits=2):  # whatever the environment says, two before and after
+        assert blas_threads() == {2}
+        assert run("here") == ("here", {1}) and run.__doc__ == "A run."
+        assert blas_threads() == {2}

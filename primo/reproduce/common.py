@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import os
 import platform
 import time
@@ -21,6 +22,7 @@ from primo.errors import InputError
 from primo.pipeline import frames, pipeline_precompute
 from primo.run import frame_threads
 from primo.scene import Scene, load_scene
+from primo.threads import thread_limit
 
 SCENES = scenes_dir()
 
@@ -67,8 +69,9 @@ def load_reproduction_scene(name: str, fallback: dict | None, overrides: dict | 
     return dataclasses.replace(scene, path=path), note
 
 
-def precompute_reproduction(name: str, fallback: dict | None, overrides: dict | None = None):
-    """:func:`load_reproduction_scene`, say why its fallback was used, and precompute its pipeline (with progress).
+def precompute_reproduction(title: str, name: str, fallback: dict | None):
+    """A reproduction's start: print ``title``, :func:`load_reproduction_scene` ``name``, say why its fallback
+    was used, and precompute its pipeline (with progress).
 
     Returns
     -------
@@ -77,10 +80,25 @@ def precompute_reproduction(name: str, fallback: dict | None, overrides: dict | 
     note : str or None
         As from :func:`load_reproduction_scene`.
     """
-    scene, note = load_reproduction_scene(name, fallback, overrides)
+    print(title, flush=True)
+    scene, note = load_reproduction_scene(name, fallback)
     if note:
         say(note)
     return scene, pipeline_precompute(scene, progress=True), note
+
+
+def one_blas_thread(run):
+    """Decorate a reproduction's ``run(out_dir)`` to run with one thread per BLAS/OpenMP pool (:mod:`primo.threads`).
+
+    For the timing studies: their figures then measure the method, not how many of the shared machine's cores
+    the linear algebra happened to get.
+    """
+    @functools.wraps(run)
+    def one_thread_run(out_dir):
+        with thread_limit(1):
+            return run(out_dir)
+
+    return one_thread_run
 
 
 def solve_frames(pipe, which=None, *, label: str = "frames"):

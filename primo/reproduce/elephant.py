@@ -25,11 +25,11 @@ from primo.cage import point_cells, rigid_transform_points
 from primo.deformers import rbf_embedding
 from primo.output import atomic_dir, atomic_write_text
 from primo.pipeline import pipeline_precompute
-from primo.reproduce.common import load_reproduction_scene, machine, precompute_reproduction, say, solve_frames
+from primo.reproduce.common import (load_reproduction_scene, machine, one_blas_thread, precompute_reproduction, say,
+                                    solve_frames)
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 from primo.run import frame_threads
 from primo.skinning import dqs, lbs
-from primo.threads import thread_limit
 
 #: Built-in Armadillo-like character with a keyframed animation when ../shared/data is absent.
 FALLBACK = {
@@ -88,19 +88,15 @@ def _embed_with(pipe, results, n_centres):
     return out
 
 
+@one_blas_thread
 def run(out_dir: Path) -> dict:
     """Run the reproduction into ``out_dir`` (one thread per BLAS/OpenMP pool, see :mod:`primo.threads`)."""
-    with thread_limit(1):
-        return _run(out_dir)
-
-
-def _run(out_dir: Path) -> dict:
     from primo.render import render_meshes_grid
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
-    print("elephant: timing study (whole pipeline, then cells x centres sweep)", flush=True)
-    scene, pipe, note = precompute_reproduction("elephant", FALLBACK)
+    scene, pipe, note = precompute_reproduction("elephant: timing study (whole pipeline, then cells x centres sweep)",
+                                                "elephant", FALLBACK)
     m = pipe.model
     say(f"main run: {pipe.n_frames} frames, {scene.cage.cells} cells, {scene.embedding.centres} centres")
     results = solve_frames(pipe, label="main run")

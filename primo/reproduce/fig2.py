@@ -204,8 +204,8 @@ def run(out_dir: Path) -> dict:
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
-    print("fig2: finger interplay (single Euclidean / single geodesic / multi-domain RBF)", flush=True)
-    scene, pipe, note = precompute_reproduction("fig2", FALLBACK)
+    scene, pipe, note = precompute_reproduction("fig2: finger interplay (single Euclidean / single geodesic / "
+                                                "multi-domain RBF)", "fig2", FALLBACK)
     m = pipe.model
     keyed = pipe.keyed_bones.tolist()
     moving = descendants(pipe.parents, keyed)

@@ -100,8 +100,7 @@ def _view_dirs(model, bone):
 def run_case(scene_name, fallback, paper_iters, title, view, tmp):
     from primo.render import render_meshes_grid
 
-    print(f"fig3: {title} (scene {scene_name})", flush=True)
-    scene, pipe, note = precompute_reproduction(scene_name, fallback)
+    scene, pipe, note = precompute_reproduction(f"fig3: {title} (scene {scene_name})", scene_name, fallback)
     m = pipe.model
     keyed = pipe.keyed_bones.tolist()
     moving = descendants(pipe.parents, keyed)

@@ -22,10 +22,9 @@ import numpy as np
 
 from embedding.domains import seam_band
 from primo.output import atomic_dir, atomic_write_text
-from primo.reproduce.common import machine, precompute_reproduction, say, trilinear
+from primo.reproduce.common import machine, one_blas_thread, precompute_reproduction, say, trilinear
 from primo.reproduce.measures import frame_stats, seam_measure, volume_change, write_table
 from primo.skinning import dqs, lbs
-from primo.threads import thread_limit
 
 PAPER_PRIMO_MS = 1640.0
 PAPER_EMBED_MS = 70.0
@@ -34,21 +33,16 @@ COLUMNS = ["method", "primo_ms_mean", "primo_ms_median", "embed_ms_mean", "embed
            "seam_p99_deg", "seam_mean_deg", "paper_primo_ms", "paper_embed_ms"]
 
 
+@one_blas_thread
 def run(out_dir: Path) -> dict:
     """Run the reproduction into ``out_dir`` (one thread per BLAS/OpenMP pool, see :mod:`primo.threads`)."""
-    with thread_limit(1):
-        return _run(out_dir)
-
-
-def _run(out_dir: Path) -> dict:
     from tqdm import tqdm
 
     from primo.render import render_meshes_grid
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
-    print("fig4: Armadillo, volumetric PriMO + multi-domain embedding", flush=True)
-    scene, pipe, note = precompute_reproduction("fig4", None)
+    scene, pipe, note = precompute_reproduction("fig4: Armadillo, volumetric PriMO + multi-domain embedding", "fig4", None)
     m = pipe.model
     if m.n_vertices != 5406:
         note = f"shared Armadillo absent: built-in {m.name} ({m.n_vertices} vertices) used instead"
