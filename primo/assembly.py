@@ -92,7 +92,6 @@ def value_gradient(R, t, centres, a, idx_i, idx_j, mass, scale, sc, sq, targets,
     K = np.zeros((n, 3, 3))
     if want_grad:
         for i in range(n):
-            ub = 0.0
             for c in range(8):
                 u0, u1, u2 = U[8 * i + c, 0], U[8 * i + c, 1], U[8 * i + c, 2]
                 b0, b1, b2 = b[8 * i + c, 0], b[8 * i + c, 1], b[8 * i + c, 2]

@@ -378,7 +378,7 @@ class PrimoSolver:
         R, t, y = self._check_frame(handle_R, handle_t, soft_targets, init)
         if method == "lbfgs":
             return self._lbfgs(R, t, y, rel_tol, grad_tol, zero_tol, max_iter, T0)
-        en, free = self.energy, self.free
+        free = self.free
         nf = len(free)
         newton = self.hessian == "newton"
         self._mu = 0.0
