@@ -21,7 +21,7 @@ from ._validate import as_faces, as_mesh, as_points, as_surface_points
 from .kernels import COND_MAX, PolyFrame, augmented_system, factor_system, gaussian, squared_distances, vertex_values
 from .rbf import RBFEmbedding, _assemble
 from .sigma import GEODESIC_SIGMA_FACTOR, SIGMA_FACTOR, SIGMA_RULES, describe_rule, sigma_from_sq_distances, sigma_rule
-from .smoothing import seam_smoothing_precompute
+from .smoothing import DEFAULT_SMOOTHING_ITERATIONS, seam_smoothing_precompute
 
 
 def _smoother(V, F, C, band_mask, iterations, smooth, groups=None):
@@ -72,7 +72,7 @@ def single_rbf_precompute(
     cond_max: float = COND_MAX,
     F: np.ndarray | None = None,
     band_mask: np.ndarray | None = None,
-    smoothing_iterations: int = 5,
+    smoothing_iterations: int = DEFAULT_SMOOTHING_ITERATIONS,
     smooth: str | None = "displacements",
     groups: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RBFEmbedding:
@@ -275,7 +275,7 @@ def geodesic_rbf_precompute(
     backend: str = "pygeodesic",
     progress: bool = False,
     band_mask: np.ndarray | None = None,
-    smoothing_iterations: int = 5,
+    smoothing_iterations: int = DEFAULT_SMOOTHING_ITERATIONS,
     smooth: str | None = "displacements",
     groups: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RBFEmbedding:

@@ -38,7 +38,8 @@ from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
 )
 from .sigma import SIGMA_FACTOR, SIGMA_RULES, LooSigma, describe_rule, loo_sigma, sigma_from_sq_distances
-from .smoothing import MODES as SMOOTH_MODES, SeamSmoothing, seam_smoothing_precompute
+from .smoothing import (DEFAULT_BAND, DEFAULT_SMOOTHING_ITERATIONS, MODES as SMOOTH_MODES, SeamSmoothing,
+                        seam_smoothing_precompute)
 from .surface import Surface, surface_precompute
 
 
@@ -342,8 +343,8 @@ def multi_domain_rbf_precompute(
     sigma_factor: float = SIGMA_FACTOR,
     loo_data: np.ndarray | None = None,
     min_centres: int = MIN_CENTRES,
-    band: int = 2,
-    smoothing_iterations: int = 5,
+    band: int = DEFAULT_BAND,
+    smoothing_iterations: int = DEFAULT_SMOOTHING_ITERATIONS,
     smooth: str | None = "displacements",
     cond_max: float = COND_MAX,
     centre_bone: np.ndarray | None = None,

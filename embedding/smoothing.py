@@ -56,6 +56,10 @@ from ._validate import as_mesh, as_points
 from .kernels import PolyFrame
 from .surface import Surface, cotangent_weights, normalise_rows
 
+#: The seam smoothing's defaults, the paper's: 5 cotangent iterations in a band of 2 one-rings around the seams.
+DEFAULT_SMOOTHING_ITERATIONS = 5
+DEFAULT_BAND = 2
+
 MODES = ("positions", "rest-corrected", "displacements")
 
 

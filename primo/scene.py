@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from embedding.domains import MIN_CENTRES
+from embedding.smoothing import DEFAULT_BAND, DEFAULT_SMOOTHING_ITERATIONS
 from primo.data import checkout_root, scenes_dir
 from primo.errors import InputError
 from primo.export import DEFAULT_FPS, parse_formats
@@ -122,8 +123,8 @@ class EmbeddingSpec:
     min_centres: int = _key("int", MIN_CENTRES)
     sampling: str = _key("choice:poisson|quota", "poisson")
     geodesics: str = _key("choice:heat|exact", "heat")
-    smoothing_iterations: int = _key("int", 5)
-    band: int = _key("int", 2)
+    smoothing_iterations: int = _key("int", DEFAULT_SMOOTHING_ITERATIONS)
+    band: int = _key("int", DEFAULT_BAND)
     smoothing: str = _key("choice:positions|rest-corrected|displacements", "displacements")
     domains: str = _key("choice:auto|one|handles", "auto")  # without skinning weights (primo.handles)
 

@@ -42,6 +42,14 @@ def test_defaults_have_one_source():
     assert CageSpec().max_iterations == DEFAULT_MAX_ITER and CageSpec().tolerance == DEFAULT_REL_TOL
     assert CageSpec().handle_radius == DEFAULT_HANDLE_RADIUS and ModelSpec().heat == DEFAULT_HEAT
     assert EmbeddingSpec().min_centres == MIN_CENTRES
+    import inspect
+
+    from embedding.rbf import multi_domain_rbf_precompute
+    from embedding.smoothing import DEFAULT_BAND, DEFAULT_SMOOTHING_ITERATIONS
+
+    lib = inspect.signature(multi_domain_rbf_precompute).parameters
+    assert EmbeddingSpec().band == DEFAULT_BAND == lib["band"].default
+    assert EmbeddingSpec().smoothing_iterations == DEFAULT_SMOOTHING_ITERATIONS == lib["smoothing_iterations"].default
     assert EmbeddingSpec().sigma_factor is None  # each method's own (SIGMA_FACTOR, GEODESIC_SIGMA_FACTOR)
     # the schema that tools walk is read from the dataclasses, not a second table of defaults
     assert SCHEMA["cage"]["max_iterations"] == ("int", DEFAULT_MAX_ITER)

@@ -145,7 +145,7 @@ def trilinear(pipe):
 
 
 def closeup(V, F, centre, radius):
-    """The faces whose three corners lie within ``radius`` of ``centre``, re-indexed: (V_sub, F_sub, vertex ids)."""
+    """The faces whose three corners lie within ``radius`` of ``centre``: (vertex ids, faces re-indexed into them)."""
     V = np.asarray(V)
     near = np.linalg.norm(V - np.asarray(centre), axis=1) <= radius
     Fs, ids = crop_faces(F, near)
