@@ -226,15 +226,14 @@ class EditSession:
         elif len(d) == 2:
             # Mid-drag, the handles keep moving the way they moved between the last two solves:
             # start from the extrapolation of those (about one Newton iteration fewer per update).
-            # (the same handles moved at the same frame three times). The pipeline has no public
-            # warm-start argument: its state is the next solve's initial guess.
-            self.pipe._state = extrapolate(d[1][1], d[0][1])
+            # (the same handles moved at the same frame three times).
+            self.pipe.start_from(extrapolate(d[1][1], d[0][1]))
         # Entering a thread limit costs milliseconds (threadpoolctl scans the loaded libraries):
         # the editor holds one for its lifetime instead (hold_thread_limit).
         with contextlib.nullcontext() if self._held is not None else frame_threads(self.scene):
             r = next(frames(self.pipe, [self.frame]))
         if moved is not None:
-            d.append((moved, self.pipe._state))
+            d.append((moved, self.pipe.state))
             del d[:-2]
         self.last = r
         self.last_stats = UpdateStats(r.primo_ms, r.embed_ms, (time.perf_counter() - t0) * 1e3, r.iterations,

@@ -150,6 +150,16 @@ class Pipeline:
         self._state = None
         self._history = []
 
+    @property
+    def state(self):
+        """The last solve (:class:`primo.solver.PrimoResult`): the next frame's warm start; None before any."""
+        return self._state
+
+    def start_from(self, state) -> None:
+        """Start the next solve from ``state`` (a :class:`primo.solver.PrimoResult`, e.g. one extrapolated by
+        :func:`primo.solver.extrapolate`) instead of the last solve (an editor's mid-drag warm start)."""
+        self._state = state
+
     def frame(self, f: int) -> FrameResult:
         """Solve frame ``f`` warm-started from the previous call (extrapolated from the last two when
         they were frames ``f - 2`` and ``f - 1``: constant angular and linear velocity per cell)."""

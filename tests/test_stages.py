@@ -126,6 +126,14 @@ def test_frames_generator_warm_starts_and_checks():
     assert all(np.array_equal(x.V, y.V) and x.iterations == y.iterations for x, y in zip(loop, gen))
     (one,) = frames(pipe, [1])
     assert one.frame == 1
+    # an explicit warm start: from the solution of frame 2, frame 2 needs no iteration; then the state is it
+    pipe.reset()
+    pipe.frame(2)
+    sol = pipe.state
+    pipe.reset()
+    pipe.start_from(sol)
+    again = pipe.frame(2)
+    assert again.iterations == 0 and pipe.state is not sol and np.allclose(again.V, loop[2].V, atol=1e-9)
 
     class Broken:
         centres = centre_cells = embedding = None
