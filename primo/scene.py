@@ -247,7 +247,7 @@ class Scene:
         if not isinstance(d, dict):
             raise InputError(f"{name}: a scene must be a dict of sections, got {type(d).__name__}")
         base = Path(os.path.abspath(base_dir if base_dir is not None else os.getcwd()))
-        raw = {sec: (dict(t) if isinstance(t, dict) else t) for sec, t in d.items()}  # overrides edit a copy
+        raw = _plain(d, name, ())  # a copy (overrides edit it) in TOML's own types
         return _validate(raw, overrides, name, base / "scene.toml", "scene")
 
     def __eq__(self, other) -> bool:
@@ -261,6 +261,31 @@ class Scene:
         return True
 
     __hash__ = None
+
+
+def _plain(x: Any, name: str, where: tuple, inside: frozenset = frozenset()) -> Any:
+    """``x`` in the types a TOML file gives: numpy scalars and arrays and tuples from Python callers become
+    Python numbers and lists (a copy); a key that is not a string, or a table that contains itself, is
+    bad input. A :class:`Model` stays as it is."""
+    at = lambda: "".join(f"[{w}]" for w in where) or "the scene"  # noqa: E731
+    if isinstance(x, (dict, list, tuple)):
+        if id(x) in inside:
+            raise InputError(f"{name}: {at()}: a table or list that contains itself")
+        inside = inside | {id(x)}
+    if isinstance(x, dict):
+        out = {}
+        for k, v in x.items():
+            if not isinstance(k, str):
+                raise InputError(f"{name}: {at()}: keys must be strings, got {k!r}")
+            out[k] = _plain(v, name, where + (k,), inside)
+        return out
+    if isinstance(x, (list, tuple)):
+        return [_plain(v, name, where, inside) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
 
 
 SECTIONS = {"model": ModelSpec, "cage": CageSpec, "embedding": EmbeddingSpec, "animation": AnimationSpec,

@@ -179,3 +179,23 @@ def test_bone_handle_motion_is_each_bones_rigid_motion():
         assert np.array_equal(hR[bones == b], Rb) and np.array_equal(ht[bones == b], tb)
     # the cell convention: T_i(c_i) = c_i + t_i is where the bone's motion takes the centre
     assert np.allclose(cage.centres + ht, np.einsum("kij,kj->ki", R[bones], cage.centres) + t[bones], atol=1e-12)
+
+
+def test_from_dict_takes_numpy_and_tuples_as_toml_values_and_refuses_what_toml_cannot_hold():
+    plain = {"model": {"character": "armadillo"}, "cage": {"cells": 20},
+             "animation": {"frames": 4, "fixed": ["torso"],
+                           "keys": [{"bone": "left_shin", "frames": [0, 3], "rotations": [[0, 0, 0], [30, 0, 0]]}]}}
+    numpy = {"model": {"character": "armadillo"}, "cage": {"cells": np.int32(20)},
+             "animation": {"frames": np.int64(4), "fixed": ("torso",),
+                           "keys": ({"bone": "left_shin", "frames": np.array([0, 3]),
+                                     "rotations": np.array([[0, 0, 0], [30.0, 0, 0]])},)}}
+    assert Scene.from_dict(numpy, base_dir=".") == Scene.from_dict(plain, base_dir=".")
+    assert isinstance(numpy["cage"]["cells"], np.int32)  # the caller's dict is not modified
+    with pytest.raises(InputError, match=r"\[cage\]: keys must be strings, got 1"):
+        Scene.from_dict({**plain, "cage": {1: 2}})
+    loop = {"model": {"character": "armadillo"}, "animation": {"frames": 4, "fixed": ["torso"]}}
+    loop["animation"]["fixed"].append(loop)
+    with pytest.raises(InputError, match="contains itself"):
+        Scene.from_dict(loop)
+    with pytest.raises(InputError, match="must be an integer, got 20.0"):  # a float is not an integer here either
+        Scene.from_dict({**plain, "cage": {"cells": np.float64(20.0)}})
