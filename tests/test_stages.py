@@ -199,3 +199,27 @@ def test_from_dict_takes_numpy_and_tuples_as_toml_values_and_refuses_what_toml_c
         Scene.from_dict(loop)
     with pytest.raises(InputError, match="must be an integer, got 20.0"):  # a float is not an integer here either
         Scene.from_dict({**plain, "cage": {"cells": np.float64(20.0)}})
+
+
+@pytest.mark.parametrize("bad,expect", [
+    (dict(F="float"), "faces must be an integer array"),
+    (dict(F="range"), "faces indices must lie in"),
+    (dict(V="2d"), r"vertices must have shape \(k, 3\)"),
+    (dict(W="rows"), "rows for a mesh of"),
+    (dict(W="negative"), "negative weight"),
+    (dict(C="nan"), "joint positions contain NaN"),
+])
+def test_an_in_memory_model_with_bad_arrays_is_a_one_line_error(bad, expect):
+    from primo.models.catalogue import character_model
+
+    m = character_model("armadillo", None)
+    arrays = {"V": m.V, "F": m.F, "C": m.C, "BE": m.BE, "W": m.W}
+    how = {"float": lambda a: a.astype(float), "range": lambda a: np.where(a == 0, len(m.V) + 5, a),
+           "2d": lambda a: a[:, :2], "rows": lambda a: a[:-3], "negative": lambda a: -a,
+           "nan": lambda a: np.full_like(a, np.nan)}
+    for key, kind in bad.items():
+        arrays[key] = how[kind](arrays[key])
+    model = Model(name="x", bone_names=list(m.bone_names), **arrays)
+    with pytest.raises(InputError, match=expect) as err:
+        load_model(model)
+    assert "\n" not in str(err.value)
