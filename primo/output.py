@@ -267,7 +267,8 @@ def output_lock(out: str | os.PathLike, *, wait: bool) -> Iterator[None]:
             if held.count == 0:
                 fd, held.fd = held.fd, None
                 with contextlib.suppress(OSError):
-                    if os.fstat(fd).st_ino == os.stat(lp).st_ino:
+                    a, b = os.fstat(fd), os.lstat(lp)  # lstat: a link put in its place is not ours
+                    if (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino):
                         os.unlink(lp)
                 os.close(fd)
     finally:
@@ -392,7 +393,10 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
 
     A temporary folder nobody holds locked is dead and removed. A ``.NAME.old-*``
     folder (the previous result, moved aside by a publish that was killed
-    half-way) is moved back when ``out`` is missing, else removed.
+    half-way) is moved back when ``out`` is missing, else removed. Only real
+    folders that carry primo's marker are removed (a temporary folder gets a
+    provisional one when it is made): a file, link, device or unmarked folder
+    that merely has such a name is left alone, and said so.
 
     Returns
     -------
@@ -411,15 +415,22 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
         if mt is None:
             continue
         p = out.parent / n
-        if mt["old"]:
-            if not os.path.lexists(out) and os.path.isdir(p):
-                os.rename(p, out)
-                said.append(f"restored the previous result {out} from {n} (left by a killed run)")
-                continue
-        elif _is_locked(p):
+        try:
+            is_dir = stat.S_ISDIR(os.lstat(p).st_mode)
+        except OSError:
             continue
-        elif mt["legacy"] and read_marker(p) is None and os.path.isdir(p) and os.listdir(p):
-            said.append(f"left alone {p}: it looks like a leftover of an older primo; remove it yourself")
+        if not is_dir:
+            said.append(f"left alone {p}: named like primo's leftovers but not a folder primo made")
+            continue
+        if mt["old"] and not os.path.lexists(out):
+            os.rename(p, out)  # moves the folder back, replaces nothing
+            said.append(f"restored the previous result {out} from {n} (left by a killed run)")
+            continue
+        if not mt["old"] and _is_locked(p):
+            continue
+        if read_marker(p) is None:
+            said.append(f"left alone {p}: it has no primo marker (a leftover of an older primo, or not primo's); "
+                        "remove it yourself")
             continue
         _remove(p)
         said.append(f"removed {n}, left by a killed run")
@@ -441,7 +452,8 @@ def _marker(tmp: Path, identity: dict | None) -> dict:
 
 def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
     with output_lock(out, wait=True):
-        notes = clean_leftovers(out)
+        # what it leaves alone, atomic_dir has said already
+        notes = [n for n in clean_leftovers(out) if not n.startswith("left alone")]
         check_output_dir(out, force=force)  # again, under the lock: the place may have changed
         with _signals_deferred():
             if not os.path.lexists(out):
@@ -495,6 +507,12 @@ def atomic_dir(out: str | os.PathLike, *, force: bool = False, identity: dict | 
         except OSError as exc:
             raise OutputError(f"{out}: cannot create the output folder ({_reason(exc)})") from None
         fcntl.flock(fd, fcntl.LOCK_EX)  # alive: clean_leftovers leaves it alone
+        try:  # a provisional marker: only a folder marked as primo's is ever removed as a leftover
+            atomic_write_json(tmp / MARKER, {"written_by": "primo", "finished": None, "entries": []})
+        except OSError as exc:
+            os.close(fd)
+            _remove(tmp)
+            raise OutputError(f"{out}: cannot create the output folder ({_reason(exc)})") from None
     try:
         try:
             yield tmp

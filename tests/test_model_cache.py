@@ -181,3 +181,14 @@ def test_prune_never_touches_a_link_or_folder_named_like_an_entry(tmp_path):
     (folder / ("toy-" + "1" * 32 + ".npz")).mkdir()
     assert cache.prune(folder, keep=0) == []
     assert target.read_bytes() == b"mine" and len(list(folder.iterdir())) == 2
+
+
+def test_prune_keeps_a_users_file_named_like_an_entry(tmp_path):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    theirs = folder / ("toy-" + "2" * 32 + ".npz")
+    theirs.write_bytes(b"PK\x03\x04 a user's own archive")
+    ours = folder / ("toy-" + "3" * 32 + ".npz")
+    ours.write_bytes(b"a" * 64 + b"\n" + b"body")  # the shape of every entry: its checksum line first
+    assert cache.prune(folder, keep=0) == [ours]
+    assert theirs.read_bytes().startswith(b"PK") and not ours.exists()

@@ -255,14 +255,62 @@ def test_leftovers_of_a_killed_run_are_cleaned(tmp_path):
     out = tmp_path / "o"
     with atomic_dir(out) as tmp:
         (tmp / "a").write_text("1")
-    dead_tmp = tmp_path / ".o.999999-0123abcd.tmp"
+    dead_tmp = tmp_path / ".o.999999-0123abcd.tmp"  # what a killed run leaves: its folder, provisionally marked
     dead_tmp.mkdir()
+    (dead_tmp / MARKER).write_text('{"written_by": "primo", "finished": null, "entries": []}')
     (dead_tmp / "half.ply").write_text("half")
     (tmp_path / ".o.lock").write_text("999999\n")
     with atomic_dir(out) as tmp:
         (tmp / "a").write_text("2")
     assert (out / "a").read_text() == "2"
     assert beside(out) == []
+
+
+def test_things_merely_named_like_leftovers_are_left_alone(tmp_path):
+    out = tmp_path / "o"
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "keep.txt").write_text("mine")
+    (tmp_path / ".o.999999-0123abcd.tmp").write_text("a user's file")
+    (tmp_path / ".o.999998-0123abcd.tmp").symlink_to(theirs)
+    (tmp_path / ".o.old-999997").symlink_to(theirs)
+    unmarked = tmp_path / ".o.999996-0123abcd.tmp"
+    unmarked.mkdir()
+    (unmarked / "keep.txt").write_text("mine")
+    (tmp_path / ".o.old-999995").mkdir()  # a previous result replaced with --force: no marker
+    os.mkfifo(tmp_path / ".o.999994-0123abcd.tmp")
+    notes = clean_leftovers(out)
+    assert len(notes) == 6 and all(n.startswith("left alone") for n in notes), notes
+    assert (tmp_path / ".o.999999-0123abcd.tmp").read_text() == "a user's file"
+    assert (tmp_path / ".o.999998-0123abcd.tmp").is_symlink() and (tmp_path / ".o.old-999997").is_symlink()
+    assert (theirs / "keep.txt").read_text() == "mine" and (unmarked / "keep.txt").read_text() == "mine"
+    assert (tmp_path / ".o.old-999995").is_dir() and (out / "a").read_text() == "1"
+    # with the output gone, the moved-aside folder goes back in its place (moving, replacing nothing); a
+    # moved-aside link is not "restored"
+    shutil.rmtree(out)
+    clean_leftovers(out)
+    assert out.is_dir() and not out.is_symlink() and not (tmp_path / ".o.old-999995").exists()
+    assert (tmp_path / ".o.old-999997").is_symlink()
+    # and a run beside them publishes, touching none of them
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("2")
+    assert (out / "a").read_text() == "2" and (theirs / "keep.txt").read_text() == "mine"
+    assert len(beside(out)) == 5
+
+
+def test_the_lock_file_is_removed_only_if_it_is_still_the_one_held(tmp_path):
+    from primo.output import _lock_path, output_lock
+
+    out = tmp_path / "o"
+    lp = _lock_path(out)
+    target = tmp_path / "target"
+    target.write_text("keep")
+    with output_lock(out, wait=False):
+        os.unlink(lp)
+        lp.symlink_to(target)  # someone put a link in its place meanwhile
+    assert lp.is_symlink() and target.read_text() == "keep"
 
 
 def test_a_previous_result_moved_aside_is_restored(tmp_path):

@@ -179,11 +179,21 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
     return model
 
 
+def _has_checksum_line(p: Path) -> bool:
+    """Whether ``p`` starts as every entry does: the SHA-256 of the rest in hex, then a newline."""
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(65)
+    except OSError:
+        return False
+    return re.fullmatch(rb"[0-9a-f]{64}\n", head) is not None
+
+
 def prune(folder: Path, keep: int | None = None) -> list[Path]:
     """Delete all but the ``keep`` (default :data:`MAX_ENTRIES`) most recently used entries of ``folder``.
 
-    Only files named like entries (``<kind>-<32 hex digits>.npz``) are
-    touched; returns the deleted paths.
+    Only regular files named like entries (``<kind>-<32 hex digits>.npz``) that
+    begin with an entry's checksum line are touched; returns the deleted paths.
     """
     keep = MAX_ENTRIES if keep is None else int(keep)
     pattern = re.compile(r"^[a-z0-9_-]+-[0-9a-f]{32}\.npz$")
@@ -198,8 +208,8 @@ def prune(folder: Path, keep: int | None = None) -> list[Path]:
                 st = p.lstat()
             except OSError:
                 continue
-            if stat.S_ISREG(st.st_mode):  # an entry primo wrote; a link or folder of that name is not
-                entries.append((st.st_mtime_ns, p))
+            if stat.S_ISREG(st.st_mode) and _has_checksum_line(p):  # an entry primo wrote: not a link,
+                entries.append((st.st_mtime_ns, p))  # a folder or someone's file of that name
     gone = []
     for _, p in sorted(entries, reverse=True)[keep:]:
         try:
