@@ -84,6 +84,24 @@ def rigid_handle_motion(cage: Cage, cells, R=None, t=None, pivot=None) -> tuple[
     R = np.eye(3) if R is None else check_rotations(R, 1, "R")[0]
     t = np.zeros(3) if t is None else check_vectors(t, 1, "t")[0]
     pivot = np.zeros(3) if pivot is None else check_vectors(pivot, 1, "pivot")[0]
-    c = cage.centres[cells]
-    ti = (c - pivot) @ R.T + pivot + t - c
-    return np.repeat(R[None], k, axis=0), ti
+    Rk = np.repeat(R[None], k, axis=0)
+    return Rk, cell_translations(cage.centres[cells], Rk, t, pivot)
+
+
+def cell_translations(c: np.ndarray, R: np.ndarray, t: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """The translations ``t_i`` of cells moved by ``x -> R_i (x - p_i) + p_i + t_i'``, in the cell convention.
+
+    The one formula of a rigid handle motion (no checks: for callers that hold checked arrays, e.g.
+    once per frame for every bone's cells at once).
+
+    Parameters
+    ----------
+    c : (k, 3) cell centres
+    R : (k, 3, 3) rotation of each cell
+    t : (k, 3) or (3,) translation;  pivot : (k, 3) or (3,) fixed point of the rotation
+
+    Returns
+    -------
+    (k, 3) float64: ``R_i (c_i - p_i) + p_i + t - c_i``
+    """
+    return np.einsum("kij,kj->ki", R, c - pivot) + pivot + t - c

@@ -35,7 +35,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial.transform import Slerp
 
 from primo.cage import point_cells
-from primo.constraints import rigid_handle_motion
+from primo.constraints import cell_translations, rigid_handle_motion
 from primo.errors import InputError
 from primo.models.io import read_dmat
 from primo.models.weights import point_segment_distances
@@ -575,8 +575,8 @@ def bone_handle_motion(cage, cells: np.ndarray, bones: np.ndarray, R: np.ndarray
                        t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-cell motions of bone handle cells for one frame's bone transforms.
 
-    Each bone moves its cells by ``x -> R_b x + t_b``
-    (:func:`primo.constraints.rigid_handle_motion` with the origin as pivot).
+    Each bone moves its cells by ``x -> R_b x + t_b``: :func:`primo.constraints.rigid_handle_motion`
+    with the origin as pivot, for all bones at once (:func:`primo.constraints.cell_translations`).
 
     Parameters
     ----------
@@ -591,11 +591,8 @@ def bone_handle_motion(cage, cells: np.ndarray, bones: np.ndarray, R: np.ndarray
     R : (k, 3, 3) float64, t : (k, 3) float64
         In the cell convention ``T_i(x) = R_i (x - c_i) + c_i + t_i``, in the order of ``cells``.
     """
-    hR, ht = np.empty((len(cells), 3, 3)), np.empty((len(cells), 3))
-    for b in np.unique(bones):
-        mine = bones == b
-        hR[mine], ht[mine] = rigid_handle_motion(cage, cells[mine], R[b], t[b])
-    return hR, ht
+    hR = R[bones]
+    return hR, cell_translations(cage.centres[cells], hR, t[bones], np.zeros(3))
 
 
 # ----------------------------------------------------------------------------- drags
