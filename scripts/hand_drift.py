@@ -2,33 +2,32 @@
 
     python scripts/hand_drift.py [--cells 24]
 
-Through a scene (the bones drive the cage by :func:`primo.handles.bone_handle_cells`): for each other
-finger, the largest move of its vertices (those nearest to its bones) as a fraction of the bounding-box
-diagonal, by the PriMO cells themselves (each vertex carried rigidly by its cell), by the trilinear cage
-and by the multi-domain RBF embedding; and the same over the finger proper (more than a cell past the
-knuckles), leaving out the web the finger shares with the middle finger.
+The scene is ``scenes/hand_finger.toml`` (the bones drive the cage by
+:func:`primo.handles.bone_handle_cells`), solved at its last frame. For each other finger: the largest move of
+its vertices (those nearest to its bones) as a fraction of the bounding-box diagonal, by the PriMO cells
+themselves (each vertex carried rigidly by its cell) and by the surface of the trilinear cage and of the
+multi-domain RBF embedding; and the same over the finger proper (more than a cell past the knuckles),
+leaving out the web the finger shares with the middle finger.
 """
 import argparse
+from pathlib import Path
 
 import numpy as np
 
 from primo.cage import rigid_transform_points
 from primo.models.characters import nearest_bone
 from primo.pipeline import pipeline_precompute
-from primo.scene import scene_from_dict
+from primo.scene import load_scene
+
+SCENE = Path(__file__).resolve().parents[1] / "scenes" / "hand_finger.toml"
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--cells", type=int, default=24)
 args = ap.parse_args()
 for method in ("trilinear", "multi"):
-    d = {"scene": {"name": "hand-drift"}, "model": {"character": "hand"}, "cage": {"cells": args.cells},
-         "embedding": {"method": method},
-         "animation": {"frames": 2, "fixed": ["palm"],
-                       "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [60, 0, 0]]}]},
-         "output": {"meshes": "none"}}
-    pipe = pipeline_precompute(scene_from_dict(d, base_dir="."))
+    pipe = pipeline_precompute(load_scene(SCENE, {"cage.cells": args.cells, "embedding.method": method}))
     m, c = pipe.model, pipe.cage
-    r = pipe.frame(1)
+    r = pipe.frame(pipe.n_frames - 1)
     names = m.bone_names
     diag = np.linalg.norm(np.ptp(m.V, axis=0))
     vb = nearest_bone(m.V, m.C, m.BE)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -329,8 +330,6 @@ def test_vertex_group_files(bar, tmp_path):
 
 
 def test_knight_and_armadillo_scenes_load():
-    from pathlib import Path
-
     root = Path(__file__).resolve().parents[1] / "scenes"
     for name in ("knight.toml", "armadillo_handles.toml"):
         try:
@@ -384,18 +383,14 @@ def test_bone_handle_cells_rules():
 
 
 def test_bending_the_middle_finger_leaves_the_held_palm_and_the_other_fingers_still():
-    """Issue 11 through a scene: only the palm fixed, middle_1 bent 60 degrees, the other fingers free."""
+    """Issue 11 through the shipped scene: only the palm fixed, middle_1 bent 60 degrees (its last frame),
+    the other fingers free."""
     from primo.cage import rigid_transform_points
     from primo.models.characters import nearest_bone
-    from primo.scene import scene_from_dict
 
-    d = {"scene": {"name": "hand"}, "model": {"character": "hand"}, "cage": {"cells": 24},
-         "animation": {"frames": 2, "fixed": ["palm"],
-                       "keys": [{"bone": "middle_1", "frames": [0, 1], "rotations": [[0, 0, 0], [60, 0, 0]]}]},
-         "output": {"meshes": "none"}}
-    pipe = pipeline_precompute(scene_from_dict(d, base_dir="."))
+    pipe = pipeline_precompute(load_scene(Path(__file__).resolve().parents[1] / "scenes" / "hand_finger.toml"))
     m, c = pipe.model, pipe.cage
-    r = pipe.frame(1)
+    r = pipe.frame(pipe.n_frames - 1)
     assert r.converged
     names = m.bone_names
     diag = np.linalg.norm(np.ptp(m.V, axis=0))
