@@ -35,7 +35,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial.transform import Slerp
 
 from primo.cage import point_cells
-from primo.constraints import cell_translations, rigid_handle_motion
+from primo.constraints import cell_translations
 from primo.errors import InputError
 from primo.models.io import read_dmat
 from primo.models.weights import point_segment_distances
@@ -438,10 +438,10 @@ class HandleSet:
         """Frame ``f``: hard cells' rotations (k, 3, 3) and translations (k, 3), soft targets (s, 3)."""
         Rs, ts, ys = [np.zeros((0, 3, 3))], [np.zeros((0, 3))], [np.zeros((0, 3))]
         for h in self.handles:
-            if h.weight is None:
-                R, t = rigid_handle_motion(self.cage, h.cells, h.R[f], h.u[f], h.pivot)
+            if h.weight is None:  # rigid_handle_motion's formula; the arrays were checked once, at precompute
+                R = np.repeat(h.R[f][None], len(h.cells), axis=0)
                 Rs.append(R)
-                ts.append(t)
+                ts.append(cell_translations(self.cage.centres[h.cells], R, h.u[f], h.pivot))
             else:
                 ys.append(h.move(f, h.points))
         return np.concatenate(Rs), np.concatenate(ts), np.concatenate(ys)
