@@ -420,3 +420,77 @@ def step_cells(R, t, free, d, alpha):
                 Rn[i, r, c] = E[r, 0] * R[i, 0, c] + E[r, 1] * R[i, 1, c] + E[r, 2] * R[i, 2, c]
             tn[i, r] = t[i, r] + alpha * d[k, 3 + r]
     return Rn, tn
+
+
+@_jit
+def relative_rotations(R, Rref):
+    """``Q_k = R_k Rref_k^T`` for (k, 3, 3) stacks: the preconditioner's frame change since its factorisation."""
+    Q = np.empty_like(R)
+    for k in range(R.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                Q[k, r, c] = R[k, r, 0] * Rref[k, c, 0] + R[k, r, 1] * Rref[k, c, 1] + R[k, r, 2] * Rref[k, c, 2]
+    return Q
+
+
+@_jit
+def psd_part(K):
+    """Per block, the projection of symmetric (k, 3, 3) blocks onto the positive semidefinite cone,
+    ``V max(L, 0) V^T`` from each block's eigen-decomposition ``V L V^T`` (cyclic Jacobi, to rounding);
+    a block with no negative eigenvalue is returned as it is."""
+    out = np.empty_like(K)
+    A = np.empty((3, 3))
+    V = np.empty((3, 3))
+    for k in range(K.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                A[r, c] = K[k, r, c]
+        # a definite (or semidefinite with a positive pivot chain) block needs no projection: leading minors
+        d1 = A[0, 0]
+        d2 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        d3 = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+              + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+        if d1 > 0.0 and d2 > 0.0 and d3 > 0.0:
+            for r in range(3):
+                for c in range(3):
+                    out[k, r, c] = A[r, c]
+            continue
+        for r in range(3):
+            for c in range(3):
+                V[r, c] = 1.0 if r == c else 0.0
+        for sweep in range(50):
+            off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+            diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+            if off <= 1e-36 * diag or off == 0.0:
+                break
+            for p in range(2):
+                for q in range(p + 1, 3):
+                    apq = A[p, q]
+                    if apq == 0.0:
+                        continue
+                    theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                    tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                    cs = 1.0 / np.sqrt(tt * tt + 1.0)
+                    sn = tt * cs
+                    for r in range(3):  # A <- A G (columns p, q)
+                        arp, arq = A[r, p], A[r, q]
+                        A[r, p] = cs * arp - sn * arq
+                        A[r, q] = sn * arp + cs * arq
+                    for c in range(3):  # A <- G^T A (rows p, q)
+                        apc, aqc = A[p, c], A[q, c]
+                        A[p, c] = cs * apc - sn * aqc
+                        A[q, c] = sn * apc + cs * aqc
+                    for r in range(3):
+                        vrp, vrq = V[r, p], V[r, q]
+                        V[r, p] = cs * vrp - sn * vrq
+                        V[r, q] = sn * vrp + cs * vrq
+        for r in range(3):
+            for c in range(3):
+                acc = 0.0
+                for e in range(3):
+                    lam = A[e, e]
+                    if lam > 0.0:
+                        acc += V[r, e] * lam * V[c, e]
+                out[k, r, c] = acc
+    return out
+

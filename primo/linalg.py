@@ -117,6 +117,11 @@ class Factorization:
     def solve(self, rhs: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def cost_in_solves(self) -> float | None:
+        """What the last factorisation cost in solves with it, estimated from the pattern alone (None:
+        the back-end does not say)."""
+        return None
+
 
 class _Splu(Factorization):
     name = "splu"
@@ -289,6 +294,9 @@ class MklPardiso:
             raise np.linalg.LinAlgError(f"Pardiso phase {phase} failed with error {err.value}")
 
 
+FACTOR_COST_SQRT = 2.3
+
+
 class _Pardiso(Factorization):
     """MKL Pardiso, SPD (mtype 2) on the upper triangle, through :class:`MklPardiso`; symbolic analysis
     once per pattern. ``single=True`` factorises and solves in single precision (iparm[27] = 1)."""
@@ -305,6 +313,8 @@ class _Pardiso(Factorization):
         self.iparm[11] = 0   # CSR input, no transpose
         self.iparm[27] = 1 if single else 0
         self.iparm[34] = 1   # zero-based indexing
+        self.iparm[17] = -1  # report the factor's nonzeros (after the analysis) ...
+        self.iparm[18] = -1  # ... and its Mflop (for cost_in_solves)
         self.dtype = np.float32 if single else np.float64
         self.ia = np.ascontiguousarray(pattern.up_indptr, dtype=np.int32)
         self.ja = np.ascontiguousarray(pattern.up_indices, dtype=np.int32)
@@ -350,6 +360,17 @@ class _Pardiso(Factorization):
             self._call(-1, np.zeros(self.pattern.shape[0], self.dtype))
         self.pt[:] = 0
         self.analysed = False
+
+    def cost_in_solves(self):
+        # factorisation time / solve time = FACTOR_COST_SQRT * sqrt(factor flops / solve flops): measured
+        # with Pardiso in single precision, one thread, on the Armadillo's cages from 646 to 19,205 cells
+        # (the ratio 14 to 40, the model within 15 %): the factorisation runs at BLAS-3 speed, the solve at
+        # memory speed, so the time ratio grows like the square root of the flop ratio
+        nnz_l, mflop = int(self.iparm[17]), int(self.iparm[18])
+        if nnz_l <= 0 or mflop <= 0:
+            return None
+        solve_flops = 4.0 * nnz_l + 2.0 * 36 * self.pattern.nblocks
+        return FACTOR_COST_SQRT * float(np.sqrt(mflop * 1e6 / solve_flops))
 
     def solve(self, rhs):
         b = np.asfortranarray(rhs, dtype=self.dtype)

@@ -115,6 +115,10 @@ PROBE_STEP_TRIALS = 16
 # only a few soft points pin (or a semidefinite refreshed one) definite, far below any entry that matters.
 RIDGE = 1e-10
 
+# What a refactorisation of the preconditioner costs in CG steps when the back-end cannot estimate it
+# (:meth:`primo.linalg.Factorization.cost_in_solves`): Pardiso's ratio at about 1,700 cells.
+REFRESH_COST = 20.0
+
 #: Every ``PrimoResult.stop_reason``: whether it is convergence (a first-order criterion met), and what it means.
 STOP_REASONS = {
     "zero_energy": (True, "the energy is below zero_tol: an exactly rigid solution"),
@@ -225,9 +229,11 @@ class PrimoSolver:
     precond : {"refresh", "rest"}
         PCG's preconditioner: the rotated rest factor refactorised at the current state when stale
         (``"refresh"``), or the rotated rest factor for good (``"rest"``).
-    cg_budget, refresh_cost : int, float
+    cg_budget, refresh_cost : int, float or None
         Refresh rule (:meth:`_pcg`): CG steps in one solve before a refresh may happen, and the cost of
-        a factorisation in CG steps.
+        a factorisation in CG steps. ``None``: the factorisation's own estimate
+        (:meth:`primo.linalg.Factorization.cost_in_solves`, from its pattern alone, so the iterates stay
+        independent of the machine's load), else :data:`REFRESH_COST`.
     precond_single : bool
         Factorise the preconditioner in single precision where the back-end can (Pardiso).
     """
@@ -236,7 +242,7 @@ class PrimoSolver:
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
                  probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None,
-                 precond: str = "refresh", cg_budget: int = 2, refresh_cost: int = 20, precond_single: bool = True):
+                 precond: str = "refresh", cg_budget: int = 2, refresh_cost: float | None = None, precond_single: bool = True):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -273,9 +279,10 @@ class PrimoSolver:
             raise ValueError(f"precond: expected 'rest' or 'refresh', got {precond!r}")
         if int(cg_budget) < 1:
             raise ValueError(f"cg_budget: expected a positive integer, got {cg_budget!r}")
-        if not refresh_cost > 0:
-            raise ValueError(f"refresh_cost: expected a positive number, got {refresh_cost!r}")
-        self.precond, self.cg_budget, self.refresh_cost = precond, int(cg_budget), float(refresh_cost)
+        if refresh_cost is not None and not refresh_cost > 0:
+            raise ValueError(f"refresh_cost: expected a positive number or None, got {refresh_cost!r}")
+        self.precond, self.cg_budget = precond, int(cg_budget)
+        self.refresh_cost = REFRESH_COST if refresh_cost is None else float(refresh_cost)
         self._Rref = None  # rotations at which the preconditioner was last factorised (None: the rest state)
         self.prec_stats = {"refreshes": 0, "refresh_s": 0.0}
         self._cg_waste = 0  # CG steps beyond each Newton step's first since the last factorisation
@@ -287,6 +294,8 @@ class PrimoSolver:
             tf = time.perf_counter()
             self.fac.factor(self._bsr(I, ridge=True))
             self.time_factor_rest = time.perf_counter() - tf
+            if refresh_cost is None and self.fac.cost_in_solves() is not None:
+                self.refresh_cost = self.fac.cost_in_solves()
         self._eta, self._mu = self.cg_tol, 0.0
         self._dec_target, self._dec = 0.0, np.inf  # the stopping test's threshold on lambda^2 / 2, and lambda^2
         self.time_precompute = time.perf_counter() - t0
@@ -692,20 +701,22 @@ class PrimoSolver:
     def _prec(self, Rf):
         # P^-1 = D Hr^-1 D^T, D = blockdiag(Q_i, Q_i), Q_i = R_i Rr_i^T: Hr is the matrix factorised at
         # rotations Rr (the rest state until the first refresh), carried along by each cell's rotation since
-        Q = Rf if self._Rref is None else Rf @ self._Rref.transpose(0, 2, 1)
-        QT = Q.transpose(0, 2, 1)
         fac = self.fac
         nf = len(Rf)
 
         if self.energy.compiled:
-            from .assembly import rotate_pairs
+            from .assembly import relative_rotations, rotate_pairs
 
-            Q = np.ascontiguousarray(Q)
+            Rf = np.ascontiguousarray(Rf, np.float64)
+            Q = Rf if self._Rref is None else relative_rotations(Rf, self._Rref)
 
             def prec(r):
                 return rotate_pairs(fac.solve(rotate_pairs(r, Q, False)), Q, True)
 
             return prec
+
+        Q = Rf if self._Rref is None else Rf @ self._Rref.transpose(0, 2, 1)
+        QT = Q.transpose(0, 2, 1)
 
         def prec(r):
             z = np.matmul(r.reshape(nf, 2, 3), Q)  # rows r_k^T Q = (Q^T r_k)^T: into the factor's frame
@@ -876,7 +887,16 @@ def _check_finite(E: float, g: np.ndarray, where: str) -> None:
 
 
 def _psd(K: np.ndarray) -> np.ndarray:
-    """Per-block projection of symmetric (k, 3, 3) blocks onto the positive semidefinite cone."""
+    """Per-block projection of symmetric (k, 3, 3) blocks onto the positive semidefinite cone
+    (compiled :func:`primo.assembly.psd_part` when numba is there; this eigh is its reference)."""
+    if _numba_available():
+        from .assembly import psd_part
+
+        return psd_part(np.ascontiguousarray(K, np.float64))
+    return _psd_reference(K)
+
+
+def _psd_reference(K: np.ndarray) -> np.ndarray:
     lam, Q = np.linalg.eigh(K)
     return (Q * np.maximum(lam, 0.0)[:, None, :]) @ Q.transpose(0, 2, 1)
 

@@ -230,3 +230,32 @@ def test_compiled_cell_step_matches_rodrigues():
         t0[free] = t[free] + alpha * d[:, 3:]
         assert np.abs(Rn - R0).max() <= 1e-14 and np.abs(tn - t0).max() <= 1e-14
     assert np.array_equal(step_cells(R, t, free, d, 1.0)[0][[1, 4, 5, 6]], R[[1, 4, 5, 6]])
+
+
+def test_compiled_relative_rotations_match_batched_products():
+    from primo.assembly import relative_rotations
+
+    rng = np.random.default_rng(5)
+    R, Rr = rodrigues(rng.normal(size=(11, 3))), rodrigues(rng.normal(size=(11, 3)))
+    assert np.abs(relative_rotations(R, Rr) - R @ Rr.transpose(0, 2, 1)).max() <= 1e-15
+    assert np.abs(relative_rotations(R, R) - np.eye(3)).max() <= 1e-15
+
+
+def test_compiled_psd_part_matches_the_eigh_projection():
+    from primo.assembly import psd_part
+    from primo.solver import _psd_reference
+
+    rng = np.random.default_rng(6)
+    K = rng.normal(size=(400, 3, 3))
+    K = K + K.transpose(0, 2, 1)
+    Q = rodrigues(rng.normal(size=(6, 3)))
+    special = [np.eye(3), -np.eye(3), np.zeros((3, 3)), np.diag([1.0, 1.0, -1.0]),  # repeated eigenvalues
+               np.diag([1e-300, 2.0, 3.0]), np.diag([0.0, 2.0, 3.0]), 1e8 * np.diag([1.0, -1e-8, 2.0])]
+    special += [q @ np.diag([2.0, -1.0, -1.0]) @ q.T for q in Q]  # a repeated negative pair, rotated
+    K = np.concatenate([K, np.array(special)])
+    P, P0 = psd_part(K), _psd_reference(K)
+    scale = np.abs(K).max(axis=(1, 2))[:, None, None] + 1e-300
+    assert (np.abs(P - P0) / scale).max() <= 1e-13
+    assert np.linalg.eigvalsh(P).min() >= -1e-12 * scale.max()
+    definite = K[:1] + 5 * np.eye(3)
+    assert np.array_equal(psd_part(definite), definite)  # untouched, not recomputed

@@ -218,3 +218,30 @@ def test_refresh_from_the_stiffness_given_equals_the_one_recomputed():
     s._refresh(data, r.R[s.free])
     assert np.abs(got[0] - got[1]).max() <= 1e-12 * np.abs(got[1]).max()
     assert (np.linalg.eigvalsh(Kf) < 0).any()  # the projection did something
+
+
+@needs_pardiso
+def test_pardiso_estimates_a_refactorisation_in_solves_from_its_pattern_and_the_solver_uses_it():
+    # the estimate comes from the factor's nonzeros and flops (no clock), grows with the cage, and is
+    # the refresh rule's cost unless one is given
+    costs = []
+    for n in (8, 14):  # cages big enough for Pardiso to count its Mflop (under one it says 0: no estimate)
+        c = box_cage((2 * n, n, n), h=1.0)
+        x = c.centres[:, 0]
+        hc = np.flatnonzero((x == x.min()) | (x == x.max()))
+        s = PrimoSolver(c, hc)
+        est = s.fac.cost_in_solves()
+        assert est is not None and np.isfinite(est) and est > 1
+        assert s.refresh_cost == est
+        assert PrimoSolver(c, hc).refresh_cost == est  # deterministic
+        assert PrimoSolver(c, hc, refresh_cost=7).refresh_cost == 7
+        costs.append(est)
+    assert costs[1] > costs[0]
+
+
+def test_a_backend_that_cannot_estimate_falls_back_to_the_named_cost():
+    from primo.solver import REFRESH_COST
+
+    c, hc, _, _ = bent_bar(6)
+    s = PrimoSolver(c, hc, backend="splu")
+    assert s.fac.cost_in_solves() is None and s.refresh_cost == REFRESH_COST
