@@ -27,6 +27,7 @@ from embedding.rbf import RBFEmbedding, multi_domain_rbf_precompute
 from embedding.sampling import SurfaceSamples, max_poisson_samples, poisson_disk_centres, poisson_disk_quota_centres
 from primo.cage import Cage, TrilinearEmbedding, rigid_transform_points, surface_point_cells
 from primo.errors import InputError
+from primo.models.cache import array_digest, cached_arrays
 from primo.models.model import Model
 from primo.scene import EmbeddingSpec
 
@@ -142,14 +143,33 @@ def rbf_centres(model: Model, spec: EmbeddingSpec, *, where: str = "") -> Surfac
     if spec.centres > limit:
         raise InputError(f"{where}[embedding] centres: {spec.centres} centres on a surface of "
                          f"{model.n_vertices} vertices; at most {limit}")
-    if spec.sampling == "quota":
-        try:
-            return poisson_disk_quota_centres(model.V, model.F, model.W, spec.centres, minimum=spec.min_centres,
-                                              seed=spec.seed)
-        except ValueError as exc:  # the quotas cannot be met with this many centres
-            raise InputError(f"{where}[embedding] sampling = \"quota\", centres = {spec.centres}, "
-                             f"min_centres = {spec.min_centres}: {str(exc).splitlines()[0]}") from None
-    return poisson_disk_centres(model.V, model.F, spec.centres, seed=spec.seed)
+    quota = spec.sampling == "quota"
+
+    def sample() -> dict:
+        if quota:
+            try:
+                s = poisson_disk_quota_centres(model.V, model.F, model.W, spec.centres, minimum=spec.min_centres,
+                                               seed=spec.seed)
+            except ValueError as exc:  # the quotas cannot be met with this many centres
+                raise InputError(f"{where}[embedding] sampling = \"quota\", centres = {spec.centres}, "
+                                 f"min_centres = {spec.min_centres}: {str(exc).splitlines()[0]}") from None
+        else:
+            s = poisson_disk_centres(model.V, model.F, spec.centres, seed=spec.seed)
+        return {"C": s.C, "fid": s.fid, "B": s.B}
+
+    def check(a: dict) -> None:
+        n, nf = spec.centres, len(model.F)
+        if (set(a) != {"C", "fid", "B"} or a["C"].shape != (n, 3) or a["B"].shape != (n, 3)
+                or a["fid"].shape != (n,) or a["C"].dtype != np.float64 or a["B"].dtype != np.float64
+                or a["fid"].dtype != np.int64 or a["fid"].min() < 0 or a["fid"].max() >= nf):
+            raise ValueError("centres of the wrong type or shape")
+
+    # sampled once per mesh, count and seed: a second run needs no open3d (its import alone is ~0.6 s)
+    params = {"mesh": array_digest(model.V, model.F), "centres": int(spec.centres), "seed": None if spec.seed is None else int(spec.seed),
+              "sampling": spec.sampling,
+              **({"weights": array_digest(model.W), "min_centres": int(spec.min_centres)} if quota else {})}
+    a = cached_arrays("centres", params, ("embedding/sampling.py", "embedding/_open3d.py"), sample, check)
+    return SurfaceSamples(C=a["C"], fid=a["fid"], B=a["B"])
 
 
 def rbf_embedding(model: Model, centres: SurfaceSamples, spec: EmbeddingSpec) -> RBFEmbedding:

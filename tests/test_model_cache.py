@@ -54,7 +54,7 @@ def test_parameters_and_code_version_are_in_the_key(folder, monkeypatch):
     cache.cached_model("toy", {"n": 1}, b)
     cache.cached_model("toy", {"n": 2}, b)
     assert b.calls == 2
-    monkeypatch.setattr(cache, "code_version", lambda: "another version of the code")
+    monkeypatch.setattr(cache, "code_version", lambda extra=(): "another version of the code")
     cache.cached_model("toy", {"n": 1}, b)
     assert b.calls == 3
     assert len(list(folder.glob("toy-*.npz"))) == 3
@@ -192,3 +192,56 @@ def test_prune_keeps_a_users_file_named_like_an_entry(tmp_path):
     ours.write_bytes(b"a" * 64 + b"\n" + b"body")  # the shape of every entry: its checksum line first
     assert cache.prune(folder, keep=0) == [ours]
     assert theirs.read_bytes().startswith(b"PK") and not ours.exists()
+
+
+def test_rbf_centres_are_sampled_once_per_mesh_count_and_seed(folder, monkeypatch):
+    # a second run on the same mesh reads its centres back (open3d, whose import alone costs ~0.6 s, is
+    # not needed); another seed, count or mesh samples again; a damaged entry is resampled, not trusted
+    from embedding.sampling import poisson_disk_centres
+    from primo import deformers
+    from primo.models.characters import uv_sphere
+    from primo.scene import EmbeddingSpec
+
+    calls = []
+
+    def counted(*a, **k):
+        calls.append(k.get("seed"))
+        return poisson_disk_centres(*a, **k)
+
+    monkeypatch.setattr(deformers, "poisson_disk_centres", counted)
+    V, F = uv_sphere(20)
+    m = Model(V=V, F=F)
+    spec = EmbeddingSpec(centres=40, seed=3)
+    a = deformers.rbf_centres(m, spec)
+    b = deformers.rbf_centres(m, spec)
+    assert calls == [3]
+    for k in ("C", "fid", "B"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+    np.testing.assert_array_equal(a.C, poisson_disk_centres(V, F, 40, seed=3).C)
+    deformers.rbf_centres(m, EmbeddingSpec(centres=40, seed=4))
+    deformers.rbf_centres(m, EmbeddingSpec(centres=41, seed=3))
+    deformers.rbf_centres(Model(V=V * 2.0, F=F), spec)
+    assert calls == [3, 4, 3, 3]
+    entries = sorted(folder.glob("centres-*.npz"))
+    assert len(entries) == 4
+    for e in entries:
+        e.write_bytes(e.read_bytes()[:-7] + b"garbage")
+    c = deformers.rbf_centres(m, spec)
+    assert calls == [3, 4, 3, 3, 3]
+    np.testing.assert_array_equal(c.C, a.C)
+
+
+def test_rbf_centres_without_a_cache_are_sampled_every_time(monkeypatch, tmp_path):
+    from embedding.sampling import poisson_disk_centres
+    from primo import deformers
+    from primo.models.characters import uv_sphere
+    from primo.scene import EmbeddingSpec
+
+    monkeypatch.setenv("PRIMO_CACHE", "0")
+    monkeypatch.setenv("PRIMO_CACHE_DIR", str(tmp_path / "c"))
+    n = []
+    monkeypatch.setattr(deformers, "poisson_disk_centres", lambda *a, **k: n.append(1) or poisson_disk_centres(*a, **k))
+    V, F = uv_sphere(16)
+    for _ in range(2):
+        deformers.rbf_centres(Model(V=V, F=F), EmbeddingSpec(centres=20, seed=0))
+    assert len(n) == 2 and not (tmp_path / "c").exists()

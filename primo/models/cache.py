@@ -1,4 +1,5 @@
-"""An on-disk cache of built models, so that a built-in character is built once per code version.
+"""An on-disk cache of built models, so that a built-in character is built once per code version
+(and of other arrays as costly to recompute, e.g. the RBF centres a scene samples on its surface).
 
 An entry is one file ``<cache folder>/models/<key>.npz`` whose first line is the SHA-256
 of the rest (an uncompressed ``.npz`` of the model's arrays and a JSON
@@ -57,11 +58,12 @@ def cache_dir() -> Path | None:
         return None
 
 
-@functools.lru_cache(maxsize=1)
-def code_version() -> str:
-    """SHA-256 of the model-building source files and the versions of the libraries they call."""
+@functools.lru_cache(maxsize=None)
+def code_version(extra: tuple[str, ...] = ()) -> str:
+    """SHA-256 of the model-building source files (and the ``extra`` ones, paths relative to the
+    repository's root) and the versions of the libraries they call."""
     h = hashlib.sha256(f"format {_FORMAT}\n".encode())
-    for p in sorted((_PRIMO / "models").glob("*.py")) + [_PRIMO / "data.py"]:
+    for p in sorted((_PRIMO / "models").glob("*.py")) + [_PRIMO / "data.py"] + [_PRIMO.parent / e for e in extra]:
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
     for lib in _LIBRARIES:
         try:
@@ -80,23 +82,31 @@ def file_digest(path: Path | None) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def entry_key(kind: str, params: dict) -> str:
+def array_digest(*arrays: np.ndarray) -> str:
+    """SHA-256 of arrays' dtypes, shapes and bytes, for keys of results computed from them."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode() + a.tobytes())
+    return h.hexdigest()
+
+
+def entry_key(kind: str, params: dict, extra: tuple[str, ...] = ()) -> str:
     """The file name stem of the entry for ``kind`` built with ``params`` by today's code."""
-    text = json.dumps({"kind": kind, "params": params, "code": code_version()}, sort_keys=True)
+    text = json.dumps({"kind": kind, "params": params, "code": code_version(extra)}, sort_keys=True)
     return f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:32]}"
 
 
-def _encode(model: Model, key: str) -> bytes:
-    arrays = {k: np.asarray(getattr(model, k)) for k in _ARRAYS if getattr(model, k) is not None}
-    record = {"key": key, "name": model.name, "bone_names": list(model.bone_names), "arrays": sorted(arrays)}
+def _encode_arrays(arrays: dict, record: dict) -> bytes:
     buf = io.BytesIO()
+    record = dict(record, arrays=sorted(arrays))
     np.savez(buf, record=np.frombuffer(json.dumps(record).encode(), dtype=np.uint8), **arrays)
     body = buf.getvalue()
     return hashlib.sha256(body).hexdigest().encode() + b"\n" + body
 
 
-def _decode(data: bytes, key: str) -> Model:
-    """The model in an entry's bytes; ``ValueError`` for anything not exactly as written."""
+def _decode_arrays(data: bytes, key: str) -> tuple[dict, dict]:
+    """The arrays and record in an entry's bytes; ``ValueError`` for anything not exactly as written."""
     digest, sep, body = data.partition(b"\n")
     if not sep or hashlib.sha256(body).hexdigest().encode() != digest:
         raise ValueError("checksum mismatch")
@@ -105,6 +115,17 @@ def _decode(data: bytes, key: str) -> Model:
         if record.get("key") != key:
             raise ValueError("entry written for another key")
         arrays = {k: z[k] for k in record["arrays"]}
+    return arrays, record
+
+
+def _encode(model: Model, key: str) -> bytes:
+    arrays = {k: np.asarray(getattr(model, k)) for k in _ARRAYS if getattr(model, k) is not None}
+    return _encode_arrays(arrays, {"key": key, "name": model.name, "bone_names": list(model.bone_names)})
+
+
+def _decode(data: bytes, key: str) -> Model:
+    """The model in an entry's bytes; ``ValueError`` for anything not exactly as written."""
+    arrays, record = _decode_arrays(data, key)
     if set(arrays) - set(_ARRAYS) or "V" not in arrays or "F" not in arrays:
         raise ValueError("unexpected arrays")
     _check_shapes(arrays)
@@ -144,11 +165,32 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
         A fresh, writable model either way. A cache folder that cannot be
         written only costs the rebuild, with a warning on standard error.
     """
+    return _cached(kind, params, (), build, _encode, _decode)
+
+
+def cached_arrays(kind: str, params: dict, sources: tuple[str, ...], build: Callable[[], dict],
+                  check: Callable[[dict], None]) -> dict:
+    """``build()``'s arrays (a dict of name to ndarray), from the disk cache when an intact entry exists.
+
+    As :func:`cached_model`, for results that are not models (e.g. sampled RBF centres): ``sources``
+    are the source files (relative to the repository's root) whose code decides the result besides the
+    model code, and ``check(arrays)`` raises ``ValueError`` for arrays that cannot be the result (an
+    entry that fails it is rebuilt).
+    """
+    def decode(data, key):
+        arrays, _ = _decode_arrays(data, key)
+        check(arrays)
+        return {k: np.array(v) for k, v in arrays.items()}
+
+    return _cached(kind, params, tuple(sources), build, lambda a, key: _encode_arrays(a, {"key": key}), decode)
+
+
+def _cached(kind, params, sources, build, encode, decode):
     root = cache_dir()
     if root is None:
         return build()
     folder = root / "models"
-    key = entry_key(kind, params)
+    key = entry_key(kind, params, sources)
     path = folder / f"{key}.npz"
     try:
         data = path.read_bytes()
@@ -159,7 +201,7 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
         data = None
     if data is not None:
         try:
-            model = _decode(data, key)
+            value = decode(data, key)
         except Exception as exc:  # noqa: BLE001 -- whatever is wrong with an entry, it is rebuilt, not trusted
             print(f"primo: cache entry {path} is damaged ({exc}); rebuilding it", file=sys.stderr)
         else:
@@ -167,16 +209,16 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
                 os.utime(path)  # recently used: pruned last
             except OSError:
                 pass
-            return model
-    model = build()
+            return value
+    value = build()
     try:
-        atomic_write_bytes(path, _encode(model, key))
+        atomic_write_bytes(path, encode(value, key))
     except OSError as exc:
         print(f"primo: cannot write the model cache in {folder} ({exc}); set PRIMO_CACHE_DIR or PRIMO_CACHE=0",
               file=sys.stderr)
     else:
         prune(folder)
-    return model
+    return value
 
 
 def _has_checksum_line(p: Path) -> bool:
