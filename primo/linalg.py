@@ -43,6 +43,7 @@ class BlockPattern:
     def __init__(self, n: int, pairs: np.ndarray, b: int = 6):
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
         self.n, self.b, self.p = int(n), int(b), len(pairs)
+        self.pairs = pairs
         rows = np.concatenate([np.arange(n), pairs[:, 0], pairs[:, 1]])
         cols = np.concatenate([np.arange(n), pairs[:, 1], pairs[:, 0]])
         nb = len(rows)

@@ -16,6 +16,9 @@ Linear steps (``linear``):
   factor is renewed at the current state once the CG steps it costs exceed a
   factorisation's worth (:meth:`PrimoSolver._pcg`), and it is factorised in single
   precision where the back-end can.
+  On cages of :data:`TWO_LEVEL_MIN_CELLS` free cells or more the default is instead the two-grid
+  cycle of :mod:`primo.multigrid` (block Jacobi on the current matrix, a coarse correction over rigid
+  2 x 2 x 2 aggregates), whose cost per CG step grows linearly with the cage.
 - ``"direct"``: assemble and factorise the Gauss-Newton matrix every iteration
   (the symbolic analysis is kept where the back-end allows it).
 - ``"frozen"``: the preconditioner alone as the step (no CG, no assembly);
@@ -114,6 +117,14 @@ PROBE_STEP_TRIALS = 16
 # Relative ridge (times the mean diagonal entry) added to a factorised preconditioner: keeps a matrix that
 # only a few soft points pin (or a semidefinite refreshed one) definite, far below any entry that matters.
 RIDGE = 1e-10
+
+#: PCG preconditioners (``precond``): the two-grid cycle over the voxel hierarchy rebuilt every Newton
+#: step (:mod:`primo.multigrid`), the rotated factor refactorised when stale, or the rotated rest factor.
+PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
+#: ``precond="auto"``: the two-level cycle from this many free cells on, the refreshed factor below. On the
+#: Armadillo arm raise (one thread) the two are even at 1,700 cells and the two-level one is ahead from
+#: 6,400 (the fine factorisation and its solves grow faster than the cycle's matrix-vector products).
+TWO_LEVEL_MIN_CELLS = 3000
 
 # What a refactorisation of the preconditioner costs in CG steps when the back-end cannot estimate it
 # (:meth:`primo.linalg.Factorization.cost_in_solves`): Pardiso's ratio at about 1,700 cells.
@@ -226,9 +237,11 @@ class PrimoSolver:
         that solve takes tens of CG steps.
     soft_cells : (s,) int, optional
         Cell of each soft point (e.g. a vertex's own piece of a split voxel); looked up when omitted.
-    precond : {"refresh", "rest"}
-        PCG's preconditioner: the rotated rest factor refactorised at the current state when stale
-        (``"refresh"``), or the rotated rest factor for good (``"rest"``).
+    precond : {"auto", "twolevel", "refresh", "rest"}
+        PCG's preconditioner: the two-grid cycle over the voxel hierarchy, rebuilt every Newton step
+        (``"twolevel"``, :mod:`primo.multigrid`); the rotated rest factor refactorised at the current
+        state when stale (``"refresh"``); the rotated rest factor for good (``"rest"``); ``"auto"``:
+        ``"twolevel"`` from :data:`TWO_LEVEL_MIN_CELLS` free cells on, else ``"refresh"``.
     cg_budget, refresh_cost : int, float or None
         Refresh rule (:meth:`_pcg`): CG steps in one solve before a refresh may happen, and the cost of
         a factorisation in CG steps. ``None``: the factorisation's own estimate
@@ -242,7 +255,7 @@ class PrimoSolver:
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
                  probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None,
-                 precond: str = "refresh", cg_budget: int = 2, refresh_cost: float | None = None, precond_single: bool = True):
+                 precond: str = "auto", cg_budget: int = 2, refresh_cost: float | None = None, precond_single: bool = True):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -275,8 +288,10 @@ class PrimoSolver:
         self.probe, self.probe_iter = bool(probe), int(probe_iter)
         self.projected = bool(projected)
         self._soft = None  # softest mode of the exact Hessian, tracked from frame to frame
-        if precond not in ("rest", "refresh"):
-            raise ValueError(f"precond: expected 'rest' or 'refresh', got {precond!r}")
+        if precond not in PRECONDITIONERS:
+            raise ValueError(f"precond: expected one of {PRECONDITIONERS}, got {precond!r}")
+        if precond == "auto":
+            precond = "twolevel" if linear == "pcg" and len(self.free) >= TWO_LEVEL_MIN_CELLS else "refresh"
         if int(cg_budget) < 1:
             raise ValueError(f"cg_budget: expected a positive integer, got {cg_budget!r}")
         if refresh_cost is not None and not refresh_cost > 0:
@@ -289,11 +304,14 @@ class PrimoSolver:
         self.fac = make_factorization(self.pattern, backend, single=precond_single and linear != "direct")
         self.backend = self.fac.name
         self.time_factor_rest = 0.0
-        if linear in ("pcg", "frozen") and len(self.free):
-            I = np.broadcast_to(np.eye(3), (n, 3, 3))
-            tf = time.perf_counter()
-            self.fac.factor(self._bsr(I, ridge=True))
-            self.time_factor_rest = time.perf_counter() - tf
+        self._rest_factored = False
+        self._mg, self._mg_fresh = None, True
+        if linear == "pcg" and precond == "twolevel" and len(self.free):
+            from .multigrid import TwoLevel, aggregates  # numba kernels: only when asked for
+
+            self._mg = TwoLevel(self.pattern, aggregates(cage, self.free), backend)
+        elif linear in ("pcg", "frozen") and len(self.free):
+            self._factor_rest()
             if refresh_cost is None and self.fac.cost_in_solves() is not None:
                 self.refresh_cost = self.fac.cost_in_solves()
         self._eta, self._mu = self.cg_tol, 0.0
@@ -391,6 +409,7 @@ class PrimoSolver:
         nf = len(free)
         newton = self.hessian == "newton"
         self._mu = 0.0
+        self._mg_fresh = True  # the two-level preconditioner's coarse factor: rebuilt once a frame
         ta = ts = tl = 0.0
         inner = n_neg = n_escape = n_proj = 0
         tic = time.perf_counter()
@@ -421,7 +440,7 @@ class PrimoSolver:
             # (superlinear instead of the linear rate a fixed tolerance gives)
             self._eta = min(self.cg_tol, (gnorm / g0) ** FORCING_EXPONENT) if self.forcing else self.cg_tol
             self._dec_target = rel_tol * E
-            d, k, neg = self._step(data, gf, R, Kf)
+            d, k, neg = self._step(data, gf, R, Kf, t)
             inner += k
             n_neg += neg
             ts += time.perf_counter() - tic
@@ -444,7 +463,7 @@ class PrimoSolver:
                 tl += time.perf_counter() - tic
                 tic = time.perf_counter()
                 self._dec_target = 0.0  # a full CG solve: this step does not decide convergence
-                dp, kp, _ = self._step(self._bsr(R, K=_psd(Kf)), gf, R, None)
+                dp, kp, _ = self._step(self._bsr(R, K=_psd(Kf)), gf, R, None, t)
                 inner += kp
                 ts += time.perf_counter() - tic
                 tic = time.perf_counter()
@@ -553,7 +572,7 @@ class PrimoSolver:
         eta, self._eta = self._eta, CERTIFICATE_CG_TOL
         self._dec_target = 0.0  # the tight solve in full: its decrement is reported, not only tested
         try:
-            d, _, neg = self._step(self._bsr(R, K=Kf) if self.linear != "frozen" else None, gf, R, Kf)
+            d, _, neg = self._step(self._bsr(R, K=Kf) if self.linear != "frozen" else None, gf, R, Kf, t)
         finally:
             self._eta = eta
         dec = 0.5 * self._dec / E
@@ -651,7 +670,7 @@ class PrimoSolver:
         E, g = self.energy.value_and_gradient(R, t, y)
         return E, g, None
 
-    def _step(self, data, gf, R, Kf):
+    def _step(self, data, gf, R, Kf, t):
         """Newton (or Gauss-Newton) direction: (d, CG steps, True if d follows negative curvature).
 
         Where the exact Hessian is indefinite (near a saddle: the deformation about to snap to a
@@ -666,7 +685,7 @@ class PrimoSolver:
             self._dec = float(b @ d)
             return d, 0, False
         if self.linear == "pcg":
-            return self._pcg(data, b, R[self.free], Kf)
+            return self._pcg(data, b, R[self.free], Kf, t)
         self._dec = np.inf  # set below from the step, exact for a direct solve
         try:
             self.fac.factor(data)
@@ -698,9 +717,22 @@ class PrimoSolver:
         self._dec = float(b @ d)
         return d, 0, False
 
+    def _factor_rest(self):
+        """Factorise the rest-state matrix (the rotated factor's start, and the saddle probe's
+        preconditioner); once."""
+        if self._rest_factored:
+            return
+        I = np.broadcast_to(np.eye(3), (self.cage.n_cells, 3, 3))
+        tf = time.perf_counter()
+        self.fac.factor(self._bsr(I, ridge=True))
+        self.time_factor_rest = time.perf_counter() - tf
+        self._rest_factored = True
+        self._Rref = None
+
     def _prec(self, Rf):
         # P^-1 = D Hr^-1 D^T, D = blockdiag(Q_i, Q_i), Q_i = R_i Rr_i^T: Hr is the matrix factorised at
         # rotations Rr (the rest state until the first refresh), carried along by each cell's rotation since
+        self._factor_rest()
         fac = self.fac
         nf = len(Rf)
 
@@ -725,6 +757,18 @@ class PrimoSolver:
 
         return prec
 
+    def _two_level(self, data, Kf, t, Rf):
+        """The two-grid cycle (:mod:`primo.multigrid`) rebuilt on the positive definite model of ``data``:
+        Gauss-Newton plus the definite part of the geometric stiffness ``Kf`` it holds, about the free
+        cells' current centres."""
+        tic = time.perf_counter()
+        dK = None if Kf is None else _psd(Kf) - Kf
+        self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=self._mg_fresh)
+        self._mg_fresh = False
+        self.prec_stats["refreshes"] += 1
+        self.prec_stats["refresh_s"] += time.perf_counter() - tic
+        return self._mg.apply
+
     def _refresh(self, data, Rf, Kf=None):
         """Factorise the current matrix for the preconditioner: Gauss-Newton plus the positive semidefinite
         part of the geometric stiffness ``Kf`` (nf, 3, 3) that ``data`` holds (None: ``data`` minus the
@@ -748,7 +792,7 @@ class PrimoSolver:
         self.prec_stats["refresh_s"] += time.perf_counter() - tic
         self._cg_waste = 0
 
-    def _pcg(self, data, b, Rf, Kf=None):
+    def _pcg(self, data, b, Rf, Kf=None, t=None):
         """Preconditioned CG on ``data`` for ``b``: (x, CG steps, True if x follows negative curvature).
         ``Kf``: the geometric stiffness inside ``data``, if any (for a refresh).
 
@@ -762,7 +806,10 @@ class PrimoSolver:
         about twice the best refresh schedule in hindsight. Counting steps rather than seconds keeps
         the iterates independent of the machine's load."""
         A = self.pattern.bsr(data)
-        prec = self._prec(Rf)
+        if self.precond == "twolevel":
+            prec = self._two_level(data, Kf, t, Rf)
+        else:
+            prec = self._prec(Rf)
         refresh = self.precond == "refresh"
         target = self._dec_target
         x = np.zeros_like(b)

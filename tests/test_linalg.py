@@ -229,12 +229,12 @@ def test_pardiso_estimates_a_refactorisation_in_solves_from_its_pattern_and_the_
         c = box_cage((2 * n, n, n), h=1.0)
         x = c.centres[:, 0]
         hc = np.flatnonzero((x == x.min()) | (x == x.max()))
-        s = PrimoSolver(c, hc)
+        s = PrimoSolver(c, hc, precond="refresh")
         est = s.fac.cost_in_solves()
         assert est is not None and np.isfinite(est) and est > 1
         assert s.refresh_cost == est
-        assert PrimoSolver(c, hc).refresh_cost == est  # deterministic
-        assert PrimoSolver(c, hc, refresh_cost=7).refresh_cost == 7
+        assert PrimoSolver(c, hc, precond="refresh").refresh_cost == est  # deterministic
+        assert PrimoSolver(c, hc, precond="refresh", refresh_cost=7).refresh_cost == 7
         costs.append(est)
     assert costs[1] > costs[0]
 

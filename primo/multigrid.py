@@ -1,0 +1,332 @@
+"""A two-level preconditioner over the voxel hierarchy: rigid aggregates of 2 x 2 x 2 cells.
+
+The cage is a grid, so its coarse level comes free: the free cells of every 2 x 2 x 2 block of
+voxels (split by face connectivity, so that two pieces of a split voxel or two limbs that share a
+block but not a face stay apart) form an aggregate, and the coarse unknowns are one small rigid
+motion ``(omega_I, v_I)`` per aggregate. In the solver's chart (:mod:`primo.energy`: per cell the
+motion ``p -> p + w_i x (p - p_i) + v_i`` about its current centre ``p_i``) an aggregate's rigid
+motion about its current centroid ``p_I`` is, on each of its cells,
+
+    w_i = omega_I,    v_i = v_I + omega_I x (p_i - p_I),
+
+the prolongation ``P`` (one 6 x 6 block per cell). The preconditioner is the symmetric two-grid
+cycle on the positive definite model ``M`` of the Hessian (Gauss-Newton plus the definite part of
+the geometric stiffness): a damped block-Jacobi step, the coarse correction with the Galerkin
+matrix ``P^T M P`` factorised exactly, and the same block-Jacobi step again. Everything is rebuilt
+from the current matrix at every Newton step (the coarse matrix has about a seventh of the cells'
+unknowns, so its factorisation is cheap), so nothing goes stale and no refresh rule is needed; and
+the fine level costs only matrix-vector products, so the cost per CG step grows linearly with the
+cage where a fine factorisation's solves grow faster.
+
+Use :func:`aggregates` once per set of free cells, :class:`TwoLevel` once per solver, and
+:meth:`TwoLevel.update` per Newton step; :meth:`TwoLevel.apply` is the preconditioner.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .assembly import relative_rotations, rotate_pairs
+from .cage import Cage
+from .linalg import BlockPattern, make_factorization
+
+try:
+    import numba
+except ImportError as exc:  # a dependency; say so rather than fail in a solve
+    raise ImportError("primo.multigrid needs numba (pip install 'numba>=0.68')") from exc
+
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+
+#: Damping of the block-Jacobi smoother (the cycle is symmetric positive definite while the smoother
+#: converges, i.e. while it is below 2 / lambda_max(D^-1 M); block Jacobi on the cage's six-neighbour
+#: coupling has lambda_max near 2).
+SMOOTHER_DAMPING = 0.6
+#: Relative ridge on the coarse matrix's diagonal blocks (as on the fine factor's).
+COARSE_RIDGE = 1e-10
+
+
+def aggregates(cage: Cage, free: np.ndarray) -> np.ndarray:
+    """The aggregate of every free cell: its 2 x 2 x 2 block of voxels, split into face-connected parts.
+
+    Parameters
+    ----------
+    cage : Cage
+    free : (nf,) int64
+        The free cells, in the solver's order.
+
+    Returns
+    -------
+    (nf,) int64
+        Aggregate index of every free cell, ``0 .. n_aggregates - 1``, numbered by first appearance.
+    """
+    free = np.asarray(free, np.int64)
+    nf = len(free)
+    fmap = np.full(cage.n_cells, -1, np.int64)
+    fmap[free] = np.arange(nf)
+    block = cage.ijk[free] // 2
+    fi, fj = fmap[cage.faces[:, 0]], fmap[cage.faces[:, 1]]
+    keep = (fi >= 0) & (fj >= 0)
+    fi, fj = fi[keep], fj[keep]
+    same = (block[fi] == block[fj]).all(axis=1)
+    G = sp.csr_matrix((np.ones(int(same.sum())), (fi[same], fj[same])), shape=(nf, nf))
+    _, comp = connected_components(G, directed=False)
+    _, first = np.unique(comp, return_index=True)
+    order = np.empty(len(first), np.int64)
+    order[np.argsort(first)] = np.arange(len(first))  # number the parts by their first cell
+    return order[comp]
+
+
+@_jit
+def _block_jacobi(data, diag_slot, dK, out):
+    """``out[k]`` = inverse of the SPD 6 x 6 block ``data[diag_slot[k]]`` plus ``dK[k]`` on its rotation
+    part (Cholesky); False if one is not positive definite."""
+    L = np.empty((6, 6))
+    Linv = np.empty((6, 6))
+    B = np.empty((6, 6))
+    for k in range(diag_slot.shape[0]):
+        s = diag_slot[k]
+        for r in range(6):
+            for c in range(6):
+                L[r, c] = 0.0
+                B[r, c] = data[s, r, c]
+        if dK.shape[0]:
+            for r in range(3):
+                for c in range(3):
+                    B[r, c] += dK[k, r, c]
+        for j in range(6):
+            acc = B[j, j]
+            for q in range(j):
+                acc -= L[j, q] * L[j, q]
+            if not acc > 0.0:
+                return False
+            L[j, j] = np.sqrt(acc)
+            for i in range(j + 1, 6):
+                acc = B[i, j]
+                for q in range(j):
+                    acc -= L[i, q] * L[j, q]
+                L[i, j] = acc / L[j, j]
+        for r in range(6):  # Linv = L^-1 (lower triangular)
+            for c in range(6):
+                Linv[r, c] = 0.0
+        for c in range(6):
+            Linv[c, c] = 1.0 / L[c, c]
+            for r in range(c + 1, 6):
+                acc = 0.0
+                for q in range(c, r):
+                    acc -= L[r, q] * Linv[q, c]
+                Linv[r, c] = acc / L[r, r]
+        for r in range(6):  # inverse = Linv^T Linv
+            for c in range(6):
+                acc = 0.0
+                for q in range(max(r, c), 6):
+                    acc += Linv[q, r] * Linv[q, c]
+                out[k, r, c] = acc
+    return True
+
+
+@_jit
+def _smooth(Dinv, r, omega):
+    """``omega D^-1 r`` for the block diagonal ``D^-1`` (nf, 6, 6)."""
+    nf = Dinv.shape[0]
+    z = np.empty(6 * nf)
+    for k in range(nf):
+        o = 6 * k
+        for a in range(6):
+            acc = 0.0
+            for b in range(6):
+                acc += Dinv[k, a, b] * r[o + b]
+            z[o + a] = omega * acc
+    return z
+
+
+@_jit
+def _residual(r, Az, dK, z):
+    """``r - (A z + dK z)`` with ``dK`` (nf, 3, 3) on every cell's rotation part (none if empty)."""
+    out = r - Az
+    for k in range(dK.shape[0]):
+        o = 6 * k
+        for a in range(3):
+            out[o + a] -= dK[k, a, 0] * z[o] + dK[k, a, 1] * z[o + 1] + dK[k, a, 2] * z[o + 2]
+    return out
+
+
+@_jit
+def _restrict(r, agg, d, na):
+    """``P^T r``: per aggregate ``(sum w + d x v, sum v)`` over its cells' ``(w, v)`` parts of ``r``."""
+    out = np.zeros(6 * na)
+    for i in range(agg.shape[0]):
+        o, O = 6 * i, 6 * agg[i]
+        rw0, rw1, rw2 = r[o], r[o + 1], r[o + 2]
+        rv0, rv1, rv2 = r[o + 3], r[o + 4], r[o + 5]
+        out[O] += rw0 + d[i, 1] * rv2 - d[i, 2] * rv1
+        out[O + 1] += rw1 + d[i, 2] * rv0 - d[i, 0] * rv2
+        out[O + 2] += rw2 + d[i, 0] * rv1 - d[i, 1] * rv0
+        out[O + 3] += rv0
+        out[O + 4] += rv1
+        out[O + 5] += rv2
+    return out
+
+
+@_jit
+def _prolong_add(x, agg, d, z):
+    """``z += P x``: every cell takes its aggregate's rigid motion ``(omega, v + omega x d_i)``."""
+    for i in range(agg.shape[0]):
+        o, O = 6 * i, 6 * agg[i]
+        w0, w1, w2 = x[O], x[O + 1], x[O + 2]
+        z[o] += w0
+        z[o + 1] += w1
+        z[o + 2] += w2
+        z[o + 3] += x[O + 3] + w1 * d[i, 2] - w2 * d[i, 1]
+        z[o + 4] += x[O + 4] + w2 * d[i, 0] - w0 * d[i, 2]
+        z[o + 5] += x[O + 5] + w0 * d[i, 1] - w1 * d[i, 0]
+
+
+@_jit
+def _ptbp(B, di, dj, C):
+    """``C = P_i^T B P_j`` for P_k = [[I, 0], [-[d_k]x, I]] (so P_k^T = [[I, [d_k]x], [0, I]])."""
+    X = np.empty((6, 6))
+    for r in range(6):  # X = B P_j: columns 0..2 gain B[:, 3:] (-[d_j]x)
+        b3, b4, b5 = B[r, 3], B[r, 4], B[r, 5]
+        X[r, 0] = B[r, 0] - b4 * dj[2] + b5 * dj[1]
+        X[r, 1] = B[r, 1] + b3 * dj[2] - b5 * dj[0]
+        X[r, 2] = B[r, 2] - b3 * dj[1] + b4 * dj[0]
+        X[r, 3] = b3
+        X[r, 4] = b4
+        X[r, 5] = b5
+    for c in range(6):  # C = P_i^T X: rows 0..2 gain [d_i]x X[3:, :]
+        x3, x4, x5 = X[3, c], X[4, c], X[5, c]
+        C[0, c] = X[0, c] + di[1] * x5 - di[2] * x4
+        C[1, c] = X[1, c] + di[2] * x3 - di[0] * x5
+        C[2, c] = X[2, c] + di[0] * x4 - di[1] * x3
+        C[3, c] = x3
+        C[4, c] = x4
+        C[5, c] = x5
+
+
+@_jit
+def _galerkin(data, diag_slot, dK, off_slot, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncblocks):
+    """The coarse BSR block data ``P^T M P`` (ncblocks, 6, 6) from the fine blocks ``data`` (plus ``dK`` on
+    the diagonal blocks' rotation parts).
+
+    ``c_slot[q]`` / ``ct_slot[q]``: where fine pair q's ``C = P_i^T B_ij P_j`` and its transpose land
+    (the same coarse diagonal slot when both cells share an aggregate)."""
+    out = np.zeros((ncblocks, 6, 6))
+    C = np.empty((6, 6))
+    B = np.empty((6, 6))
+    for k in range(diag_slot.shape[0]):
+        for r in range(6):
+            for c in range(6):
+                B[r, c] = data[diag_slot[k], r, c]
+        if dK.shape[0]:
+            for r in range(3):
+                for c in range(3):
+                    B[r, c] += dK[k, r, c]
+        _ptbp(B, d[k], d[k], C)
+        s = cdiag_slot[agg[k]]
+        for r in range(6):
+            for c in range(6):
+                out[s, r, c] += C[r, c]
+    for q in range(off_slot.shape[0]):
+        i, j = pairs[q, 0], pairs[q, 1]
+        _ptbp(data[off_slot[q]], d[i], d[j], C)
+        s, st = c_slot[q], ct_slot[q]
+        for r in range(6):
+            for c in range(6):
+                out[s, r, c] += C[r, c]
+                out[st, c, r] += C[r, c]
+    return out
+
+
+class TwoLevel:
+    """The two-grid preconditioner of a solver's free cells (module doc).
+
+    Parameters
+    ----------
+    pattern : BlockPattern
+        The free cells' block pattern; its ``pairs`` are the coupled free-cell pairs.
+    agg : (nf,) int64
+        Aggregate of every free cell (:func:`aggregates`).
+    backend : str
+        Factorisation back-end of the coarse matrix (:func:`primo.linalg.make_factorization`).
+
+    Attributes
+    ----------
+    n_aggregates : int
+    coarse : BlockPattern
+        The aggregates' block pattern.
+    """
+
+    def __init__(self, pattern: BlockPattern, agg: np.ndarray, backend: str = "auto"):
+        self.pattern = pattern
+        self.agg = np.ascontiguousarray(agg, np.int64)
+        self.n_aggregates = na = int(self.agg.max()) + 1 if len(self.agg) else 0
+        pairs = pattern.pairs
+        I, J = self.agg[pairs[:, 0]], self.agg[pairs[:, 1]]
+        cross = I != J
+        lo, hi = np.minimum(I, J)[cross], np.maximum(I, J)[cross]
+        cp, inv = np.unique(lo * max(na, 1) + hi, return_inverse=True)
+        self.coarse = BlockPattern(na, np.stack([cp // max(na, 1), cp % max(na, 1)], 1))
+        c_slot = self.coarse.diag_slot[I].copy()
+        ct_slot = c_slot.copy()
+        fwd = I[cross] < J[cross]  # block (I, J) is the coarse pair's own orientation
+        off, offT = self.coarse.off_slot[inv.ravel()], self.coarse.offT_slot[inv.ravel()]
+        c_slot[cross] = np.where(fwd, off, offT)
+        ct_slot[cross] = np.where(fwd, offT, off)
+        self._c_slot, self._ct_slot = c_slot, ct_slot
+        self.fac = make_factorization(self.coarse, backend)
+        self._Dinv = np.empty((pattern.n, 6, 6))
+        self._d = np.zeros((pattern.n, 3))
+        _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
+        self._Rref, self._Q = None, None
+
+    def update(self, data: np.ndarray, centres: np.ndarray, R: np.ndarray, dK: np.ndarray | None = None,
+               coarse: bool = True) -> None:
+        """Rebuild from the positive definite model ``data`` (BSR block data of the pattern; plus ``dK``
+        (nf, 3, 3) on the diagonal blocks' rotation parts, if given) of the free cells at current centres
+        ``centres`` (nf, 3) and rotations ``R`` (nf, 3, 3).
+
+        The smoother always follows ``data``. With ``coarse`` the coarse matrix is assembled and
+        factorised again; without, the last coarse factor is reused, turned by each aggregate's
+        rotation since (that of its first cell): exact where an aggregate has moved rigidly, as the
+        Galerkin matrix of a rigidly turned aggregate is the turned matrix.
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            A diagonal block of ``data`` is not positive definite.
+        """
+        p = self.pattern
+        dK = np.zeros((0, 3, 3)) if dK is None else np.ascontiguousarray(dK, np.float64)
+        self._dK = dK
+        if not _block_jacobi(data, p.diag_slot, dK, self._Dinv):
+            raise np.linalg.LinAlgError("two-level preconditioner: a diagonal block is not positive definite")
+        na = self.n_aggregates
+        cnt = np.bincount(self.agg, minlength=na).astype(np.float64)
+        pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) / cnt[:, None]
+        self._d = np.ascontiguousarray(centres - pc[self.agg])
+        self._A = p.bsr(data)
+        Rrep = np.ascontiguousarray(R[self._rep], np.float64)
+        if coarse or self._Rref is None:
+            c = self.coarse
+            Ac = _galerkin(data, p.diag_slot, dK, p.off_slot, p.pairs, self.agg, self._d, c.diag_slot, self._c_slot,
+                           self._ct_slot, c.nblocks)
+            Dc = Ac[c.diag_slot]
+            Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)
+            self.fac.factor(Ac)
+            self._Rref, self._Q = Rrep, None
+        else:
+            self._Q = relative_rotations(Rrep, self._Rref)
+
+    def apply(self, r: np.ndarray) -> np.ndarray:
+        """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""
+        A, w = self._A, SMOOTHER_DAMPING
+        z = _smooth(self._Dinv, r, w)
+        rc = _restrict(_residual(r, A @ z, self._dK, z), self.agg, self._d, self.n_aggregates)
+        if self._Q is None:
+            xc = self.fac.solve(rc)
+        else:  # the factor's frame: Dc Ac^-1 Dc^T with Dc = blockdiag(Q_I, Q_I)
+            xc = rotate_pairs(self.fac.solve(rotate_pairs(rc, self._Q, False)), self._Q, True)
+        _prolong_add(xc, self.agg, self._d, z)
+        z += _smooth(self._Dinv, _residual(r, A @ z, self._dK, z), w)
+        return z

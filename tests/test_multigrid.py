@@ -1,0 +1,133 @@
+"""The two-level preconditioner over the voxel hierarchy: aggregates, Galerkin matrix, cycle, solves."""
+import numpy as np
+import pytest
+
+from meshes import box_cage
+from primo import multigrid
+from primo.constraints import rigid_handle_motion
+from primo.energy import rodrigues
+from primo.linalg import available_backends
+from primo.multigrid import SMOOTHER_DAMPING, aggregates
+from primo.solver import PrimoSolver, _psd
+
+
+def _setup(shape=(6, 4, 3), seed=0):
+    c = box_cage(shape, h=1.0)
+    x = c.centres[:, 0]
+    hc = np.flatnonzero(x == x.min())
+    s = PrimoSolver(c, hc, precond="twolevel")
+    rng = np.random.default_rng(seed)
+    R = rodrigues(0.4 * rng.standard_normal((c.n_cells, 3)))
+    t = 0.2 * rng.standard_normal((c.n_cells, 3))
+    _, _, K = s.energy.value_and_gradient(R, t, None, geometric=True)
+    Kf = K[s.free]
+    return c, s, R, t, s._bsr(R, K=Kf), _psd(Kf) - Kf
+
+
+def _dense(s, data, dK, cent, agg):
+    nf, na = len(s.free), agg.max() + 1
+    M = s.pattern.csr(data).toarray()
+    for k in range(nf):
+        M[6 * k:6 * k + 3, 6 * k:6 * k + 3] += dK[k]
+    pc = np.zeros((na, 3))
+    np.add.at(pc, agg, cent)
+    pc /= np.bincount(agg)[:, None]
+    P = np.zeros((6 * nf, 6 * na))
+    for i in range(nf):
+        d = cent[i] - pc[agg[i]]
+        blk = np.eye(6)
+        blk[3:, :3] = -np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+        P[6 * i:6 * i + 6, 6 * agg[i]:6 * agg[i] + 6] = blk
+    return M, P
+
+
+def test_aggregates_are_two_cube_blocks_split_where_no_face_joins_them():
+    c = box_cage((4, 4, 2), h=1.0)
+    agg = aggregates(c, np.arange(c.n_cells))
+    assert agg.max() + 1 == 4 and (np.bincount(agg) == 8).all()
+    blocks = c.ijk // 2
+    for a in range(4):
+        assert (blocks[agg == a] == blocks[agg == a][0]).all()
+    # two bars side by side with a gap of one voxel: in one 2x2x2 block but not face-joined
+    c2 = box_cage((2, 3, 2), h=1.0)
+    keep = np.flatnonzero(c2.ijk[:, 1] != 1)  # the free cells: rows y = 0 and y = 2, none at y = 1
+    agg2 = aggregates(c2, keep)
+    lower, upper = agg2[c2.ijk[keep, 1] == 0], agg2[c2.ijk[keep, 1] == 2]
+    assert len(set(lower)) == 1 and len(set(upper)) == 1 and set(lower).isdisjoint(upper)
+
+
+def test_galerkin_matrix_and_cycle_equal_their_dense_definitions(monkeypatch):
+    monkeypatch.setattr(multigrid, "COARSE_RIDGE", 0.0)
+    c, s, R, t, data, dK = _setup()
+    tl = s._mg
+    cent = (c.centres + t)[s.free]
+    tl.update(data, cent, R[s.free], dK)
+    M, P = _dense(s, data, dK, cent, tl.agg)
+    Ac = P.T @ M @ P
+    Ag = tl.coarse.csr(multigrid._galerkin(data, s.pattern.diag_slot, dK, s.pattern.off_slot, s.pattern.pairs,
+                                           tl.agg, tl._d, tl.coarse.diag_slot, tl._c_slot, tl._ct_slot,
+                                           tl.coarse.nblocks)).toarray()
+    assert np.abs(Ag - Ac).max() <= 1e-13 * np.abs(Ac).max()
+    D = np.zeros_like(M)
+    for k in range(len(s.free)):
+        D[6 * k:6 * k + 6, 6 * k:6 * k + 6] = M[6 * k:6 * k + 6, 6 * k:6 * k + 6]
+    Dinv, w = np.linalg.inv(D), SMOOTHER_DAMPING
+    r = np.random.default_rng(1).standard_normal(M.shape[0])
+    z = w * Dinv @ r
+    z = z + P @ np.linalg.solve(Ac, P.T @ (r - M @ z))
+    z = z + w * Dinv @ (r - M @ z)
+    assert np.abs(tl.apply(r) - z).max() <= 1e-10 * np.abs(z).max()
+    B = np.column_stack([tl.apply(e) for e in np.eye(M.shape[0])])
+    assert np.abs(B - B.T).max() <= 1e-9 * np.abs(B).max()  # symmetric ...
+    assert np.linalg.eigvalsh(0.5 * (B + B.T)).min() > 0  # ... and positive definite: a CG preconditioner
+
+
+def test_reused_coarse_factor_turned_with_its_aggregates_equals_a_fresh_one():
+    # a common rotation of every cell (the state turned rigidly): the turned coarse factor is exact
+    c, s, R, t, data, dK = _setup(seed=2)
+    tl = s._mg
+    cent = (c.centres + t)[s.free]
+    tl.update(data, cent, R[s.free], dK)
+    Q = rodrigues(np.array([0.3, -0.5, 0.8]))
+    R2, t2 = Q @ R, (Q @ (c.centres + t).T).T - c.centres  # every cell's motion followed by Q about 0
+    _, _, K2 = s.energy.value_and_gradient(R2, t2, None, geometric=True)
+    data2, dK2 = s._bsr(R2, K=K2[s.free]), _psd(K2[s.free]) - K2[s.free]
+    cent2 = (c.centres + t2)[s.free]
+    r = np.random.default_rng(3).standard_normal(6 * len(s.free))
+    tl.update(data2, cent2, R2[s.free], dK2, coarse=False)
+    turned = tl.apply(r)
+    tl.update(data2, cent2, R2[s.free], dK2, coarse=True)
+    fresh = tl.apply(r)
+    assert np.abs(turned - fresh).max() <= 1e-9 * np.abs(fresh).max()
+
+
+@pytest.mark.skipif("pardiso" not in available_backends(), reason="MKL Pardiso not available")
+def test_solver_with_the_two_level_preconditioner_reaches_the_same_minimum():
+    c = box_cage((12, 3, 3), h=1.0, origin=(-6.0, -1.5, -1.5))
+    x = c.centres[:, 0]
+    a, b = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
+    out = {}
+    for pc in ("refresh", "twolevel"):
+        s = PrimoSolver(c, np.r_[a, b], precond=pc)
+        prev = None
+        for ang in (40.0, 80.0, 120.0):
+            Rb = rodrigues(np.array([0.0, 0.0, np.deg2rad(ang)]))
+            ra, ta = rigid_handle_motion(c, a, np.eye(3))
+            rb, tb = rigid_handle_motion(c, b, Rb, pivot=c.centres[b].mean(0))
+            prev = s.solve(np.concatenate([ra, rb]), np.concatenate([ta, tb]), init=prev, rel_tol=1e-12,
+                           grad_tol=1e-12)
+            assert prev.converged and (np.diff(prev.energies) <= 0).all()
+        out[pc] = prev
+    assert abs(out["twolevel"].energy - out["refresh"].energy) <= 1e-8 * out["refresh"].energy
+    assert np.abs(out["twolevel"].R - out["refresh"].R).max() <= 1e-5
+
+
+def test_auto_takes_the_two_level_cycle_on_large_cages_only():
+    from primo.solver import TWO_LEVEL_MIN_CELLS
+
+    small = box_cage((8, 4, 4), h=1.0)
+    big = box_cage((24, 12, 12), h=1.0)
+    assert big.n_cells - 1 >= TWO_LEVEL_MIN_CELLS > small.n_cells
+    assert PrimoSolver(small, [0]).precond == "refresh"
+    s = PrimoSolver(big, [0])
+    assert s.precond == "twolevel" and s._mg is not None and not s._rest_factored  # no fine factorisation
