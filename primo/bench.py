@@ -36,7 +36,7 @@ from .models.characters import armadillo_like
 from .models.load import load_model
 from .output import check_files_into, write_into
 from .scene import ModelSpec
-from .solver import PrimoSolver, extrapolate
+from .solver import TWO_LEVEL_MIN_CELLS, PrimoSolver, extrapolate
 from .threads import thread_limit
 
 RESULTS = results_root() / "primo_bench"
@@ -197,7 +197,7 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
             "ms_frame_max": 1e3 * float(np.max(t)),
             "precompute_s": s.time_precompute, "energy": r0["energy"], "stops": set(r0["stop"].tolist()),
             "states": r0["states"],
-            "backend": s.backend, "linear": s.linear}
+            "backend": s.backend, "linear": s.linear, "precond": s.precond}
 
 
 def _load1() -> str:
@@ -320,7 +320,7 @@ def _bench(a, command, T_start, tqdm) -> int:
            "ms_frame_max", "iters_median", "iters_p90", "iters_max", "cg_median", "ms_iter", "ms_assembly_median",
            "ms_solve_median", "precompute_s", "max_rel_energy_err", "ref_iters_median", "ref_iters_max",
            "ref_certified_minima", "ref_s_frame_median", "arap_ms_frame_median", "cg_per_iter",
-           "cpu_ms_frame_median", "load_1min"]
+           "cpu_ms_frame_median", "load_1min", "preconditioner", "prec_factorisations"]
 
     def row(tab, n, r):
         ref = r.get("ref")
@@ -331,7 +331,7 @@ def _bench(a, command, T_start, tqdm) -> int:
                 r["iters_max"], f"{r['inner']:g}", f"{r['ms_iter']:.2f}", f"{r['ms_assembly']:.2f}",
                 f"{r['ms_solve']:.2f}", f"{r['precompute_s']:.3f}", f"{r.get('max_rel_err', float('nan')):.2e}"] + rr + \
             [f"{r['arap']['ms_frame']:.2f}" if "arap" in r else "", f"{r['cg_per_iter']:.2f}",
-             f"{r['cpu_ms_frame']:.2f}", r["load"]]
+             f"{r['cpu_ms_frame']:.2f}", r["load"], r["precond"], r["refreshes"]]
 
     for pair, r in cmp.items():
         rows.append(row("backends", a.cells[0], r))
@@ -378,10 +378,14 @@ def _bench(a, command, T_start, tqdm) -> int:
               "the ratios against ARAP are measured in the same process). The paper: 1.64 s per frame.", "",
               "Solver: Newton on the exact Hessian (Gauss-Newton matrix plus the geometric stiffness of the "
               "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|)); the stopping test's "
-              "Newton decrement estimated as b.x + r.z, CG stopping once it meets the target) preconditioned by a "
+              "Newton decrement estimated as b.x + r.z, CG stopping once it meets the target) preconditioned, below "
+              f"{TWO_LEVEL_MIN_CELLS:,} free cells (`refresh`), by a "
               "single-precision factorisation rotated into each cell's frame, refactorised at the current state "
               "(Gauss-Newton plus the definite part of the geometric stiffness) once the CG steps lost to a stale "
-              "factor reach the cost of a factorisation; where the Hessian is indefinite (the arm about to snap to "
+              "factor reach the cost of a factorisation (factorisations counted: these), and from there on "
+              "(`twolevel`) by a two-grid cycle over the voxel hierarchy (block Jacobi on the current model, a "
+              "coarse correction over rigid 2x2x2 aggregates whose Galerkin matrix is factorised once a frame: "
+              "factorisations counted: these); where the Hessian is indefinite (the arm about to snap to "
               "a lower branch) the step follows the negative curvature CG met and the line search also tries "
               "longer steps. The energy never increases.", "",
               "ARAP: libigl's `arap_precomputation`/`arap_solve` on the surface mesh, the surface vertices in the "
@@ -397,7 +401,7 @@ def _bench(a, command, T_start, tqdm) -> int:
     lines += ["", f"## Chosen: {a.linear}/{b0['backend']}, beside ARAP", "",
               "| cells/axis | cells | ms/frame median | mean | p90 | max | CPU ms/frame median | load (1 min) | "
               "ARAP ms/frame median | PriMO / ARAP | "
-              "iters/frame median, p90, max | CG steps per Newton iter | refactorisations | ms/iter | "
+              "iters/frame median, p90, max | CG steps per Newton iter | preconditioner, factorisations | ms/iter | "
               "max rel. energy error vs 1e-12 reference | reference iters/frame (median, max) | certified minima |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in detail.items():
@@ -406,8 +410,8 @@ def _bench(a, command, T_start, tqdm) -> int:
               if ref is not None else "- | -")
         lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_mean']:.1f} | {r['ms_frame_p90']:.1f} | "
                      f"{r['ms_frame_max']:.0f} | {r['cpu_ms_frame']:.1f} | {r['load']} | {arap(r)} | {ratio(r)} | "
-                     f"{r['iters']:g}, {r['iters_p90']:g}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
-                     f"{r['ms_iter']:.1f} | {r['max_rel_err']:.1e} | {rs} |")
+                     f"{r['iters']:g}, {r['iters_p90']:g}, {r['iters_max']} | {r['cg_per_iter']:.2f} | "
+                     f"{r['precond']}, {r['refreshes']} | {r['ms_iter']:.1f} | {r['max_rel_err']:.1e} | {rs} |")
     errs_ok = all(r.get("max_rel_err", np.inf) <= 1e-4 for r in detail.values())
     lines += ["", f"Every frame within 1e-4 of the reference at every size: {'yes' if errs_ok else 'NO'}.", "",
               "Reference: every frame re-solved from the fast result by exact Newton with a fresh direct "
@@ -416,11 +420,11 @@ def _bench(a, command, T_start, tqdm) -> int:
               "Cholesky factorisation of the exact Hessian. Error = (E_fast - E_ref) / E_ref.", "",
               "## Scaling", "", "| cells/axis | cells | ms/frame (median) | p90 | CPU ms/frame | load (1 min) | "
               "iters/frame (mean, max) | "
-              "CG steps per Newton iter | refactorisations | ms/iter | ARAP ms/frame | PriMO / ARAP |",
+              "CG steps per Newton iter | preconditioner, factorisations | ms/iter | ARAP ms/frame | PriMO / ARAP |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in scaling.items():
         lines.append(f"| {n} | {r['n_cells']} | {r['ms_frame']:.1f} | {r['ms_frame_p90']:.1f} | "
-                     f"{r['cpu_ms_frame']:.1f} | {r['load']} | {r['iters_mean']:.2f}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['refreshes']} | "
+                     f"{r['cpu_ms_frame']:.1f} | {r['load']} | {r['iters_mean']:.2f}, {r['iters_max']} | {r['cg_per_iter']:.2f} | {r['precond']}, {r['refreshes']} | "
                      f"{r['ms_iter']:.1f} | {arap(r)} | {ratio(r)} |")
     lines += ["", f"Power-law fits (least squares on log-log, all sizes {int(ns.min())}-{int(ns.max())} cells): "
               f"time/frame ~ cells^{k_frame:.2f}, time/iteration ~ cells^{k_iter:.2f}, iterations/frame ~ "

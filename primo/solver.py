@@ -122,9 +122,11 @@ RIDGE = 1e-10
 #: step (:mod:`primo.multigrid`), the rotated factor refactorised when stale, or the rotated rest factor.
 PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
 #: ``precond="auto"``: the two-level cycle from this many free cells on, the refreshed factor below. On the
-#: Armadillo arm raise (one thread) the two are even at 1,700 cells and the two-level one is ahead from
-#: 6,400 (the fine factorisation and its solves grow faster than the cycle's matrix-vector products).
-TWO_LEVEL_MIN_CELLS = 3000
+#: Armadillo arm raise (one thread, one session) the refreshed factor is ahead up to 3,500 cells (32 cells
+#: per axis: 17 against 31 ms a frame), the two are even in the median at 6,400-10,400, and the two-level
+#: cycle is ahead from there, most in the mean (19,205 cells: 320 against 534 ms; no fine factorisation,
+#: whose cost grows faster than the cycle's matrix-vector products and shows as spikes).
+TWO_LEVEL_MIN_CELLS = 8000
 
 # What a refactorisation of the preconditioner costs in CG steps when the back-end cannot estimate it
 # (:meth:`primo.linalg.Factorization.cost_in_solves`): Pardiso's ratio at about 1,700 cells.
@@ -764,8 +766,9 @@ class PrimoSolver:
         tic = time.perf_counter()
         dK = None if Kf is None else _psd(Kf) - Kf
         self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=self._mg_fresh)
+        if self._mg_fresh:  # counted as the rotated factor's refreshes are: factorisations
+            self.prec_stats["refreshes"] += 1
         self._mg_fresh = False
-        self.prec_stats["refreshes"] += 1
         self.prec_stats["refresh_s"] += time.perf_counter() - tic
         return self._mg.apply
 

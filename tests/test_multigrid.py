@@ -126,7 +126,7 @@ def test_auto_takes_the_two_level_cycle_on_large_cages_only():
     from primo.solver import TWO_LEVEL_MIN_CELLS
 
     small = box_cage((8, 4, 4), h=1.0)
-    big = box_cage((24, 12, 12), h=1.0)
+    big = box_cage((32, 16, 16), h=1.0)
     assert big.n_cells - 1 >= TWO_LEVEL_MIN_CELLS > small.n_cells
     assert PrimoSolver(small, [0]).precond == "refresh"
     s = PrimoSolver(big, [0])
