@@ -29,11 +29,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from ._validate import as_displacements, as_domain_inputs, as_points
 from .domains import MIN_CENTRES, DomainPartition, Merge, _partition
+from .fused import FusedOperator, fused_operator
 from .kernels import (
     COND_MAX, Factored, PolyFrame, factor_system, gaussian, squared_distances, vertex_values,
 )
@@ -52,17 +54,29 @@ class EmbeddingResult:
     V : (m, 3) float64
         Deformed vertex positions.
     D : (m, 3) float64
-        Vertex displacements before smoothing.
+        Vertex displacements before smoothing: computed on first access (by the per-domain operator,
+        :meth:`RBFEmbedding.displacements`), not by the frame, which does not need them.
     runtime_ms : float
-        Wall time of the whole per-frame step (validation, interpolation, smoothing).
+        Wall time of the whole per-frame step (validation, then the fused operator).
     stages_ms : dict
-        ``interpolate`` and ``smooth`` times, in ms.
+        ``interpolate``: the fused operator, interpolation with the seam smoothing folded in
+        (:mod:`embedding.fused`), in ms; ``smooth``: 0.0, there is no separate smoothing pass any more
+        (the key is kept so that every consumer's columns stay the same).
     """
 
     V: np.ndarray
-    D: np.ndarray
     runtime_ms: float
     stages_ms: dict[str, float]
+    _displacements: Callable[[], np.ndarray] | None = field(default=None, repr=False)
+    _D: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def D(self) -> np.ndarray:
+        if self._D is None:
+            if self._displacements is None:
+                raise ValueError("this result was made without its displacements")
+            self._D = self._displacements()
+        return self._D
 
 
 #: From this many centres on, a block solves with its LU factors every frame
@@ -194,12 +208,21 @@ class RBFEmbedding:
     partition: DomainPartition | None
     smoothing: SeamSmoothing | None
     loo: list[LooSigma] | None
-    _operator: BlockOperator = field(repr=False)
+    _fused: FusedOperator = field(repr=False)  # the per-frame map U -> X
+    _blocks: list = field(repr=False)          # BlockOperator.build's blocks, for the displacements on request
     _corder: np.ndarray = field(repr=False)   # centres sorted by domain
     _cslices: list[slice] = field(repr=False)  # each domain's rows of the domain-sorted centres
     _vinv: np.ndarray = field(repr=False)     # domain-sorted vertex row of each vertex
     _factors: list[Factored] = field(repr=False)
     _frames: list[PolyFrame] = field(repr=False)
+    _block_operator: BlockOperator | None = field(default=None, repr=False)
+
+    @property
+    def _operator(self) -> BlockOperator:
+        """The per-domain operator ``D = M U`` (displacements before smoothing), folded on first use."""
+        if self._block_operator is None:
+            self._block_operator = BlockOperator.build(self._blocks, self._corder, self._vinv)
+        return self._block_operator
 
     @property
     def merges(self) -> list[Merge]:
@@ -219,7 +242,7 @@ class RBFEmbedding:
         return self._operator.apply(U)
 
     def deform(self, U: np.ndarray) -> EmbeddingResult:
-        """Deformed surface for centre displacements ``U``.
+        """Deformed surface for centre displacements ``U``: one pass of the fused operator ``X = X0 + T U``.
 
         Parameters
         ----------
@@ -230,19 +253,25 @@ class RBFEmbedding:
         Returns
         -------
         EmbeddingResult
+            ``.D`` (before smoothing) is computed only if asked for.
         """
         t0 = time.perf_counter()
-        U = as_displacements(U, self.n_centres)
-        D = self._interpolate(U)
+        U = np.ascontiguousarray(as_displacements(U, self.n_centres))
+        X = self._fused.apply(U)
         t1 = time.perf_counter()
-        X = self.V + D if self.smoothing is None else self.smoothing.apply(self.V, D, U)
-        t2 = time.perf_counter()
+        Uk = U.copy()  # the caller may reuse its array; D is for these displacements
         return EmbeddingResult(
             V=X,
-            D=D,
-            runtime_ms=(t2 - t0) * 1e3,
-            stages_ms={"interpolate": (t1 - t0) * 1e3, "smooth": (t2 - t1) * 1e3},
+            runtime_ms=(t1 - t0) * 1e3,
+            stages_ms={"interpolate": (t1 - t0) * 1e3, "smooth": 0.0},
+            _displacements=lambda: self._interpolate(Uk),
         )
+
+    def deform_reference(self, U: np.ndarray) -> np.ndarray:
+        """The same surface as :meth:`deform`, computed unfused: the per-domain operator, then the smoothing's iterations."""
+        U = as_displacements(U, self.n_centres)
+        D = self._interpolate(U)
+        return self.V + D if self.smoothing is None else self.smoothing.apply(self.V, D, U)
 
     def evaluate(self, U: np.ndarray, X: np.ndarray, domain: int = 0) -> np.ndarray:
         """Evaluate domain ``domain``'s interpolant of ``U`` at arbitrary points (Euclidean methods only).
@@ -292,7 +321,7 @@ def _assemble(
     nd = len(systems)
     if nd == 1:  # one domain: no sorting
         corder = np.arange(C.shape[0])
-        vinv = np.arange(V.shape[0])
+        vinv = vorder = np.arange(V.shape[0])
         cstart = np.array([0, C.shape[0]])
         vstart = np.array([0, V.shape[0]])
     else:
@@ -308,13 +337,15 @@ def _assemble(
          s[6] if len(s) > 6 else coefficient_map(s[3]), s[3])
         for d, s in enumerate(systems)
     ]
+    fused = fused_operator(V, [(corder[cs], vorder[vs], K, G, fac) for cs, vs, K, G, fac in blocks], kw.get("smoothing"))
     return RBFEmbedding(
         method=method,
         V=V,
         C=C,
         sigmas=np.array([s[2] for s in systems]),
         conds=np.array([s[3].cond for s in systems]),
-        _operator=BlockOperator.build(blocks, corder, vinv),
+        _fused=fused,
+        _blocks=blocks,
         _corder=corder,
         _vinv=vinv,
         _factors=[s[3] for s in systems],

@@ -128,6 +128,8 @@ class SeamSmoothing:
     delta: np.ndarray | None = None
     _G: np.ndarray | None = None   # (3 g, n): centre displacements -> each group's linear part (rows 1..3 of its fit)
     _M: np.ndarray | None = None   # (nb, 3 g): beta_{i,g} delta_i / scale_g, so that M @ (G @ U) is sum_g beta A_g delta
+    _beta: np.ndarray | None = None    # (nb, g): share of every band vertex's stencil in every group
+    _cgroups: np.ndarray | None = None  # (n,): group of every centre
 
     def iterate(self, Xs: np.ndarray) -> np.ndarray:
         """Run the iterations on values at the support (ns, k), in place; returns ``Xs``."""
@@ -136,8 +138,18 @@ class SeamSmoothing:
             Xs[:nb] = self.S @ Xs
         return Xs
 
+    def rest_band(self, V: np.ndarray) -> np.ndarray | None:
+        """The band's positions (nb, 3) for ``D = 0`` when they are not ``V``'s: ``positions`` mode only, else None.
+
+        With it, every mode is affine in ``D`` and ``U``: ``X[band] = X0[band] + (S^k D)[band] - M G U``
+        (:mod:`embedding.fused` folds that into one operator).
+        """
+        if self.mode != "positions" or self.band_vertices.size == 0 or self.iterations == 0:
+            return None
+        return self.iterate(V[self.support].copy())[: self.band_vertices.size]
+
     def apply(self, V: np.ndarray, D: np.ndarray, U: np.ndarray | None = None) -> np.ndarray:
-        """Deformed positions ``V + D`` smoothed on the band.
+        """Deformed positions ``V + D`` smoothed on the band (the reference the fused operator is tested against).
 
         Parameters
         ----------
@@ -300,6 +312,8 @@ def seam_smoothing_precompute(
         chi[np.arange(support.size), vg[support]] = 1.0
         beta = sm.iterate(chi)[: band_idx.size]
         sm._G = G
+        sm._beta = beta
+        sm._cgroups = cg.astype(np.int64)
         sm._M = (beta[:, :, None] * (sm.delta[:, None, :] / scale[None, :, None])).reshape(band_idx.size, 3 * ng)
     return sm
 

@@ -1,0 +1,438 @@
+"""The whole per-frame map of an RBF embedding, interpolation and seam smoothing, as one affine operator.
+
+Every smoothing mode of :mod:`embedding.smoothing` is affine in the centre
+displacements ``U``, and so is the interpolation, so a frame is
+
+    X = X0 + T z,        z = U  (plus the kernel coefficients of unfolded blocks)
+
+``X0`` the rest surface (in ``positions`` mode, with the band's rest positions
+smoothed). A row of ``T`` outside the seam band is its domain's folded row
+``M_d = K_d inv(A_d)[:, :n_d]`` (:mod:`embedding.rbf`); a band row is the
+smoothing's composed stencil applied to the folded rows of its support, minus,
+in ``displacements`` mode, the blended local linear parts: dense over the few
+domains its stencil reaches. Rows are grouped by the set of columns they read
+(one domain, or the domains across a seam or a junction); each group is one
+dense row-major block, all in one buffer, and a frame is one compiled pass
+over the groups (:func:`_apply_rows`): gather the group's centre
+displacements, three dot products per row, written straight into mesh order.
+
+Columns are ``z``'s rows: the first ``n`` are the centres (``z = U``); a
+block of :data:`embedding.rbf.LU_SOLVE_MIN` centres or more (the single-RBF
+baselines) is not folded, so its columns are its ``n_d + 4`` kernel and
+polynomial coefficients, appended after the centres and solved for every
+frame; its rows outside the band are its kernel values ``K_d`` as given (not
+copied), applied by one BLAS product before the compiled pass.
+
+The band rows are built at init by running the smoothing's Jacobi iterations
+on the folded rows themselves (:func:`_iterate_rows`), each row stored only
+over the blocks of columns its stencil reaches at some iteration (zero
+blocks, reached only on the way, are few and kept).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+try:
+    import numba
+except ImportError as exc:  # numba is a dependency of the package; say what to do
+    raise ImportError("embedding.fused needs numba (pip install 'numba>=0.68')") from exc
+
+from .kernels import Factored
+from .smoothing import SeamSmoothing
+
+# fastmath: the dot products are reassociated (vectorised); the rounding stays at a few ulps of the sums
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+_fast = numba.njit(cache=True, nogil=True, boundscheck=False, fastmath=True)
+
+
+@_fast
+def _apply_rows(T, toff, rows, roff, cols, coff, X0, z, X):  # pragma: no cover - compiled
+    """``X[rows_g] = X0[rows_g] + T_g z[cols_g]`` for every group g (row-major blocks in one buffer)."""
+    ng = toff.shape[0] - 1
+    zt = np.empty((3, cols.shape[0]))
+    for g in range(ng):
+        c0 = coff[g]
+        nc = coff[g + 1] - c0
+        for j in range(nc):
+            c = cols[c0 + j]
+            zt[0, j] = z[c, 0]
+            zt[1, j] = z[c, 1]
+            zt[2, j] = z[c, 2]
+        # views with known non-negative indices: no wraparound checks, so the loops vectorise
+        z0 = zt[0, :nc]
+        z1 = zt[1, :nc]
+        z2 = zt[2, :nc]
+        r0 = roff[g]
+        nr = roff[g + 1] - r0
+        Tg = T[toff[g] : toff[g + 1]].reshape((nr, nc))
+        i = 0
+        while i + 2 <= nr:  # two rows at a time: each gathered displacement is loaded once for both
+            t = Tg[i]
+            s = Tg[i + 1]
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            b0 = 0.0
+            b1 = 0.0
+            b2 = 0.0
+            for j in range(nc):
+                u0 = z0[j]
+                u1 = z1[j]
+                u2 = z2[j]
+                a0 += t[j] * u0
+                a1 += t[j] * u1
+                a2 += t[j] * u2
+                b0 += s[j] * u0
+                b1 += s[j] * u1
+                b2 += s[j] * u2
+            r = rows[r0 + i]
+            X[r, 0] = X0[r, 0] + a0
+            X[r, 1] = X0[r, 1] + a1
+            X[r, 2] = X0[r, 2] + a2
+            r = rows[r0 + i + 1]
+            X[r, 0] = X0[r, 0] + b0
+            X[r, 1] = X0[r, 1] + b1
+            X[r, 2] = X0[r, 2] + b2
+            i += 2
+        if i < nr:
+            t = Tg[i]
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            for j in range(nc):
+                a0 += t[j] * z0[j]
+                a1 += t[j] * z1[j]
+                a2 += t[j] * z2[j]
+            r = rows[r0 + i]
+            X[r, 0] = X0[r, 0] + a0
+            X[r, 1] = X0[r, 1] + a1
+            X[r, 2] = X0[r, 2] + a2
+
+
+@_fast
+def _iterate_rows(out_at, width, ptr, src, weight, cur, nxt, iterations):  # pragma: no cover - compiled
+    """Jacobi iterations on rows stored compactly, as sums of neighbours' blocks; returns the result's buffer.
+
+    Output block ``r`` (one block of one band row) is ``nxt[out_at[r]:][:width[r]] = sum_c weight[c] *
+    cur[src[c]:][:width[r]]`` over ``c`` in ``ptr[r]:ptr[r + 1]`` (one stencil weight each). Rows outside
+    the band are the same in ``cur`` and ``nxt``; a neighbour's block that a row does not store is zero
+    whenever it is read. Summed eight columns at a time in registers.
+    """
+    for _ in range(iterations):
+        for r in range(out_at.shape[0]):
+            wb = width[r]
+            c0 = ptr[r]
+            c1 = ptr[r + 1]
+            out = nxt[out_at[r] : out_at[r] + wb]
+            t = 0
+            while t + 8 <= wb:
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                a3 = 0.0
+                a4 = 0.0
+                a5 = 0.0
+                a6 = 0.0
+                a7 = 0.0
+                for c in range(c0, c1):
+                    w = weight[c]
+                    s = cur[src[c] + t : src[c] + t + 8]
+                    a0 += w * s[0]
+                    a1 += w * s[1]
+                    a2 += w * s[2]
+                    a3 += w * s[3]
+                    a4 += w * s[4]
+                    a5 += w * s[5]
+                    a6 += w * s[6]
+                    a7 += w * s[7]
+                out[t + 0] = a0
+                out[t + 1] = a1
+                out[t + 2] = a2
+                out[t + 3] = a3
+                out[t + 4] = a4
+                out[t + 5] = a5
+                out[t + 6] = a6
+                out[t + 7] = a7
+                t += 8
+            while t < wb:
+                a0 = 0.0
+                for c in range(c0, c1):
+                    a0 += weight[c] * cur[src[c] + t]
+                out[t] = a0
+                t += 1
+        cur, nxt = nxt, cur
+    return cur
+
+
+@_jit
+def _terms(indptr, indices, data, nb, pos, off, width):  # pragma: no cover - compiled
+    """The sums :func:`_iterate_rows` runs: per stored block of every band row, its neighbours' same blocks.
+
+    Returns ``out_at, width, ptr, src, weight`` as :func:`_iterate_rows` takes them.
+    """
+    nblk = width.shape[0]
+    nout = 0
+    nterm = 0
+    for i in range(nb):
+        for b in range(nblk):
+            if pos[i, b] >= 0:
+                nout += 1
+                for p in range(indptr[i], indptr[i + 1]):
+                    if pos[indices[p], b] >= 0:
+                        nterm += 1
+    out_at = np.empty(nout, dtype=np.int64)
+    wout = np.empty(nout, dtype=np.int64)
+    ptr = np.empty(nout + 1, dtype=np.int64)
+    src = np.empty(nterm, dtype=np.int64)
+    weight = np.empty(nterm)
+    r = 0
+    c = 0
+    ptr[0] = 0
+    for i in range(nb):
+        for b in range(nblk):
+            if pos[i, b] < 0:
+                continue
+            out_at[r] = off[i] + pos[i, b]
+            wout[r] = width[b]
+            for p in range(indptr[i], indptr[i + 1]):
+                j = indices[p]
+                if pos[j, b] >= 0:
+                    src[c] = off[j] + pos[j, b]
+                    weight[c] = data[p]
+                    c += 1
+            r += 1
+            ptr[r] = c
+    return out_at, wout, ptr, src, weight
+
+
+@_jit
+def _put_rows(dst, offs, src):  # pragma: no cover - compiled
+    """``dst[offs[r]:][:w] = src[r]`` for every row of ``src`` (r, w)."""
+    w = src.shape[1]
+    for r in range(src.shape[0]):
+        o = offs[r]
+        d = dst[o : o + w]
+        for k in range(w):
+            d[k] = src[r, k]
+
+
+@dataclass
+class FusedOperator:
+    """``X = X0 + T z`` for a frame, all domains, interpolation and smoothing in one pass.
+
+    Attributes
+    ----------
+    n, m : int
+        Centres and vertices.
+    X0 : (m, 3) float64
+        The surface for ``U = 0``.
+    T : (nnz,) float64
+        The row groups' dense blocks, row-major, one after the other.
+    toff, roff, coff : (groups + 1,) int64
+        Where each group's block, rows and columns start in ``T``, ``rows``, ``cols``.
+    rows : (r,) int64
+        Output vertex of every group row.
+    cols : (c,) int64
+        Row of ``z`` read by every group column.
+    unfolded : list of (vertex indices, K, factors, centre indices, z offset)
+        Blocks that solve every frame; their rows outside the band come from ``K @ coefficients``.
+    nz : int
+        Rows of ``z``: ``n`` plus the coefficients of the unfolded blocks.
+    """
+
+    n: int
+    m: int
+    X0: np.ndarray
+    T: np.ndarray
+    toff: np.ndarray
+    rows: np.ndarray
+    roff: np.ndarray
+    cols: np.ndarray
+    coff: np.ndarray
+    unfolded: list
+    nz: int
+
+    @property
+    def n_groups(self) -> int:
+        return int(self.toff.shape[0] - 1)
+
+    def apply(self, U: np.ndarray) -> np.ndarray:
+        """Deformed positions (m, 3) for checked, C-contiguous centre displacements ``U`` (n, 3)."""
+        X = np.empty((self.m, 3))
+        if self.unfolded:
+            z = np.empty((self.nz, 3))
+            z[: self.n] = U
+            for vidx, K, fac, cidx, at in self.unfolded:
+                rhs = np.zeros((fac.n + 4, 3), order="F")
+                rhs[: fac.n] = U[cidx]
+                coef = fac.solve(rhs)
+                z[at : at + fac.n + 4] = coef
+                X[vidx] = self.X0[vidx] + K @ coef  # band rows are overwritten by the pass below
+        else:
+            z = U
+        _apply_rows(self.T, self.toff, self.rows, self.roff, self.cols, self.coff, self.X0, z, X)
+        return X
+
+    def dense(self) -> np.ndarray:
+        """``T`` as a dense (m, nz) matrix (tests and inspection; rows of unfolded blocks outside the band included)."""
+        out = np.zeros((self.m, self.nz))
+        for vidx, K, fac, cidx, at in self.unfolded:
+            out[np.ix_(vidx, np.arange(at, at + fac.n + 4))] = K
+        for g in range(self.n_groups):
+            r = self.rows[self.roff[g] : self.roff[g + 1]]
+            c = self.cols[self.coff[g] : self.coff[g + 1]]
+            out[np.ix_(r, c)] = self.T[self.toff[g] : self.toff[g + 1]].reshape(r.size, c.size)
+        return out
+
+
+def fused_operator(
+    V: np.ndarray,
+    blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, Factored]],
+    smoothing: SeamSmoothing | None,
+) -> FusedOperator:
+    """Fold every block and the seam smoothing into one :class:`FusedOperator`.
+
+    Parameters
+    ----------
+    V : (m, 3) rest positions
+    blocks : per domain ``(centre indices, vertex indices, K, G or None, factors)``
+        ``K`` (m_d, n_d + 4) the kernel and polynomial values at the domain's vertices (in the order of its
+        vertex indices), ``G = inv(A_d)[:, :n_d]`` (None: the block solves every frame). The domains
+        partition the vertices and the centres.
+    smoothing : SeamSmoothing or None
+
+    Returns
+    -------
+    FusedOperator
+    """
+    m = V.shape[0]
+    n = sum(b[0].size for b in blocks)
+    nd = len(blocks)
+    vdom = np.empty(m, dtype=np.int64)
+    vloc = np.empty(m, dtype=np.int64)  # row of every vertex in its domain's K
+    for d, (_, vidx, _, _, _) in enumerate(blocks):
+        vdom[vidx] = d
+        vloc[vidx] = np.arange(vidx.size)
+
+    # column blocks of z: each domain's (its centres, or its coefficients), then the smoothing's groups'
+    # centres for the local linear parts where they are not a domain's block already
+    bcols: list[np.ndarray] = []
+    unfolded, at = [], n
+    for cidx, vidx, K, G, fac in blocks:
+        if G is None:
+            bcols.append(np.arange(at, at + fac.n + 4))
+            unfolded.append((vidx, K, fac, cidx, at))
+            at += fac.n + 4
+        else:
+            bcols.append(np.asarray(cidx, dtype=np.int64))
+    nz = at
+    # every domain's folded rows M_d = K_d G_d (or its kernel values, unfolded), in the order of its vertices
+    Ms = [K if G is None else K @ G for _, _, K, G, _ in blocks]
+
+    smooth = smoothing is not None and smoothing.band_vertices.size > 0 and smoothing.iterations > 0
+    X0 = V
+    inband = np.zeros(m, dtype=bool)
+    if smooth:
+        sm = smoothing
+        band, support, nb = sm.band_vertices, sm.support, sm.band_vertices.size
+        inband[band] = True
+        X0b = sm.rest_band(V)
+        if X0b is not None:
+            X0 = V.copy()
+            X0[band] = X0b
+        gblk = []  # block of every smoothing group's centres (displacements mode)
+        if sm.mode == "displacements":
+            for g in range(sm._beta.shape[1]):
+                k = np.flatnonzero(sm._cgroups == g)
+                same = [b for b, c in enumerate(bcols) if c.size == k.size and np.array_equal(c, k)]
+                if same:
+                    gblk.append(same[0])
+                else:
+                    gblk.append(len(bcols))
+                    bcols.append(k)
+        nblk = len(bcols)
+        width = np.array([c.size for c in bcols], dtype=np.int64)
+        # which blocks each support row reads after the iterations: its domain's, spread along the stencil
+        own = np.zeros((support.size, nblk))
+        own[np.arange(support.size), vdom[support]] = 1.0
+        # stored over every block reached at any iteration: a neighbour's row after t iterations reads no
+        # block that this row does not read after t + 1 (the stencils need not grow monotonically)
+        step, reach = own.copy(), own > 0
+        for _ in range(sm.iterations):
+            step[:nb] = sm.S @ step
+            reach |= step > 0
+        for g, b in enumerate(gblk):
+            reach[:nb, b] |= sm._beta[:, g] > 0
+        # band rows sorted by the blocks they read: each group's rows are contiguous in the scratch
+        keys = np.packbits(reach[:nb], axis=1, bitorder="little")
+        kview = np.ascontiguousarray(keys).view(np.dtype((np.void, keys.shape[1])))[:, 0]
+        ukeys, kid = np.unique(kview, return_inverse=True)
+        border = np.argsort(kid, kind="stable")
+        pos = np.where(reach, np.cumsum(np.where(reach, width, 0), axis=1) - width, -1).astype(np.int64)
+        rw = np.where(reach, width, 0).sum(axis=1)
+        off = np.empty(support.size, dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(rw[:nb][border])]).astype(np.int64)
+        off[border] = start[:-1]
+        band_end = int(start[-1])
+        off[nb:] = band_end + np.concatenate([[0], np.cumsum(rw[nb:])])[:-1]
+        cur = np.zeros(band_end + int(rw[nb:].sum()))
+        for d, M in enumerate(Ms):  # the folded rows of the support, in place
+            js = np.flatnonzero(vdom[support] == d)
+            if js.size:
+                _put_rows(cur, off[js] + pos[js, d], M[vloc[support[js]]])
+        terms = _terms(sm.S.indptr.astype(np.int64), sm.S.indices.astype(np.int64), sm.S.data, nb, pos, off, width)
+        Tb = _iterate_rows(*terms, cur, cur.copy(), sm.iterations)
+        if sm.mode == "displacements":  # minus the blended local linear parts, sum_g beta_ig A_g delta_i
+            for g, b in enumerate(gblk):
+                ii = np.flatnonzero(sm._beta[:, g] > 0)
+                k = bcols[b]
+                Ag = sm._M[ii, 3 * g : 3 * g + 3] @ sm._G[3 * g : 3 * g + 3, k]
+                Tb[(off[ii] + pos[ii, b])[:, None] + np.arange(k.size)] -= Ag
+        band_groups = []  # (block ids, band rows in band order, their slice of Tb)
+        bounds = np.searchsorted(kid[border], np.arange(ukeys.size + 1))
+        for q in range(ukeys.size):
+            rr = border[bounds[q] : bounds[q + 1]]
+            band_groups.append((np.flatnonzero(reach[rr[0]]), rr, Tb[start[bounds[q]] : start[bounds[q + 1]]]))
+    else:
+        band, band_groups = np.zeros(0, dtype=np.int64), []
+
+    # the groups: every folded domain's rows outside the band (with the band rows that read only its
+    # block), then the band rows that read several blocks (or an unfolded block's); each group is
+    # (rows, columns, [(source rows (r, nc) array or band slice)...])
+    groups = []
+    rest = list(band_groups)
+    for d, (cidx, vidx, K, G, fac) in enumerate(blocks):
+        if G is None:
+            continue
+        keep = vloc[vidx[~inband[vidx]]]
+        rows_d, fill = [vidx[keep]], [(Ms[d], keep)]
+        mine = [q for q, (bl, _, _) in enumerate(rest) if bl.size == 1 and bl[0] == d]
+        if mine:
+            _, rr, Tq = rest.pop(mine[0])
+            rows_d.append(band[rr])
+            fill.append((Tq, None))
+        groups.append((np.concatenate(rows_d), bcols[d], fill))
+    for bl, rr, Tq in rest:
+        groups.append((band[rr], np.concatenate([bcols[b] for b in bl]), [(Tq, None)]))
+    sizes = [r.size * c.size for r, c, _ in groups]
+    toff = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    T = np.empty(int(toff[-1]))
+    for (r, c, fill), t0 in zip(groups, toff):
+        at = int(t0)
+        for src, take in fill:
+            if take is None:
+                T[at : at + src.size] = src
+                at += src.size
+            else:
+                np.take(src, take, axis=0, out=T[at : at + take.size * c.size].reshape(take.size, c.size))
+                at += take.size * c.size
+    cat = lambda parts: np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)  # noqa: E731
+    offs = lambda parts: np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)  # noqa: E731
+    return FusedOperator(
+        n=n, m=m, X0=np.ascontiguousarray(X0), T=T, toff=toff,
+        rows=cat([g[0] for g in groups]), roff=offs([g[0] for g in groups]),
+        cols=cat([g[1] for g in groups]), coff=offs([g[1] for g in groups]),
+        unfolded=unfolded, nz=nz,
+    )
