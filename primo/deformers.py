@@ -43,7 +43,9 @@ class Deformed:
     ----------
     V : (m, 3) float64
     stages_ms : dict
-        ``centres`` (moving the RBF centres with their cells), ``interpolate``, ``smooth``.
+        ``centres`` (moving the RBF centres with their cells), ``interpolate`` (the RBF methods: the fused
+        operator, interpolation and seam smoothing in one pass, :mod:`embedding.fused`; the trilinear cage:
+        its interpolation), ``smooth`` (0: no method smooths in a separate pass).
     """
 
     V: np.ndarray

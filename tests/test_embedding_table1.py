@@ -35,7 +35,7 @@ def test_table1_writes_csv_md_png(tmp_path):
     md = (tmp_path / "table1.md").read_text()
     assert f"{PAPER['init']['multi'][0]:.2f}" in md and "os.cpu_count()" in md
     assert "5 cotangent Laplacian iterations on a band of 2 rings" in md and "mean nearest-neighbour" in md
-    assert "interpolate" in md and "smooth" in md
+    assert "| fused | unfused |" in md and "fused and unfused agree to" in md
     assert (tmp_path / "table1.png").read_bytes()[:4] == b"\x89PNG"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".") and p.name != MARKER]  # no temporaries left
     assert set(read_marker(tmp_path)["entries"]) == {"table1.csv", "table1.md", "table1.png", "smoothing.png"}  # a re-run may replace them

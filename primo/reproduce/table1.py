@@ -128,15 +128,21 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
     multi, single = multis[-1], singles[-1]
     multi.deform(Us[0]), single.deform(Us[0])  # warm caches before timing
     rm = [multi.deform(U) for U in Us]
-    # the memory-bound floor of a frame: reading the folded operator's bytes once
-    ops = [M for M in multi._operator.MT if M is not None]
+    # the memory-bound floor of a frame: reading the fused operator's bytes once
+    T = multi._fused.T
     read = []
-    if ops:
-        buf = ops[0].base if ops[0].base is not None else ops[0]
-        for _ in Us:
-            t0 = time.perf_counter()
-            buf.sum()
-            read.append((time.perf_counter() - t0) * 1e3)
+    for _ in Us:
+        t0 = time.perf_counter()
+        T.sum()
+        read.append((time.perf_counter() - t0) * 1e3)
+    # the unfused computation of the same frames (the per-domain operator, then the smoothing's iterations)
+    multi.deform_reference(Us[0])
+    unfused = []
+    for U in Us:
+        t0 = time.perf_counter()
+        Xu = multi.deform_reference(U)
+        unfused.append((time.perf_counter() - t0) * 1e3)
+    fused_err = float(np.abs(rm[-1].V - Xu).max() / max(np.abs(Us[-1]).max(), 1e-300))
     rs = [single.deform(U) for U in Us]
     eps = 1.0 / single.sigmas[0]  # same width as our single RBF
     RBFInterpolator(s.C, Us[0], kernel="gaussian", epsilon=eps, degree=1)(V)
@@ -154,13 +160,15 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
         "init_cpu": float(np.median(cpu)),
         "scipy": (0.0, med(sc)),
         "stages": {
-            "interpolate": med([r.stages_ms["interpolate"] for r in rm]),
-            "smooth": med([r.stages_ms["smooth"] for r in rm]),
+            "fused": med([r.stages_ms["interpolate"] for r in rm]),
+            "unfused": med(unfused),
             **{f"init:{k}": med([e.init_stages_ms[k] for e in multis]) for k in multi.init_stages_ms},
         },
         "max_disp": float(np.abs(Us).max()),
-        "operator_mb": sum(M.nbytes for M in ops) / 1e6,
-        "operator_read_ms": med(read) if read else float("nan"),
+        "operator_mb": T.nbytes / 1e6,
+        "operator_groups": multi._fused.n_groups,
+        "operator_read_ms": med(read),
+        "fused_vs_unfused": fused_err,
         "scipy_vs_single": agree,
         "report": multi.partition.report(),
         "sigmas": multi.sigmas.copy(),
@@ -375,11 +383,14 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "",
         "- init (ours, multi): validation, domain partition and merging, seam band, sigmas, per domain the Gaussian "
         "system, its LU factors and condition estimate, inv(A)[:, :n] (centre values to coefficients), the kernel and "
-        "polynomial values at the domain's vertices, the band's smoothing operator, and packing; all of it depends on the "
+        "polynomial values at the domain's vertices, the band's smoothing operator, and folding all of it into the "
+        "per-frame operator; all of it depends on the "
         "centres. Not in init: Poisson-disk sampling (the paper's init excludes it too) and the mesh-only analysis above.",
-        "- runtime (ours): one block-diagonal operator, D = M U, whose block M_d = K_d inv(A_d)[:, :n_d] was folded "
-        "at init (one matmul per domain block into one output, blocks stored transposed in one buffer), then the band "
-        "smoothing. "
+        "- runtime (ours, multi): one pass of one affine operator, X = X0 + T U, interpolation and seam smoothing "
+        "together (`embedding.fused`): a row outside the band is its domain's folded row M_d = K_d inv(A_d)[:, :n_d], a "
+        "band row the smoothing's composed stencil applied to the folded rows it reaches (dense over the few domains "
+        "across its seam), both made at init; rows are grouped by the centres they read, and a frame is one compiled "
+        "loop over the groups. "
         "single (one system of n + 4 >= 128 unknowns) keeps only its LU factors and solves per frame instead: "
         "forming inv(A)[:, :n] would cost O(n^3) at init. single's init is mostly memory: filling a fresh "
         "5103 x (n + 4) kernel array (14 MB at 350 centres).",
@@ -454,11 +465,15 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
     res = results[last]
     L += [
         "",
-        "`interpolate` is the block-diagonal operator (centre displacements to vertex displacements), `smooth` the band iterations; "
+        "`fused` is the per-frame operator (centre displacements to smoothed vertex positions, the frame's whole work "
+        "after validation; the embedding reports it as stage `interpolate`, with `smooth` 0); `unfused` the same frame "
+        "computed the way it was before the fusion, in the same run: the block-diagonal operator D = M U, then the band "
+        "iterations; "
         "`init:*` are the precompute stages: `surface` the mesh-only analysis when not shared (0 here), `domains` "
         "validation + partition + merging + seam band, `sigma` centre distances and the sigma rule, `systems` per-domain "
         "Gaussian system, LU, condition estimate, inv(A)[:, :n] and the vertex kernel values, `smoothing` the band "
-        "operator, `assemble` packing and folding each domain's kernel values and inv(A)[:, :n] into the operator. Stage medians need not add up to the init median: a pause for a core lands in "
+        "operator, `assemble` folding each domain's kernel values and inv(A)[:, :n] and the band's iterations into "
+        "the fused operator. Stage medians need not add up to the init median: a pause for a core lands in "
         "one stage of one repeat. `init CPU` is the median process CPU time of a multi init (`time.process_time`): the "
         "init's own work, without the waits for a core that the wall time includes when the machine is loaded; about a "
         "third of it is first-touch page faults of the ~2.5 MB of vertex kernel values at 350 centres (a fresh 2.5 MB "
@@ -466,14 +481,15 @@ def _markdown(results, samples, V, F, W, model_name, settings) -> str:
         "",
         f"## Speed bar at {last} centres",
         "",
-        f"- multi interpolation (the folded operator) {res['stages']['interpolate']:.3f} ms a frame (bar 0.3 ms), "
-        f"{res['scipy'][1] / max(res['stages']['interpolate'], 1e-12):.1f}x below scipy in the same run (bar 20x); "
-        f"reading the operator's {res['operator_mb']:.2f} MB once takes {res['operator_read_ms']:.3f} ms. The seam "
-        f"smoothing is timed separately ({res['stages']['smooth']:.3f} ms).",
-        f"- multi runtime (interpolation and smoothing) {res['multi'][1]:.3f} ms (bar 1 ms), init {res['multi'][0]:.3f} ms median, "
+        f"- multi runtime (the fused operator: interpolation and seam smoothing) {res['multi'][1]:.3f} ms a frame "
+        f"(bar 0.3 ms), {res['scipy'][1] / max(res['multi'][1], 1e-12):.1f}x below scipy in the same run (bar 20x); "
+        f"the unfused computation of the same frames {res['stages']['unfused']:.3f} ms; the operator is "
+        f"{res['operator_mb']:.2f} MB in {res['operator_groups']} row groups, reading it once takes "
+        f"{res['operator_read_ms']:.3f} ms; fused and unfused agree to {res['fused_vs_unfused']:.1e} (relative to the "
+        "largest displacement).",
+        f"- multi init {res['multi'][0]:.3f} ms median, "
         f"{res['init_min']['multi']:.3f} ms fastest of {settings['init_repeats']}, {res['init_cpu']:.3f} ms CPU time "
-        f"median (bar 10 ms, wall), "
-        f"{res['scipy'][1] / max(res['multi'][1], 1e-12):.1f}x faster than scipy (bar 20x).",
+        "median (bar 10 ms, wall).",
         f"- largest centre displacement {res['max_disp']:.4g}; scipy and our single RBF agree to {res['scipy_vs_single']:.2e} "
         "(relative to the largest displacement).",
         f"- band: {res['band_vertices']} vertices; sigmas {np.array2string(res['sigmas'], precision=4)}; "
