@@ -116,54 +116,69 @@ def _iterate_rows(out_at, width, ptr, src, weight, cur, nxt, iterations):  # pra
     """Jacobi iterations on rows stored compactly, as sums of neighbours' blocks; returns the result's buffer.
 
     Output block ``r`` (one block of one band row) is ``nxt[out_at[r]:][:width[r]] = sum_c weight[c] *
-    cur[src[c]:][:width[r]]`` over ``c`` in ``ptr[r]:ptr[r + 1]`` (one stencil weight each). Rows outside
-    the band are the same in ``cur`` and ``nxt``; a neighbour's block that a row does not store is zero
-    whenever it is read. Summed eight columns at a time in registers.
+    cur[src[c]:][:width[r]]`` over ``c`` in ``ptr[r]:ptr[r + 1]`` (one stencil weight each, at least one).
+    Rows outside the band are the same in ``cur`` and ``nxt``; a neighbour's block that a row does not store
+    is zero whenever it is read. Summed into a scratch row that cannot overlap ``cur`` (so the loops
+    vectorise), then copied.
     """
+    acc = np.empty(width.max() if width.shape[0] else 0)
     for _ in range(iterations):
         for r in range(out_at.shape[0]):
             wb = width[r]
+            a = acc[:wb]
             c0 = ptr[r]
-            c1 = ptr[r + 1]
+            w = weight[c0]
+            s = cur[src[c0] : src[c0] + wb]
+            for k in range(wb):
+                a[k] = w * s[k]
+            for c in range(c0 + 1, ptr[r + 1]):
+                w = weight[c]
+                s = cur[src[c] : src[c] + wb]
+                for k in range(wb):
+                    a[k] += w * s[k]
             out = nxt[out_at[r] : out_at[r] + wb]
-            t = 0
-            while t + 8 <= wb:
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                a3 = 0.0
-                a4 = 0.0
-                a5 = 0.0
-                a6 = 0.0
-                a7 = 0.0
-                for c in range(c0, c1):
-                    w = weight[c]
-                    s = cur[src[c] + t : src[c] + t + 8]
-                    a0 += w * s[0]
-                    a1 += w * s[1]
-                    a2 += w * s[2]
-                    a3 += w * s[3]
-                    a4 += w * s[4]
-                    a5 += w * s[5]
-                    a6 += w * s[6]
-                    a7 += w * s[7]
-                out[t + 0] = a0
-                out[t + 1] = a1
-                out[t + 2] = a2
-                out[t + 3] = a3
-                out[t + 4] = a4
-                out[t + 5] = a5
-                out[t + 6] = a6
-                out[t + 7] = a7
-                t += 8
-            while t < wb:
-                a0 = 0.0
-                for c in range(c0, c1):
-                    a0 += weight[c] * cur[src[c] + t]
-                out[t] = a0
-                t += 1
+            for k in range(wb):
+                out[k] = a[k]
         cur, nxt = nxt, cur
     return cur
+
+
+@_jit
+def _reach(indptr, indices, nb, dom, words, iterations):  # pragma: no cover - compiled
+    """Blocks each support row reads at some iteration, as bit sets (ns, words) uint64: its domain's block,
+    spread along the stencil (block b is bit b % 64 of word b // 64)."""
+    ns = dom.shape[0]
+    cur = np.zeros((ns, words), dtype=np.uint64)
+    for j in range(ns):
+        cur[j, dom[j] // 64] = np.uint64(1) << np.uint64(dom[j] % 64)
+    seen = cur.copy()
+    nxt = cur.copy()
+    for _ in range(iterations):
+        for i in range(nb):
+            for w in range(words):
+                acc = np.uint64(0)
+                for p in range(indptr[i], indptr[i + 1]):
+                    acc |= cur[indices[p], w]
+                nxt[i, w] = acc
+                seen[i, w] |= acc
+        cur, nxt = nxt, cur
+    return seen
+
+
+@_jit
+def _subtract_fits(Tb, off, pos, beta, M, gblk, gptr, gcoef):  # pragma: no cover - compiled
+    """Band rows minus their blended local linear parts: row i, block of group g, ``-= M[i, 3g:3g+3] @ gcoef_g``."""
+    for i in range(beta.shape[0]):
+        for g in range(beta.shape[1]):
+            if beta[i, g] <= 0.0:
+                continue
+            o = off[i] + pos[i, gblk[g]]
+            m0 = M[i, 3 * g]
+            m1 = M[i, 3 * g + 1]
+            m2 = M[i, 3 * g + 2]
+            for c in range(gptr[g + 1] - gptr[g]):
+                q = gptr[g] + c
+                Tb[o + c] -= m0 * gcoef[0, q] + m1 * gcoef[1, q] + m2 * gcoef[2, q]
 
 
 @_jit
@@ -179,9 +194,11 @@ def _terms(indptr, indices, data, nb, pos, off, width):  # pragma: no cover - co
         for b in range(nblk):
             if pos[i, b] >= 0:
                 nout += 1
+                k = 0
                 for p in range(indptr[i], indptr[i + 1]):
                     if pos[indices[p], b] >= 0:
-                        nterm += 1
+                        k += 1
+                nterm += max(k, 1)
     out_at = np.empty(nout, dtype=np.int64)
     wout = np.empty(nout, dtype=np.int64)
     ptr = np.empty(nout + 1, dtype=np.int64)
@@ -196,12 +213,17 @@ def _terms(indptr, indices, data, nb, pos, off, width):  # pragma: no cover - co
                 continue
             out_at[r] = off[i] + pos[i, b]
             wout[r] = width[b]
+            c_start = c
             for p in range(indptr[i], indptr[i + 1]):
                 j = indices[p]
                 if pos[j, b] >= 0:
                     src[c] = off[j] + pos[j, b]
                     weight[c] = data[p]
                     c += 1
+            if c == c_start:  # no neighbour stores this block: it is zero (weight 0 times the row's own block)
+                src[c] = out_at[r]
+                weight[c] = 0.0
+                c += 1
             r += 1
             ptr[r] = c
     return out_at, wout, ptr, src, weight
@@ -328,16 +350,21 @@ def fused_operator(
         else:
             bcols.append(np.asarray(cidx, dtype=np.int64))
     nz = at
-    # every domain's folded rows M_d = K_d G_d (or its kernel values, unfolded), in the order of its vertices
-    Ms = [K if G is None else K @ G for _, _, K, G, _ in blocks]
-
     smooth = smoothing is not None and smoothing.band_vertices.size > 0 and smoothing.iterations > 0
     X0 = V
     inband = np.zeros(m, dtype=bool)
     if smooth:
+        inband[smoothing.band_vertices] = True
+    # T's layout: every folded domain's rows outside the band (one group each, folded straight into place;
+    # a prefix of the domain's rows when the caller sorted them so, as the multi-domain precompute does),
+    # then the band rows grouped by the blocks they read, where the iterations leave them
+    keeps = [np.flatnonzero(~inband[vidx]) if G is not None else None for _, vidx, _, G, _ in blocks]
+    head = sum(k.size * b[0].size for k, b in zip(keeps, blocks) if k is not None)
+    groups = [(blocks[d][1][k], bcols[d]) for d, k in enumerate(keeps) if k is not None]
+
+    if smooth:
         sm = smoothing
         band, support, nb = sm.band_vertices, sm.support, sm.band_vertices.size
-        inband[band] = True
         X0b = sm.rest_band(V)
         if X0b is not None:
             X0 = V.copy()
@@ -354,80 +381,83 @@ def fused_operator(
                     bcols.append(k)
         nblk = len(bcols)
         width = np.array([c.size for c in bcols], dtype=np.int64)
-        # which blocks each support row reads after the iterations: its domain's, spread along the stencil
-        own = np.zeros((support.size, nblk))
-        own[np.arange(support.size), vdom[support]] = 1.0
-        # stored over every block reached at any iteration: a neighbour's row after t iterations reads no
-        # block that this row does not read after t + 1 (the stencils need not grow monotonically)
-        step, reach = own.copy(), own > 0
-        for _ in range(sm.iterations):
-            step[:nb] = sm.S @ step
-            reach |= step > 0
+        indptr, indices = sm.S.indptr.astype(np.int64), sm.S.indices.astype(np.int64)
+        # which blocks each support row reads at some iteration: a neighbour's row after t iterations reads
+        # no block that this row does not read after t + 1 (the stencils need not grow monotonically)
+        words = (nblk + 63) // 64
+        bits = _reach(indptr, indices, nb, vdom[support], words, sm.iterations)
+        reach = np.unpackbits(bits.astype("<u8").view(np.uint8), axis=1, bitorder="little")[:, :nblk].astype(bool)
         for g, b in enumerate(gblk):
             reach[:nb, b] |= sm._beta[:, g] > 0
-        # band rows sorted by the blocks they read: each group's rows are contiguous in the scratch
+        # band rows sorted by the blocks they read: each group's rows are contiguous
         keys = np.packbits(reach[:nb], axis=1, bitorder="little")
         kview = np.ascontiguousarray(keys).view(np.dtype((np.void, keys.shape[1])))[:, 0]
         ukeys, kid = np.unique(kview, return_inverse=True)
         border = np.argsort(kid, kind="stable")
         pos = np.where(reach, np.cumsum(np.where(reach, width, 0), axis=1) - width, -1).astype(np.int64)
         rw = np.where(reach, width, 0).sum(axis=1)
-        off = np.empty(support.size, dtype=np.int64)
+        off = np.empty(support.size, dtype=np.int64)  # every support row's place in the band region
         start = np.concatenate([[0], np.cumsum(rw[:nb][border])]).astype(np.int64)
         off[border] = start[:-1]
         band_end = int(start[-1])
-        off[nb:] = band_end + np.concatenate([[0], np.cumsum(rw[nb:])])[:-1]
-        cur = np.zeros(band_end + int(rw[nb:].sum()))
-        for d, M in enumerate(Ms):  # the folded rows of the support, in place
-            js = np.flatnonzero(vdom[support] == d)
-            if js.size:
-                _put_rows(cur, off[js] + pos[js, d], M[vloc[support[js]]])
-        terms = _terms(sm.S.indptr.astype(np.int64), sm.S.indices.astype(np.int64), sm.S.data, nb, pos, off, width)
-        Tb = _iterate_rows(*terms, cur, cur.copy(), sm.iterations)
+        off[nb:] = band_end + np.concatenate([[0], np.cumsum(rw[nb:])])[:-1]  # the fixed rows, after the band's
+        region = band_end + int(rw[nb:].sum())
+    else:
+        band, band_end, region = np.zeros(0, dtype=np.int64), 0, 0
+
+    buf = np.empty(head + region)
+    at = 0
+    views = {}
+    for d, keep in enumerate(keeps):
+        if keep is None:
+            continue
+        _, vidx, K, G, _ = blocks[d]
+        view = buf[at : at + keep.size * G.shape[1]].reshape(keep.size, G.shape[1])
+        prefix = keep.size == 0 or keep[-1] == keep.size - 1
+        np.matmul(K[: keep.size] if prefix else K[keep], G, out=view)
+        views[d] = (view, keep)
+        at += view.size
+
+    if smooth:
+        # Jacobi needs two buffers; the one the iterations end in is T's band region
+        mine = buf[head:]
+        other = np.zeros(region)
+        first, second = (mine, other) if sm.iterations % 2 == 0 else (other, mine)
+        if first is mine:  # (other is zeros already)
+            first[:band_end] = 0.0
+        sdom = vdom[support]
+        for d, (_, vidx, K, G, _) in enumerate(blocks):  # every support row's folded row, in place
+            js = np.flatnonzero(sdom == d)
+            if js.size == 0:
+                continue
+            jb, jo = js[js < nb], js[js >= nb]
+            if jb.size:
+                Kb = K[vloc[support[jb]]]
+                _put_rows(first, off[jb] + pos[jb, d], Kb if G is None else Kb @ G)
+            if jo.size:  # rows outside the band: already folded into the head (or kernel values, unfolded)
+                if G is None:
+                    Mo = K[vloc[support[jo]]]
+                else:
+                    view, keep = views[d]
+                    Mo = view[np.searchsorted(keep, vloc[support[jo]])]
+                _put_rows(first, off[jo] + pos[jo, d], Mo)
+                _put_rows(second, off[jo] + pos[jo, d], Mo)
+        terms = _terms(indptr, indices, sm.S.data, nb, pos, off, width)
+        Tb = _iterate_rows(*terms, first, second, sm.iterations)
+        assert Tb is mine or np.shares_memory(Tb, mine)
         if sm.mode == "displacements":  # minus the blended local linear parts, sum_g beta_ig A_g delta_i
-            for g, b in enumerate(gblk):
-                ii = np.flatnonzero(sm._beta[:, g] > 0)
-                k = bcols[b]
-                Ag = sm._M[ii, 3 * g : 3 * g + 3] @ sm._G[3 * g : 3 * g + 3, k]
-                Tb[(off[ii] + pos[ii, b])[:, None] + np.arange(k.size)] -= Ag
-        band_groups = []  # (block ids, band rows in band order, their slice of Tb)
+            gptr = np.concatenate([[0], np.cumsum([bcols[b].size for b in gblk])]).astype(np.int64)
+            gcoef = np.concatenate([sm._G[3 * g : 3 * g + 3][:, bcols[b]] for g, b in enumerate(gblk)], axis=1)
+            _subtract_fits(mine, off, pos, sm._beta, sm._M, np.array(gblk, dtype=np.int64), gptr, gcoef)
         bounds = np.searchsorted(kid[border], np.arange(ukeys.size + 1))
         for q in range(ukeys.size):
             rr = border[bounds[q] : bounds[q + 1]]
-            band_groups.append((np.flatnonzero(reach[rr[0]]), rr, Tb[start[bounds[q]] : start[bounds[q + 1]]]))
-    else:
-        band, band_groups = np.zeros(0, dtype=np.int64), []
+            groups.append((band[rr], np.concatenate([bcols[b] for b in np.flatnonzero(reach[rr[0]])])))
 
-    # the groups: every folded domain's rows outside the band (with the band rows that read only its
-    # block), then the band rows that read several blocks (or an unfolded block's); each group is
-    # (rows, columns, [(source rows (r, nc) array or band slice)...])
-    groups = []
-    rest = list(band_groups)
-    for d, (cidx, vidx, K, G, fac) in enumerate(blocks):
-        if G is None:
-            continue
-        keep = vloc[vidx[~inband[vidx]]]
-        rows_d, fill = [vidx[keep]], [(Ms[d], keep)]
-        mine = [q for q, (bl, _, _) in enumerate(rest) if bl.size == 1 and bl[0] == d]
-        if mine:
-            _, rr, Tq = rest.pop(mine[0])
-            rows_d.append(band[rr])
-            fill.append((Tq, None))
-        groups.append((np.concatenate(rows_d), bcols[d], fill))
-    for bl, rr, Tq in rest:
-        groups.append((band[rr], np.concatenate([bcols[b] for b in bl]), [(Tq, None)]))
-    sizes = [r.size * c.size for r, c, _ in groups]
+    T = buf[: head + band_end]
+    sizes = [r.size * c.size for r, c in groups]
     toff = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    T = np.empty(int(toff[-1]))
-    for (r, c, fill), t0 in zip(groups, toff):
-        at = int(t0)
-        for src, take in fill:
-            if take is None:
-                T[at : at + src.size] = src
-                at += src.size
-            else:
-                np.take(src, take, axis=0, out=T[at : at + take.size * c.size].reshape(take.size, c.size))
-                at += take.size * c.size
+    assert toff[-1] == T.size
     cat = lambda parts: np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)  # noqa: E731
     offs = lambda parts: np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)  # noqa: E731
     return FusedOperator(

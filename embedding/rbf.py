@@ -457,7 +457,9 @@ def multi_domain_rbf_precompute(
 
     # domain members by one stable sort instead of a flatnonzero per domain
     corder = np.argsort(part.centre_domain, kind="stable")
-    vorder = np.argsort(part.vertex_domain, kind="stable")
+    # by domain, and within a domain the vertices outside the seam band first: their kernel values are
+    # then one block that the fused operator folds in place
+    vorder = np.lexsort((part.band_mask, part.vertex_domain))
     cidx = np.split(corder, np.cumsum(part.centres_per_domain)[:-1])
     vidx = np.split(vorder, np.cumsum(part.vertices_per_domain)[:-1])
     Cds = [C[c] for c in cidx]
