@@ -127,7 +127,18 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
     singles = [single_rbf_precompute(V, s.C, sigma_factor=sigma_factor) for _ in range(init_repeats)]
     multi, single = multis[-1], singles[-1]
     multi.deform(Us[0]), single.deform(Us[0])  # warm caches before timing
-    rm = [multi.deform(U) for U in Us]
+
+    def frames_of(emb):
+        """Every frame's (runtime, stages), and the last frame. A frame's result is dropped before the next,
+        as in a frame loop: kept, each fresh (m, 3) output would add its first-touch page faults (about
+        0.1 ms a frame on this machine) to the time of any method."""
+        times, last = [], None
+        for U in Us:
+            last = emb.deform(U)
+            times.append((last.runtime_ms, last.stages_ms))
+        return times, last
+
+    rm, last_m = frames_of(multi)
     # the memory-bound floor of a frame: reading the fused operator's bytes once
     T = multi._fused.T
     read = []
@@ -142,8 +153,8 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
         t0 = time.perf_counter()
         Xu = multi.deform_reference(U)
         unfused.append((time.perf_counter() - t0) * 1e3)
-    fused_err = float(np.abs(rm[-1].V - Xu).max() / max(np.abs(Us[-1]).max(), 1e-300))
-    rs = [single.deform(U) for U in Us]
+    fused_err = float(np.abs(last_m.V - Xu).max() / max(np.abs(Us[-1]).max(), 1e-300))
+    rs, last_s = frames_of(single)
     eps = 1.0 / single.sigmas[0]  # same width as our single RBF
     RBFInterpolator(s.C, Us[0], kernel="gaussian", epsilon=eps, degree=1)(V)
     sc = []
@@ -151,16 +162,16 @@ def _measure(V, F, W, n, *, surface, frames, seed, smoothing_iterations, band, s
         t0 = time.perf_counter()
         Vs = V + RBFInterpolator(s.C, U, kernel="gaussian", epsilon=eps, degree=1)(V)
         sc.append((time.perf_counter() - t0) * 1e3)
-    agree = float(np.abs(Vs - rs[-1].V).max() / max(np.abs(Us[-1]).max(), 1e-300))
+    agree = float(np.abs(Vs - last_s.V).max() / max(np.abs(Us[-1]).max(), 1e-300))
     med = lambda xs: float(np.median(xs))  # noqa: E731
     return {
-        "multi": (med([e.init_ms for e in multis]), med([r.runtime_ms for r in rm])),
-        "single": (med([e.init_ms for e in singles]), med([r.runtime_ms for r in rs])),
+        "multi": (med([e.init_ms for e in multis]), med([t for t, _ in rm])),
+        "single": (med([e.init_ms for e in singles]), med([t for t, _ in rs])),
         "init_min": {"multi": min(e.init_ms for e in multis), "single": min(e.init_ms for e in singles)},
         "init_cpu": float(np.median(cpu)),
         "scipy": (0.0, med(sc)),
         "stages": {
-            "fused": med([r.stages_ms["interpolate"] for r in rm]),
+            "fused": med([st["interpolate"] for _, st in rm]),
             "unfused": med(unfused),
             **{f"init:{k}": med([e.init_stages_ms[k] for e in multis]) for k in multi.init_stages_ms},
         },
