@@ -458,6 +458,9 @@ def fused_operator(
     sizes = [r.size * c.size for r, c in groups]
     toff = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     assert toff[-1] == T.size
+    # load the compiled frame loop now (from numba's disk cache, or compile it): the first frame does not wait
+    i0, x0 = np.zeros(1, dtype=np.int64), np.zeros((1, 3))
+    _apply_rows(np.zeros(0), i0, i0[:0], i0, i0[:0], i0, x0, x0, np.empty((1, 3)))
     cat = lambda parts: np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)  # noqa: E731
     offs = lambda parts: np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)  # noqa: E731
     return FusedOperator(
