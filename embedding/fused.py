@@ -25,8 +25,15 @@ copied), applied by one BLAS product before the compiled pass.
 
 The band rows are built at init by running the smoothing's Jacobi iterations
 on the folded rows themselves (:func:`_iterate_rows`), each row stored only
-over the blocks of columns its stencil reaches at some iteration (zero
-blocks, reached only on the way, are few and kept).
+over the blocks of columns its stencil reaches at some iteration (a block
+reached only on the way ends as zeros; on the Table 1 model there are none).
+The buffer holds first every folded domain's rows outside the band, folded in
+place, then the band rows by group, where the last iteration leaves them.
+
+Cost, Table 1 model at 350 centres (6 domains, 1,174 band vertices, 5
+iterations): 3.2 MB of operator (the unfused block operator: 2.4 MB) in 21
+groups; a frame reads it once. The folding of the band costs about 4.7 M
+multiply-adds at init.
 """
 from __future__ import annotations
 

@@ -11,19 +11,27 @@ centre displacements; per domain
 
     M_d = [Phi(V_d, C_d)  P(V_d)] inv(A_d)[:, :n_d]          (m_d, n_d)
 
-(the domain's cardinal functions at its vertices). The precompute folds the
-kernel values and the solve into these blocks, and a frame applies the
-block-diagonal operator :class:`BlockOperator` once: gather the centre
-displacements by domain, one matmul per block into one output array, gather
-the vertices back into mesh order. The blocks are stored transposed in one
-contiguous buffer, so that each product is (3, n_d) by (n_d, m_d), the long
-dimension last, which BLAS does faster than m_d rows by three columns.
+(the domain's cardinal functions at its vertices). The seam smoothing is
+affine in the same displacements, so the precompute folds the kernel values,
+the solve and the smoothing's iterations into one operator, and a frame is one
+compiled pass ``X = X0 + T U`` over all domains (:mod:`embedding.fused`).
+
+The displacements before smoothing, ``D = M U``, are for whoever asks
+(:meth:`RBFEmbedding.displacements`, ``EmbeddingResult.D``): the block-diagonal
+:class:`BlockOperator`, folded on first use: gather the centre displacements
+by domain, one matmul per block into one output array, gather the vertices back
+into mesh order. Its blocks are stored transposed in one contiguous buffer, so
+that each product is (3, n_d) by (n_d, m_d), the long dimension last, which
+BLAS does faster than m_d rows by three columns. With the smoothing's own
+iterations after it, it is the unfused reference of a frame
+(:meth:`RBFEmbedding.deform_reference`).
 
 A block of :data:`LU_SOLVE_MIN` centres or more (the single-RBF baselines) is
 not folded: folding costs O(m n^2) at init (for one RBF of 350 centres on
 5,103 vertices, about as much as the rest of its init) for a per-frame
 product no smaller than evaluating the kernel values, so such a block keeps
-its LU factors and its kernel values, and a frame solves, then evaluates.
+its LU factors and its kernel values, and a frame solves, then evaluates (in
+the fused operator, its columns are its coefficients).
 """
 from __future__ import annotations
 
