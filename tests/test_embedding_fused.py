@@ -167,3 +167,13 @@ def test_displacements_are_computed_on_request_and_kept_for_the_frame(model):
     U[:] = 0.0  # the caller reuses its array: the frame's D is still the frame's
     np.testing.assert_array_equal(r.D, D)
     assert r.D is r.D  # computed once
+
+
+@pytest.mark.parametrize("iterations", [1, 2, 4])
+@pytest.mark.parametrize("smooth", MODES)
+def test_any_number_of_iterations(model, iterations, smooth):
+    """The iterations end in the operator's own buffer whatever their parity."""
+    V, F, W, s = model
+    e = _embedding("multi", V, F, W, s, smooth, iterations=iterations)
+    for U in _frames(len(s.C), 2, seed=8):
+        assert _rel(e.deform(U).V, e.deform_reference(U), U) < 1e-12
