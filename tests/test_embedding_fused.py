@@ -177,3 +177,15 @@ def test_any_number_of_iterations(model, iterations, smooth):
     e = _embedding("multi", V, F, W, s, smooth, iterations=iterations)
     for U in _frames(len(s.C), 2, seed=8):
         assert _rel(e.deform(U).V, e.deform_reference(U), U) < 1e-12
+
+
+@pytest.mark.parametrize("method", ["single", "geodesic"])
+@pytest.mark.parametrize("smooth", MODES)
+def test_single_rbf_solved_every_frame(model, monkeypatch, method, smooth):
+    """The single-RBF baselines from LU_SOLVE_MIN centres on: coefficients solved per frame, band rows fused."""
+    V, F, W, s = model
+    monkeypatch.setattr(rbf, "LU_SOLVE_MIN", 20)
+    e = _embedding(method, V, F, W, s, smooth)
+    assert len(e._fused.unfolded) == 1 and e._operator.MT[0] is None
+    for U in _frames(len(s.C), 2, seed=9):
+        assert _rel(e.deform(U).V, e.deform_reference(U), U) < 1e-12
