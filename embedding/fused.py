@@ -119,32 +119,31 @@ def _apply_rows(T, toff, rows, roff, cols, coff, X0, z, X):  # pragma: no cover 
 
 
 @_fast
-def _iterate_rows(out_at, width, ptr, src, weight, cur, nxt, iterations):  # pragma: no cover - compiled
-    """Jacobi iterations on rows stored compactly, as sums of neighbours' blocks; returns the result's buffer.
+def _iterate_rows(row_at, row_w, ptr, dst, src, wid, weight, cur, nxt, iterations):  # pragma: no cover - compiled
+    """Jacobi iterations on rows stored compactly, as sums of neighbours' pieces; returns the result's buffer.
 
-    Output block ``r`` (one block of one band row) is ``nxt[out_at[r]:][:width[r]] = sum_c weight[c] *
-    cur[src[c]:][:width[r]]`` over ``c`` in ``ptr[r]:ptr[r + 1]`` (one stencil weight each, at least one).
-    Rows outside the band are the same in ``cur`` and ``nxt``; a neighbour's block that a row does not store
-    is zero whenever it is read. Summed into a scratch row that cannot overlap ``cur`` (so the loops
-    vectorise), then copied.
+    Band row ``r`` is ``nxt[row_at[r]:][:row_w[r]]``; term ``c`` in ``ptr[r]:ptr[r + 1]`` adds
+    ``weight[c] * cur[src[c]:][:wid[c]]`` at ``dst[c]`` within it: a neighbour's whole row when it stores the
+    same blocks (the same layout), else one block they both store. Rows outside the band are the same in
+    ``cur`` and ``nxt``; a neighbour's block that a row does not store is zero whenever it is read. Summed
+    into a scratch row that cannot overlap ``cur`` (so the loops vectorise), then copied.
     """
-    acc = np.empty(width.max() if width.shape[0] else 0)
+    acc = np.empty(row_w.max() if row_w.shape[0] else 0)
     for _ in range(iterations):
-        for r in range(out_at.shape[0]):
-            wb = width[r]
-            a = acc[:wb]
-            c0 = ptr[r]
-            w = weight[c0]
-            s = cur[src[c0] : src[c0] + wb]
-            for k in range(wb):
-                a[k] = w * s[k]
-            for c in range(c0 + 1, ptr[r + 1]):
+        for r in range(row_at.shape[0]):
+            wr = row_w[r]
+            a = acc[:wr]
+            for k in range(wr):
+                a[k] = 0.0
+            for c in range(ptr[r], ptr[r + 1]):
                 w = weight[c]
+                wb = wid[c]
                 s = cur[src[c] : src[c] + wb]
+                d = a[dst[c] : dst[c] + wb]
                 for k in range(wb):
-                    a[k] += w * s[k]
-            out = nxt[out_at[r] : out_at[r] + wb]
-            for k in range(wb):
+                    d[k] += w * s[k]
+            out = nxt[row_at[r] : row_at[r] + wr]
+            for k in range(wr):
                 out[k] = a[k]
         cur, nxt = nxt, cur
     return cur
@@ -189,51 +188,47 @@ def _subtract_fits(Tb, off, pos, beta, M, gblk, gptr, gcoef):  # pragma: no cove
 
 
 @_jit
-def _terms(indptr, indices, data, nb, pos, off, width):  # pragma: no cover - compiled
-    """The sums :func:`_iterate_rows` runs: per stored block of every band row, its neighbours' same blocks.
+def _terms(indptr, indices, data, nb, bits, pos, off, rw, width):  # pragma: no cover - compiled
+    """The sums :func:`_iterate_rows` runs, per band row: each neighbour whole when it stores the same blocks
+    (``bits``, (ns, words) bit sets as :func:`_reach`), else block by block over the blocks both store.
 
-    Returns ``out_at, width, ptr, src, weight`` as :func:`_iterate_rows` takes them.
+    Returns ``row_at, row_w, ptr, dst, src, wid, weight`` as :func:`_iterate_rows` takes them.
     """
+    words = bits.shape[1]
     nblk = width.shape[0]
-    nout = 0
     nterm = 0
     for i in range(nb):
-        for b in range(nblk):
-            if pos[i, b] >= 0:
-                nout += 1
-                k = 0
-                for p in range(indptr[i], indptr[i + 1]):
-                    if pos[indices[p], b] >= 0:
-                        k += 1
-                nterm += max(k, 1)
-    out_at = np.empty(nout, dtype=np.int64)
-    wout = np.empty(nout, dtype=np.int64)
-    ptr = np.empty(nout + 1, dtype=np.int64)
+        nterm += (indptr[i + 1] - indptr[i]) * nblk  # at most
+    ptr = np.empty(nb + 1, dtype=np.int64)
+    dst = np.empty(nterm, dtype=np.int64)
     src = np.empty(nterm, dtype=np.int64)
+    wid = np.empty(nterm, dtype=np.int64)
     weight = np.empty(nterm)
-    r = 0
     c = 0
     ptr[0] = 0
     for i in range(nb):
-        for b in range(nblk):
-            if pos[i, b] < 0:
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            same = True
+            for w in range(words):
+                if bits[i, w] != bits[j, w]:
+                    same = False
+            if same:
+                dst[c] = 0
+                src[c] = off[j]
+                wid[c] = rw[i]
+                weight[c] = data[p]
+                c += 1
                 continue
-            out_at[r] = off[i] + pos[i, b]
-            wout[r] = width[b]
-            c_start = c
-            for p in range(indptr[i], indptr[i + 1]):
-                j = indices[p]
-                if pos[j, b] >= 0:
+            for b in range(nblk):
+                if pos[i, b] >= 0 and pos[j, b] >= 0:
+                    dst[c] = pos[i, b]
                     src[c] = off[j] + pos[j, b]
+                    wid[c] = width[b]
                     weight[c] = data[p]
                     c += 1
-            if c == c_start:  # no neighbour stores this block: it is zero (weight 0 times the row's own block)
-                src[c] = out_at[r]
-                weight[c] = 0.0
-                c += 1
-            r += 1
-            ptr[r] = c
-    return out_at, wout, ptr, src, weight
+        ptr[i + 1] = c
+    return off[:nb].copy(), rw[:nb].copy(), ptr, dst[:c], src[:c], wid[:c], weight[:c]
 
 
 @_jit
@@ -449,7 +444,12 @@ def fused_operator(
                     Mo = view[np.searchsorted(keep, vloc[support[jo]])]
                 _put_rows(first, off[jo] + pos[jo, d], Mo)
                 _put_rows(second, off[jo] + pos[jo, d], Mo)
-        terms = _terms(indptr, indices, sm.S.data, nb, pos, off, width)
+        if gblk:  # with the group blocks added above
+            packed = np.packbits(reach, axis=1, bitorder="little")
+            bits = np.zeros((support.size, 8 * words), dtype=np.uint8)
+            bits[:, : packed.shape[1]] = packed
+            bits = bits.view("<u8").astype(np.uint64)
+        terms = _terms(indptr, indices, sm.S.data, nb, bits, pos, off, rw.astype(np.int64), width)
         Tb = _iterate_rows(*terms, first, second, sm.iterations)
         assert Tb is mine or np.shares_memory(Tb, mine)
         if sm.mode == "displacements":  # minus the blended local linear parts, sum_g beta_ig A_g delta_i
