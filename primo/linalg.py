@@ -123,6 +123,10 @@ class Factorization:
         the back-end does not say)."""
         return None
 
+    def factor_nonzeros(self) -> int | None:
+        """Nonzeros of the last factorisation's factor (None: the back-end does not say)."""
+        return None
+
 
 class _Splu(Factorization):
     name = "splu"
@@ -361,6 +365,9 @@ class _Pardiso(Factorization):
             self._call(-1, np.zeros(self.pattern.shape[0], self.dtype))
         self.pt[:] = 0
         self.analysed = False
+
+    def factor_nonzeros(self):
+        return int(self.iparm[17]) if self.iparm[17] > 0 else None
 
     def cost_in_solves(self):
         # factorisation time / solve time = FACTOR_COST_SQRT * sqrt(factor flops / solve flops): measured

@@ -12,11 +12,12 @@ motion about its current centroid ``p_I`` is, on each of its cells,
 the prolongation ``P`` (one 6 x 6 block per cell). The preconditioner is the symmetric two-grid
 cycle on the positive definite model ``M`` of the Hessian (Gauss-Newton plus the definite part of
 the geometric stiffness): a damped block-Jacobi step, the coarse correction with the Galerkin
-matrix ``P^T M P`` factorised exactly, and the same block-Jacobi step again. Everything is rebuilt
-from the current matrix at every Newton step (the coarse matrix has about a seventh of the cells'
-unknowns, so its factorisation is cheap), so nothing goes stale and no refresh rule is needed; and
-the fine level costs only matrix-vector products, so the cost per CG step grows linearly with the
-cage where a fine factorisation's solves grow faster.
+matrix ``P^T M P`` factorised exactly, and the same block-Jacobi step again. The smoother is rebuilt
+from the current matrix at every Newton step; the coarse factor (about a seventh of the cells'
+unknowns, so cheap to factorise) is turned with its aggregates' rotations in between and refactorised
+by the solver's refresh rule, as the rotated fine factor is. The fine level costs only
+matrix-vector products, so the cost per CG step grows linearly with the cage where a fine
+factorisation's solves, and its refactorisations, grow faster.
 
 Use :func:`aggregates` once per set of free cells, :class:`TwoLevel` once per solver, and
 :meth:`TwoLevel.update` per Newton step; :meth:`TwoLevel.apply` is the preconditioner.
@@ -279,6 +280,7 @@ class TwoLevel:
         self._d = np.zeros((pattern.n, 3))
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
         self._Rref, self._Q = None, None
+        self.coarse_factor_at = None  # rotations of the aggregates' first cells at the coarse factorisation
 
     def update(self, data: np.ndarray, centres: np.ndarray, R: np.ndarray, dK: np.ndarray | None = None,
                coarse: bool = True) -> None:
@@ -315,8 +317,20 @@ class TwoLevel:
             Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)
             self.fac.factor(Ac)
             self._Rref, self._Q = Rrep, None
+            self.coarse_factor_at = Rrep
         else:
             self._Q = relative_rotations(Rrep, self._Rref)
+
+    def refresh_cost_in_cg_steps(self) -> float:
+        """What a coarse refactorisation costs in CG steps (each: three fine matrix-vector products and one
+        coarse solve), from the patterns alone (the coarse factor's own estimate, see
+        :meth:`primo.linalg.Factorization.cost_in_solves`); 1 when the back-end cannot estimate."""
+        solves, nnz_l = self.fac.cost_in_solves(), self.fac.factor_nonzeros()
+        if solves is None or nnz_l is None:
+            return 1.0
+        coarse_solve = 4.0 * nnz_l
+        cg_step = coarse_solve + 3 * 2 * 36 * self.pattern.nblocks
+        return max(1.0, solves * coarse_solve / cg_step)
 
     def apply(self, r: np.ndarray) -> np.ndarray:
         """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""

@@ -122,10 +122,12 @@ RIDGE = 1e-10
 #: step (:mod:`primo.multigrid`), the rotated factor refactorised when stale, or the rotated rest factor.
 PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
 #: ``precond="auto"``: the two-level cycle from this many free cells on, the refreshed factor below. On the
-#: Armadillo arm raise (one thread, one session) the refreshed factor is ahead up to 3,500 cells (32 cells
-#: per axis: 17 against 31 ms a frame), the two are even in the median at 6,400-10,400, and the two-level
-#: cycle is ahead from there, most in the mean (19,205 cells: 320 against 534 ms; no fine factorisation,
-#: whose cost grows faster than the cycle's matrix-vector products and shows as spikes).
+#: Armadillo arm raise (one thread, one session, load 0.5-1.0) the refreshed factor is ahead at 646 and 1,691
+#: cells (3.0 / 9.1 against 3.8-4.1 / 11.8-12.7 ms a frame, median), the two are even at 3,529 and in the
+#: median at 6,396 (63 against 59-63 ms, mean 90 against 70), and the two-level cycle is ahead from there
+#: (19,205 cells: median 231 against 283-332 ms, mean 333 against 534-660): no fine factorisation, whose
+#: cost grows faster than the cycle's matrix-vector products and shows as spikes. The threshold keeps the
+#: 6,396-cell bench row, whose accuracy bar was measured with the refreshed factor, on it.
 TWO_LEVEL_MIN_CELLS = 8000
 
 # What a refactorisation of the preconditioner costs in CG steps when the back-end cannot estimate it
@@ -300,6 +302,7 @@ class PrimoSolver:
             raise ValueError(f"refresh_cost: expected a positive number or None, got {refresh_cost!r}")
         self.precond, self.cg_budget = precond, int(cg_budget)
         self.refresh_cost = REFRESH_COST if refresh_cost is None else float(refresh_cost)
+        self._refresh_cost_given = refresh_cost
         self._Rref = None  # rotations at which the preconditioner was last factorised (None: the rest state)
         self.prec_stats = {"refreshes": 0, "refresh_s": 0.0}
         self._cg_waste = 0  # CG steps beyond each Newton step's first since the last factorisation
@@ -307,7 +310,7 @@ class PrimoSolver:
         self.backend = self.fac.name
         self.time_factor_rest = 0.0
         self._rest_factored = False
-        self._mg, self._mg_fresh = None, True
+        self._mg = None
         if linear == "pcg" and precond == "twolevel" and len(self.free):
             from .multigrid import TwoLevel, aggregates  # numba kernels: only when asked for
 
@@ -411,7 +414,6 @@ class PrimoSolver:
         nf = len(free)
         newton = self.hessian == "newton"
         self._mu = 0.0
-        self._mg_fresh = True  # the two-level preconditioner's coarse factor: rebuilt once a frame
         ta = ts = tl = 0.0
         inner = n_neg = n_escape = n_proj = 0
         tic = time.perf_counter()
@@ -759,16 +761,21 @@ class PrimoSolver:
 
         return prec
 
-    def _two_level(self, data, Kf, t, Rf):
-        """The two-grid cycle (:mod:`primo.multigrid`) rebuilt on the positive definite model of ``data``:
-        Gauss-Newton plus the definite part of the geometric stiffness ``Kf`` it holds, about the free
-        cells' current centres."""
+    def _two_level(self, data, Kf, t, Rf, coarse=False):
+        """The two-grid cycle (:mod:`primo.multigrid`) on the positive definite model of ``data``: Gauss-
+        Newton plus the definite part of the geometric stiffness ``Kf`` it holds, about the free cells'
+        current centres. The smoother always follows ``data``; the coarse matrix is assembled and
+        factorised again with ``coarse`` (or the first time), else its factor is turned with the
+        aggregates (the refresh rule of :meth:`_pcg` decides, as for the rotated fine factor)."""
         tic = time.perf_counter()
         dK = None if Kf is None else _psd(Kf) - Kf
-        self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=self._mg_fresh)
-        if self._mg_fresh:  # counted as the rotated factor's refreshes are: factorisations
+        coarse = coarse or self._mg.coarse_factor_at is None
+        self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=coarse)
+        if coarse:  # counted as the rotated factor's refreshes are: factorisations
             self.prec_stats["refreshes"] += 1
-        self._mg_fresh = False
+            self._cg_waste = 0
+            if self._refresh_cost_given is None:
+                self.refresh_cost = self._mg.refresh_cost_in_cg_steps()
         self.prec_stats["refresh_s"] += time.perf_counter() - tic
         return self._mg.apply
 
@@ -813,7 +820,7 @@ class PrimoSolver:
             prec = self._two_level(data, Kf, t, Rf)
         else:
             prec = self._prec(Rf)
-        refresh = self.precond == "refresh"
+        refresh = self.precond in ("refresh", "twolevel")
         target = self._dec_target
         x = np.zeros_like(b)
         r = b.copy()
@@ -844,8 +851,11 @@ class PrimoSolver:
                     self._dec = bx + float(r @ z)
                 break
             if refresh and k >= self.cg_budget and self._cg_waste >= self.refresh_cost:
-                self._refresh(data, Rf, Kf)
-                prec = self._prec(Rf)
+                if self.precond == "twolevel":
+                    prec = self._two_level(data, Kf, t, Rf, coarse=True)
+                else:
+                    self._refresh(data, Rf, Kf)
+                    prec = self._prec(Rf)
                 refresh = False  # one refresh per step
                 z = prec(r)
                 p = z.copy()  # restart: the new preconditioner breaks the old conjugacy
