@@ -131,3 +131,22 @@ def test_auto_takes_the_two_level_cycle_on_large_cages_only():
     assert PrimoSolver(small, [0]).precond == "refresh"
     s = PrimoSolver(big, [0])
     assert s.precond == "twolevel" and s._mg is not None and not s._rest_factored  # no fine factorisation
+
+
+def test_coarse_factor_is_reused_turned_and_refactorised_only_by_the_refresh_rule():
+    c = box_cage((12, 3, 3), h=1.0, origin=(-6.0, -1.5, -1.5))
+    x = c.centres[:, 0]
+    a, b = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
+    s = PrimoSolver(c, np.r_[a, b], precond="twolevel")
+    flags = []
+    update = s._mg.update
+    s._mg.update = lambda *args, coarse=True: flags.append(coarse) or update(*args, coarse=coarse)
+    prev, its = None, 0
+    for ang in np.linspace(10.0, 120.0, 8):
+        Rb = rodrigues(np.array([0.0, 0.0, np.deg2rad(ang)]))
+        ra, ta = rigid_handle_motion(c, a, np.eye(3))
+        rb, tb = rigid_handle_motion(c, b, Rb, pivot=c.centres[b].mean(0))
+        prev = s.solve(np.concatenate([ra, rb]), np.concatenate([ta, tb]), init=prev, rel_tol=1e-10)
+        assert prev.converged
+        its += prev.iterations
+    assert flags[0] and not all(flags) and sum(flags) == s.prec_stats["refreshes"] < len(flags)
