@@ -125,7 +125,7 @@ PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
 #: Armadillo arm raise (one thread, one session, load 0.5-1.0) the refreshed factor is ahead at 646 and 1,691
 #: cells (3.0 / 9.1 against 3.8-4.1 / 11.8-12.7 ms a frame, median), the two are even at 3,529 and in the
 #: median at 6,396 (63 against 59-63 ms, mean 90 against 70), and the two-level cycle is ahead from there
-#: (19,205 cells: median 231 against 283-332 ms, mean 333 against 534-660): no fine factorisation, whose
+#: (19,205 cells: median 231 against 275-332 ms, mean 333 against 534-660): no fine factorisation, whose
 #: cost grows faster than the cycle's matrix-vector products and shows as spikes. The threshold keeps the
 #: 6,396-cell bench row, whose accuracy bar was measured with the refreshed factor, on it.
 TWO_LEVEL_MIN_CELLS = 8000
