@@ -250,6 +250,9 @@ class TwoLevel:
         Aggregate of every free cell (:func:`aggregates`).
     backend : str
         Factorisation back-end of the coarse matrix (:func:`primo.linalg.make_factorization`).
+    single : bool
+        The cycle's matrix-vector products and its coarse factor in single precision (half the memory
+        traffic, which is what they cost on large cages; a preconditioner needs no more), else double.
 
     Attributes
     ----------
@@ -258,7 +261,7 @@ class TwoLevel:
         The aggregates' block pattern.
     """
 
-    def __init__(self, pattern: BlockPattern, agg: np.ndarray, backend: str = "auto"):
+    def __init__(self, pattern: BlockPattern, agg: np.ndarray, backend: str = "auto", single: bool = True):
         self.pattern = pattern
         self.agg = np.ascontiguousarray(agg, np.int64)
         self.n_aggregates = na = int(self.agg.max()) + 1 if len(self.agg) else 0
@@ -275,7 +278,8 @@ class TwoLevel:
         c_slot[cross] = np.where(fwd, off, offT)
         ct_slot[cross] = np.where(fwd, offT, off)
         self._c_slot, self._ct_slot = c_slot, ct_slot
-        self.fac = make_factorization(self.coarse, backend)
+        self.fac = make_factorization(self.coarse, backend, single=single)
+        self._dtype = np.float32 if single else np.float64
         self._Dinv = np.empty((pattern.n, 6, 6))
         self._d = np.zeros((pattern.n, 3))
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
@@ -307,7 +311,7 @@ class TwoLevel:
         cnt = np.bincount(self.agg, minlength=na).astype(np.float64)
         pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) / cnt[:, None]
         self._d = np.ascontiguousarray(centres - pc[self.agg])
-        self._A = p.bsr(data)
+        self._A = p.bsr(data.astype(self._dtype, copy=False))
         Rrep = np.ascontiguousarray(R[self._rep], np.float64)
         if coarse or self._Rref is None:
             c = self.coarse
@@ -336,11 +340,11 @@ class TwoLevel:
         """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""
         A, w = self._A, SMOOTHER_DAMPING
         z = _smooth(self._Dinv, r, w)
-        rc = _restrict(_residual(r, A @ z, self._dK, z), self.agg, self._d, self.n_aggregates)
+        rc = _restrict(_residual(r, A @ z.astype(self._dtype, copy=False), self._dK, z), self.agg, self._d, self.n_aggregates)
         if self._Q is None:
             xc = self.fac.solve(rc)
         else:  # the factor's frame: Dc Ac^-1 Dc^T with Dc = blockdiag(Q_I, Q_I)
             xc = rotate_pairs(self.fac.solve(rotate_pairs(rc, self._Q, False)), self._Q, True)
         _prolong_add(xc, self.agg, self._d, z)
-        z += _smooth(self._Dinv, _residual(r, A @ z, self._dK, z), w)
+        z += _smooth(self._Dinv, _residual(r, A @ z.astype(self._dtype, copy=False), self._dK, z), w)
         return z

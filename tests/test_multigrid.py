@@ -59,7 +59,7 @@ def test_aggregates_are_two_cube_blocks_split_where_no_face_joins_them():
 def test_galerkin_matrix_and_cycle_equal_their_dense_definitions(monkeypatch):
     monkeypatch.setattr(multigrid, "COARSE_RIDGE", 0.0)
     c, s, R, t, data, dK = _setup()
-    tl = s._mg
+    tl = multigrid.TwoLevel(s.pattern, s._mg.agg, single=False)
     cent = (c.centres + t)[s.free]
     tl.update(data, cent, R[s.free], dK)
     M, P = _dense(s, data, dK, cent, tl.agg)
@@ -80,12 +80,15 @@ def test_galerkin_matrix_and_cycle_equal_their_dense_definitions(monkeypatch):
     B = np.column_stack([tl.apply(e) for e in np.eye(M.shape[0])])
     assert np.abs(B - B.T).max() <= 1e-9 * np.abs(B).max()  # symmetric ...
     assert np.linalg.eigvalsh(0.5 * (B + B.T)).min() > 0  # ... and positive definite: a CG preconditioner
+    t32 = multigrid.TwoLevel(s.pattern, s._mg.agg)  # the default: single precision products and factor
+    t32.update(data, cent, R[s.free], dK)
+    assert np.abs(t32.apply(r) - z).max() <= 1e-4 * np.abs(z).max()
 
 
 def test_reused_coarse_factor_turned_with_its_aggregates_equals_a_fresh_one():
     # a common rotation of every cell (the state turned rigidly): the turned coarse factor is exact
     c, s, R, t, data, dK = _setup(seed=2)
-    tl = s._mg
+    tl = multigrid.TwoLevel(s.pattern, s._mg.agg, single=False)
     cent = (c.centres + t)[s.free]
     tl.update(data, cent, R[s.free], dK)
     Q = rodrigues(np.array([0.3, -0.5, 0.8]))
