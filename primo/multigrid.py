@@ -19,6 +19,13 @@ by the solver's refresh rule, as the rotated fine factor is. The fine level cost
 matrix-vector products, so the cost per CG step grows linearly with the cage where a fine
 factorisation's solves, and its refactorisations, grow faster.
 
+The solver's stopping test estimates the Newton decrement still to come by ``r . z`` with ``z`` the
+preconditioned residual (:meth:`primo.solver.PrimoSolver._pcg`). With a near-exact factor that is
+``r^T H^-1 r``; with this cycle, whose eigenvalues on ``M`` lie in (0, 1], it is a smaller number, by
+up to the inverse of the smallest of them, so the test is looser by that factor in its remainder term
+(the exact CG part ``b . x`` is unchanged). Measured: the arm raise's frames end within the same
+distance of a 1e-12 reference with either preconditioner (``results/primo_bench/bench.md``).
+
 Use :func:`aggregates` once per set of free cells, :class:`TwoLevel` once per solver, and
 :meth:`TwoLevel.update` per Newton step; :meth:`TwoLevel.apply` is the preconditioner.
 """
