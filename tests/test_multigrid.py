@@ -153,3 +153,22 @@ def test_coarse_factor_is_reused_turned_and_refactorised_only_by_the_refresh_rul
         assert prev.converged
         its += prev.iterations
     assert flags[0] and not all(flags) and sum(flags) == s.prec_stats["refreshes"] < len(flags)
+
+
+@pytest.mark.skipif("pardiso" not in available_backends(), reason="MKL Pardiso not available")
+@pytest.mark.parametrize("weight", [1.0, 1e8])
+def test_two_level_with_soft_points_even_very_stiff_ones_reaches_the_refreshed_factors_minimum(weight):
+    # an extreme but legal input: soft points 1e8 times stiffer than the coupling (a single-precision coarse
+    # factor and block Jacobi on blocks dominated by them)
+    c = box_cage((8, 3, 3), h=1.0)
+    x = c.centres[:, 0]
+    hc = np.flatnonzero(x == x.min())
+    P = c.centres[x == x.max()]
+    Rh, th = np.tile(np.eye(3), (len(hc), 1, 1)), np.zeros((len(hc), 3))
+    E = {}
+    for pc in ("refresh", "twolevel"):
+        s = PrimoSolver(c, hc, soft_points=P, soft_weight=weight, precond=pc)
+        r = s.solve(Rh, th, soft_targets=P + [0.0, 2.0, 0.0], rel_tol=1e-10)
+        assert r.converged and (np.diff(r.energies) <= 0).all()
+        E[pc] = r.energy
+    assert abs(E["twolevel"] - E["refresh"]) <= 1e-7 * E["refresh"]
