@@ -34,6 +34,7 @@ import shutil
 import signal
 import stat
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -275,20 +276,58 @@ def output_lock(out: str | os.PathLike, *, wait: bool) -> Iterator[None]:
         held.rlock.release()
 
 
-def _acquire_file_lock(lp: Path, out: Path, wait: bool) -> int:
-    lp.parent.mkdir(parents=True, exist_ok=True)
-    while True:
+#: what primo's lock file holds: the holder's process id and a newline
+_PID_LINE = re.compile(rb"\d+\n")
+#: how long an empty lock file another process has just created may stay empty (it writes its pid at once)
+_EMPTY_LOCK_WAIT_S, _EMPTY_LOCK_TRIES = 0.005, 20
+
+
+def _open_lock_file(lp: Path, out: Path) -> tuple[int, bool]:
+    """Open ``lp``, creating it if absent: ``(fd, created)``. A file found there is primo's only if it holds a
+    process id (one this process or another primo run wrote); anything else is refused, never truncated."""
+    for attempt in range(_EMPTY_LOCK_TRIES + 1):
         try:  # never through a link: a link of that name would have its target truncated
-            fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+            fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+        except FileExistsError:
+            pass
         except OSError as exc:
             if exc.errno == errno.ELOOP:
                 raise OutputError(f"{out}: {lp} is a symbolic link, not primo's lock file; remove it") from None
             raise OutputError(f"{out}: cannot write beside the output folder ({lp.parent}: {_reason(exc)})") from None
+        else:
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)  # at once: a file primo made is never seen empty for long
+            return fd, True
+        try:
+            mode = os.lstat(lp).st_mode
+            if stat.S_ISLNK(mode):
+                raise OutputError(f"{out}: {lp} is a symbolic link, not primo's lock file; remove it")
+            if not stat.S_ISREG(mode):  # a device or FIFO is not even opened
+                break
+            fd = os.open(lp, os.O_RDWR | os.O_CLOEXEC | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except FileNotFoundError:
+            continue  # its holder removed it meanwhile: create it
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise OutputError(f"{out}: {lp} is a symbolic link, not primo's lock file; remove it") from None
+            raise OutputError(f"{out}: cannot use {lp} ({_reason(exc)})") from None
         st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode) or not re.fullmatch(rb"\d*\n?", os.pread(fd, 32, 0)):
-            os.close(fd)  # someone else's file of that name: truncating or removing it would destroy it
-            raise OutputError(f"{out}: {lp} is in the way and is not primo's lock file (a process id); "
-                              "move it, or choose another --out")
+        head = os.pread(fd, 32, 0) if stat.S_ISREG(st.st_mode) else b"?"
+        if stat.S_ISREG(st.st_mode) and _PID_LINE.fullmatch(head):
+            return fd, False
+        os.close(fd)
+        if head == b"" and attempt < _EMPTY_LOCK_TRIES:
+            time.sleep(_EMPTY_LOCK_WAIT_S)  # another run may have created it this instant
+            continue
+        break
+    # someone else's file of that name: truncating or removing it would destroy it
+    raise OutputError(f"{out}: {lp} is in the way and is not primo's lock file (a process id); "
+                      "move it, or choose another --out")
+
+
+def _acquire_file_lock(lp: Path, out: Path, wait: bool) -> int:
+    lp.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd, _ = _open_lock_file(lp, out)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
@@ -423,7 +462,12 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
             said.append(f"left alone {p}: named like primo's leftovers but not a folder primo made")
             continue
         if mt["old"] and not os.path.lexists(out):
-            os.rename(p, out)  # moves the folder back, replaces nothing
+            try:
+                if not _rename2(p, out, _RENAME_NOREPLACE):
+                    os.rename(p, out)  # moves the folder back; out is absent (checked under the lock)
+            except OSError as exc:  # something appeared at out meanwhile: replace nothing
+                said.append(f"left alone {p}: could not move it back to {out} ({_reason(exc)})")
+                continue
             said.append(f"restored the previous result {out} from {n} (left by a killed run)")
             continue
         if not mt["old"] and _is_locked(p):
@@ -432,6 +476,14 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
             said.append(f"left alone {p}: it has no primo marker (a leftover of an older primo, or not primo's); "
                         "remove it yourself")
             continue
+        if mt["old"]:
+            try:
+                added = foreign_entries(p)
+            except OSError:
+                added = ["?"]
+            if added:  # a published result someone has added to since: theirs now, not a leftover
+                said.append(f"left alone {p}: it holds entries primo did not write ({added[0]}); remove it yourself")
+                continue
         _remove(p)
         said.append(f"removed {n}, left by a killed run")
     return said

@@ -245,3 +245,13 @@ def test_rbf_centres_without_a_cache_are_sampled_every_time(monkeypatch, tmp_pat
     for _ in range(2):
         deformers.rbf_centres(Model(V=V, F=F), EmbeddingSpec(centres=20, seed=0))
     assert len(n) == 2 and not (tmp_path / "c").exists()
+
+
+def test_prune_neither_opens_nor_removes_a_fifo_named_like_an_entry(tmp_path):
+    # reading a FIFO would block the run until someone writes to it; removing it would destroy it
+    folder = tmp_path / "models"
+    folder.mkdir()
+    fifo = folder / ("toy-" + "4" * 32 + ".npz")
+    os.mkfifo(fifo)
+    assert cache.prune(folder, keep=0) == []
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)

@@ -655,3 +655,41 @@ def test_a_lock_name_in_the_way_is_never_truncated_or_removed(tmp_path):
     with output_lock(out, wait=False):
         pass
     assert not (tmp_path / ".o.lock").exists()
+
+
+def test_an_empty_file_or_a_fifo_of_the_lock_name_is_not_taken_for_primo_s_lock(tmp_path):
+    # primo writes its process id into a lock file it creates at once, so an empty file there is not one
+    # of primo's: it is refused and left as it was, never given a pid nor removed
+    from primo.output import output_lock
+
+    out = tmp_path / "o"
+    lp = tmp_path / ".o.lock"
+    lp.write_bytes(b"")
+    with pytest.raises(OutputError, match="not primo's lock file"):
+        with output_lock(out, wait=False):
+            pass
+    assert lp.read_bytes() == b""
+    lp.unlink()
+    os.mkfifo(lp)
+    with pytest.raises(OutputError, match="not primo's lock file"):
+        with output_lock(out, wait=False):
+            pass
+    assert stat.S_ISFIFO(os.lstat(lp).st_mode)
+    lp.unlink()
+    with output_lock(out, wait=False):  # the lock it creates holds its pid from the start
+        assert lp.read_text() == f"{os.getpid()}\n"
+    assert not lp.exists()
+
+
+def test_a_moved_aside_result_someone_added_to_is_left_alone(tmp_path):
+    out = tmp_path / "o"
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    with atomic_dir(tmp_path / "p") as tmp:
+        (tmp / "a").write_text("old")
+    old = tmp_path / ".o.old-999993"
+    os.rename(tmp_path / "p", old)  # a result moved aside by a publish killed half-way ...
+    (old / "notes.txt").write_text("mine")  # ... that its owner has since written into
+    notes = clean_leftovers(out)
+    assert len(notes) == 1 and notes[0].startswith("left alone") and "notes.txt" in notes[0], notes
+    assert (old / "notes.txt").read_text() == "mine" and (old / "a").read_text() == "old"

@@ -221,14 +221,22 @@ def _cached(kind, params, sources, build, encode, decode):
     return value
 
 
-def _has_checksum_line(p: Path) -> bool:
-    """Whether ``p`` starts as every entry does: the SHA-256 of the rest in hex, then a newline."""
+def _entry_identity(p: Path) -> tuple[int, int] | None:
+    """``(device, inode)`` of ``p`` if it is a regular file (not a link, FIFO or device; never followed or
+    blocked on) that starts as every entry does: the SHA-256 of the rest in hex, then a newline; else None."""
     try:
-        with open(p, "rb") as fh:
-            head = fh.read(65)
+        fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError:
-        return False
-    return re.fullmatch(rb"[0-9a-f]{64}\n", head) is not None
+        return None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or re.fullmatch(rb"[0-9a-f]{64}\n", os.pread(fd, 65, 0)) is None:
+            return None
+        return st.st_dev, st.st_ino
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
 
 
 def prune(folder: Path, keep: int | None = None) -> list[Path]:
@@ -250,11 +258,15 @@ def prune(folder: Path, keep: int | None = None) -> list[Path]:
                 st = p.lstat()
             except OSError:
                 continue
-            if stat.S_ISREG(st.st_mode) and _has_checksum_line(p):  # an entry primo wrote: not a link,
-                entries.append((st.st_mtime_ns, p))  # a folder or someone's file of that name
+            ident = _entry_identity(p) if stat.S_ISREG(st.st_mode) else None
+            if ident == (st.st_dev, st.st_ino):  # an entry primo wrote: not a link, a folder, a device
+                entries.append((st.st_mtime_ns, p, ident))  # or someone's file of that name
     gone = []
-    for _, p in sorted(entries, reverse=True)[keep:]:
+    for _, p, ident in sorted(entries, reverse=True)[keep:]:
         try:
+            st = p.lstat()
+            if (st.st_dev, st.st_ino) != ident:  # replaced since it was checked: not the entry any more
+                continue
             p.unlink()
             gone.append(p)
         except OSError:
