@@ -21,6 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
+from embedding._validate import as_points, as_surface_points
 from embedding.baselines import geodesic_rbf_precompute, single_rbf_precompute
 from embedding.domains import partition_domains, seam_band
 from embedding.rbf import RBFEmbedding, multi_domain_rbf_precompute
@@ -159,12 +160,10 @@ def rbf_centres(model: Model, spec: EmbeddingSpec, *, where: str = "") -> Surfac
             s = poisson_disk_centres(model.V, model.F, spec.centres, seed=spec.seed)
         return {"C": s.C, "fid": s.fid, "B": s.B}
 
-    def check(a: dict) -> None:
-        n, nf = spec.centres, len(model.F)
-        if (set(a) != {"C", "fid", "B"} or a["C"].shape != (n, 3) or a["B"].shape != (n, 3)
-                or a["fid"].shape != (n,) or a["C"].dtype != np.float64 or a["B"].dtype != np.float64
-                or a["fid"].dtype != np.int64 or a["fid"].min() < 0 or a["fid"].max() >= nf):
-            raise ValueError("centres of the wrong type or shape")
+    def check(a: dict) -> None:  # ValueError: an entry that cannot be these centres (it is resampled)
+        if set(a) != {"C", "fid", "B"} or len(as_points(a["C"], "C")) != spec.centres:
+            raise ValueError("centres of the wrong count or shape")
+        as_surface_points(a["fid"], a["B"], len(model.F), spec.centres)
 
     # sampled once per mesh, count and seed: a second run needs no open3d (its import alone is ~0.6 s)
     params = {"mesh": array_digest(model.V, model.F), "centres": int(spec.centres), "seed": None if spec.seed is None else int(spec.seed),

@@ -374,8 +374,8 @@ class _Pardiso(Factorization):
         # with Pardiso in single precision, one thread, on the Armadillo's cages from 646 to 19,205 cells
         # (the ratio 14 to 40, the model within 15 %): the factorisation runs at BLAS-3 speed, the solve at
         # memory speed, so the time ratio grows like the square root of the flop ratio
-        nnz_l, mflop = int(self.iparm[17]), int(self.iparm[18])
-        if nnz_l <= 0 or mflop <= 0:
+        nnz_l, mflop = self.factor_nonzeros(), int(self.iparm[18])
+        if nnz_l is None or mflop <= 0:
             return None
         solve_flops = 4.0 * nnz_l + 2.0 * 36 * self.pattern.nblocks
         return FACTOR_COST_SQRT * float(np.sqrt(mflop * 1e6 / solve_flops))

@@ -290,7 +290,8 @@ class TwoLevel:
         self._Dinv = np.empty((pattern.n, 6, 6))
         self._d = np.zeros((pattern.n, 3))
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
-        self._Rref, self._Q = None, None
+        self._count = np.bincount(self.agg, minlength=na).astype(np.float64)  # cells per aggregate
+        self._Q = None
         self.coarse_factor_at = None  # rotations of the aggregates' first cells at the coarse factorisation
 
     def update(self, data: np.ndarray, centres: np.ndarray, R: np.ndarray, dK: np.ndarray | None = None,
@@ -315,22 +316,21 @@ class TwoLevel:
         if not _block_jacobi(data, p.diag_slot, dK, self._Dinv):
             raise np.linalg.LinAlgError("two-level preconditioner: a diagonal block is not positive definite")
         na = self.n_aggregates
-        cnt = np.bincount(self.agg, minlength=na).astype(np.float64)
-        pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) / cnt[:, None]
+        pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) \
+            / self._count[:, None]
         self._d = np.ascontiguousarray(centres - pc[self.agg])
         self._A = p.bsr(data.astype(self._dtype, copy=False))
         Rrep = np.ascontiguousarray(R[self._rep], np.float64)
-        if coarse or self._Rref is None:
+        if coarse or self.coarse_factor_at is None:
             c = self.coarse
             Ac = _galerkin(data, p.diag_slot, dK, p.off_slot, p.pairs, self.agg, self._d, c.diag_slot, self._c_slot,
                            self._ct_slot, c.nblocks)
             Dc = Ac[c.diag_slot]
             Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)
             self.fac.factor(Ac)
-            self._Rref, self._Q = Rrep, None
-            self.coarse_factor_at = Rrep
+            self.coarse_factor_at, self._Q = Rrep, None
         else:
-            self._Q = relative_rotations(Rrep, self._Rref)
+            self._Q = relative_rotations(Rrep, self.coarse_factor_at)
 
     def refresh_cost_in_cg_steps(self) -> float:
         """What a coarse refactorisation costs in CG steps (each: three fine matrix-vector products and one

@@ -118,8 +118,9 @@ PROBE_STEP_TRIALS = 16
 # only a few soft points pin (or a semidefinite refreshed one) definite, far below any entry that matters.
 RIDGE = 1e-10
 
-#: PCG preconditioners (``precond``): the two-grid cycle over the voxel hierarchy rebuilt every Newton
-#: step (:mod:`primo.multigrid`), the rotated factor refactorised when stale, or the rotated rest factor.
+#: PCG preconditioners (``precond``): the two-grid cycle over the voxel hierarchy (:mod:`primo.multigrid`;
+#: its smoother follows every Newton step, its coarse factor is refreshed when stale), the rotated factor
+#: refactorised when stale, or the rotated rest factor.
 PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
 #: ``precond="auto"``: the two-level cycle from this many free cells on, the refreshed factor below. On the
 #: Armadillo arm raise (one thread, one session, load 0.5-1.0) the refreshed factor is ahead at 646 and 1,691
@@ -242,8 +243,8 @@ class PrimoSolver:
     soft_cells : (s,) int, optional
         Cell of each soft point (e.g. a vertex's own piece of a split voxel); looked up when omitted.
     precond : {"auto", "twolevel", "refresh", "rest"}
-        PCG's preconditioner: the two-grid cycle over the voxel hierarchy, rebuilt every Newton step
-        (``"twolevel"``, :mod:`primo.multigrid`); the rotated rest factor refactorised at the current
+        PCG's preconditioner: the two-grid cycle over the voxel hierarchy, its smoother on every Newton
+        step's matrix and its coarse factor refreshed when stale (``"twolevel"``, :mod:`primo.multigrid`); the rotated rest factor refactorised at the current
         state when stale (``"refresh"``); the rotated rest factor for good (``"rest"``); ``"auto"``:
         ``"twolevel"`` from :data:`TWO_LEVEL_MIN_CELLS` free cells on, else ``"refresh"``.
     cg_budget, refresh_cost : int, float or None
@@ -317,7 +318,7 @@ class PrimoSolver:
             self._mg = TwoLevel(self.pattern, aggregates(cage, self.free), backend)
         elif linear in ("pcg", "frozen") and len(self.free):
             self._factor_rest()
-            if refresh_cost is None and self.fac.cost_in_solves() is not None:
+            if self._refresh_cost_given is None and self.fac.cost_in_solves() is not None:
                 self.refresh_cost = self.fac.cost_in_solves()
         self._eta, self._mu = self.cg_tol, 0.0
         self._dec_target, self._dec = 0.0, np.inf  # the stopping test's threshold on lambda^2 / 2, and lambda^2
@@ -769,13 +770,14 @@ class PrimoSolver:
         aggregates (the refresh rule of :meth:`_pcg` decides, as for the rotated fine factor)."""
         tic = time.perf_counter()
         dK = None if Kf is None else _psd(Kf) - Kf
-        coarse = coarse or self._mg.coarse_factor_at is None
+        first = self._mg.coarse_factor_at is None
+        coarse = coarse or first
         self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=coarse)
         if coarse:  # counted as the rotated factor's refreshes are: factorisations
             self.prec_stats["refreshes"] += 1
             self._cg_waste = 0
-            if self._refresh_cost_given is None:
-                self.refresh_cost = self._mg.refresh_cost_in_cg_steps()
+        if first and self._refresh_cost_given is None:  # the patterns decide it: once
+            self.refresh_cost = self._mg.refresh_cost_in_cg_steps()
         self.prec_stats["refresh_s"] += time.perf_counter() - tic
         return self._mg.apply
 

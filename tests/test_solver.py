@@ -224,13 +224,20 @@ def test_newton_beats_gauss_newton_on_the_bend_and_both_reach_the_same_minimum()
     assert abs(newton[-1].energy - gn[-1].energy) <= 1e-7 * gn[-1].energy
 
 
-def test_indefinite_hessian_is_escaped_downhill():
-    # a 12-cell bar whose ends are pushed together: the straight state is a saddle (it buckles)
+def pushed_bar():
+    """A 12-cell bar whose ends are pushed together by 4 cells (the straight state is a saddle: it
+    buckles), and a start a rounding away from straight: ``(cage, a, b, handle R, handle t, R0)``."""
     c = bar(12, 1, 1)
     a, b = ends(c)
     Rh = np.tile(np.eye(3), (len(a) + len(b), 1, 1))
     th = np.r_[np.zeros((len(a), 3)), np.tile([-4.0, 0, 0], (len(b), 1))]
     R0 = rodrigues(np.random.default_rng(1).normal(size=(c.n_cells, 3)) * 1e-3)
+    return c, a, b, Rh, th, R0
+
+
+def test_indefinite_hessian_is_escaped_downhill():
+    # a 12-cell bar whose ends are pushed together: the straight state is a saddle (it buckles)
+    c, a, b, Rh, th, R0 = pushed_bar()
     for linear, probe in (("pcg", False), ("direct", False), ("pcg", True)):
         s = PrimoSolver(c, np.r_[a, b], linear=linear, probe=probe)
         straight = s.solve(Rh, th, max_iter=0)
@@ -451,11 +458,7 @@ def test_a_negative_curvature_step_of_the_wrong_sign_is_turned_downhill():
     # after an iterate with b.x < 0 (an indefinite matrix), so the step pointed uphill. A direction of
     # negative curvature is one with either sign: the solver takes the descending one. Forced here by
     # flipping every negative-curvature step the linear solve returns.
-    c = bar(12, 1, 1)
-    a, b = ends(c)
-    Rh = np.tile(np.eye(3), (len(a) + len(b), 1, 1))
-    th = np.r_[np.zeros((len(a), 3)), np.tile([-4.0, 0, 0], (len(b), 1))]
-    R0 = rodrigues(np.random.default_rng(1).normal(size=(c.n_cells, 3)) * 1e-3)
+    c, a, b, Rh, th, R0 = pushed_bar()
     s = PrimoSolver(c, np.r_[a, b], linear="pcg")
     ref = s.solve(Rh, th, init=(R0, np.zeros((c.n_cells, 3))), rel_tol=1e-12, max_iter=60)
     step = s._step
