@@ -56,7 +56,9 @@ frame (the frames there that stopped short of the reference ended at points with
 positive definite Hessian, which no local test questions).
 
 Every accepted step passes a backtracking (Armijo) line search, so the energy
-never increases.
+never increases. A step that moved only a few cells (``local_newton``, :mod:`primo.cluster`) is
+followed by Newton on those cells and their neighbours alone, the rest held: a few loosely held cells
+turning a long way then cost small dense solves instead of whole-cage iterations.
 """
 from __future__ import annotations
 
@@ -254,13 +256,19 @@ class PrimoSolver:
         independent of the machine's load), else :data:`REFRESH_COST`.
     precond_single : bool
         Factorise the preconditioner in single precision where the back-end can (Pardiso).
+    local_newton : bool
+        After a Newton step that moved only a few cells, run Newton on those cells and their neighbours
+        alone, the rest of the cage held (:mod:`primo.cluster`; compiled energy only): the frames where a
+        handful of loosely held cells turn a long way take fewer whole-cage iterations. On the elephant's
+        457 frames, Newton iterations a frame 5.68 -> 4.92 (at most 19 -> 10). ``extra`` counts its steps.
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0, *,
                  linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
                  probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None,
-                 precond: str = "auto", cg_budget: int = 2, refresh_cost: float | None = None, precond_single: bool = True):
+                 precond: str = "auto", cg_budget: int = 2, refresh_cost: float | None = None, precond_single: bool = True,
+                 local_newton: bool = True):
         t0 = time.perf_counter()
         has_soft = soft_points is not None and len(soft_points) > 0
         hc = np.asarray([] if handle_cells is None else handle_cells)
@@ -320,6 +328,11 @@ class PrimoSolver:
             self._factor_rest()
             if self._refresh_cost_given is None and self.fac.cost_in_solves() is not None:
                 self.refresh_cost = self.fac.cost_in_solves()
+        self._local = None
+        if local_newton and linear != "frozen" and self.energy.compiled and len(self.free):
+            from .cluster import ClusterNewton
+
+            self._local = ClusterNewton(self.energy, self.free)
         self._eta, self._mu = self.cg_tol, 0.0
         self._dec_target, self._dec = 0.0, np.inf  # the stopping test's threshold on lambda^2 / 2, and lambda^2
         self.time_precompute = time.perf_counter() - t0
@@ -416,7 +429,8 @@ class PrimoSolver:
         newton = self.hessian == "newton"
         self._mu = 0.0
         ta = ts = tl = 0.0
-        inner = n_neg = n_escape = n_proj = 0
+        inner = n_neg = n_escape = n_proj = n_local = n_clusters = 0
+        tloc = 0.0
         tic = time.perf_counter()
         E, g, K = self._eval(R, t, y, newton)
         _check_finite(E, g, "the start state")
@@ -482,6 +496,17 @@ class PrimoSolver:
             if not accepted:
                 stop = "decrement" if small else "line_search"
                 break
+            if not small and self._local is not None:
+                # a step that moved a few cells: finish them with the rest held (primo.cluster), cheaply
+                tic = time.perf_counter()
+                local = self._local.refine(Rn, tn, y, En, d, self._dec_target)
+                if local is not None and local[3]:
+                    El, gl, Kl = self._eval(local[0], local[1], y, newton)
+                    n_local += local[3]
+                    n_clusters += 1
+                    if El <= En:  # it is lower but for rounding: the whole cage's energy says
+                        Rn, tn, En, gn, Kn = local[0], local[1], El, gl, Kl
+                tloc += time.perf_counter() - tic
             it += 1
             R, t = Rn, tn
             if small and not (newton and self.probe and self.linear != "frozen"):
@@ -511,7 +536,8 @@ class PrimoSolver:
                            inner_iterations=inner, time_total=time.perf_counter() - T0, time_assembly=ta,
                            time_solve=ts, time_line_search=tl, backend=self.backend, linear=self.linear,
                            extra={"hessian": self.hessian, "negative_curvature_steps": n_neg,
-                                  "saddle_escapes": n_escape, "projected_steps": n_proj})
+                                  "saddle_escapes": n_escape, "projected_steps": n_proj,
+                                  "local_newton_steps": n_local, "local_clusters": n_clusters, "time_local": tloc})
 
     def _line_search(self, R, t, y, E, d, slope, neg, small, newton):
         """Backtracking (Armijo) along ``d`` (nf, 6); along negative curvature also longer steps.

@@ -1,0 +1,196 @@
+"""Local Newton on the few cells a Newton step moves: a cluster solved with the rest of the cage held.
+
+On a deformation where every bone moves (the elephant's animation), a frame can spend most of its Newton
+iterations on a handful of loosely held cells turning by 20-40 degrees a step, each global step paying for
+CG and refactorisations over the whole cage. When a step's motion is concentrated (a few cells carry most of
+its scaled length), :class:`ClusterNewton` solves for those cells and a ring of their neighbours alone, the
+other cells fixed: exact Newton on a dense matrix of at most :data:`MAX_CELLS` cells, energy terms of the
+faces touching the cluster only. Each accepted step lowers the energy exactly as much as the whole cage's
+energy falls (the other terms do not change), so the solver's guarantees stay: the energy never increases,
+and convergence is still decided by the whole cage's Newton decrement.
+
+Example
+-------
+>>> local = ClusterNewton(energy, free)                     # doctest: +SKIP
+>>> out = local.refine(R, t, targets, E, d, target)          # doctest: +SKIP
+>>> if out is not None: R, t, E, iterations = out             # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+# A step is local when at most CORE_CELLS free cells, and at most CORE_FRACTION of them, carry SHARE of its
+# squared scaled length (|w|^2 + |v / h|^2): on the elephant's 457 frames such steps are 4-40 of 1,894 cells.
+SHARE = 0.9
+CORE_CELLS = 48
+CORE_FRACTION = 0.125
+# The cluster: those cells and their free face neighbours (RING rings), at most MAX_CELLS cells (a dense
+# Cholesky of 6 MAX_CELLS unknowns, about a millisecond), the neighbours with the larger motion first.
+RING = 1
+MAX_CELLS = 64
+# Local Newton stops when its decrement is below TOL times the solver's stopping target (the cluster is then
+# done to within what the global test looks at), or after MAX_ITER steps.
+TOL = 0.5
+MAX_ITER = 20
+ARMIJO_C = 1e-4
+LINE_SEARCH_TRIALS = 30
+# Levenberg-Marquardt shift where the cluster's exact Hessian is indefinite: first SHIFT_START times its mean
+# diagonal entry, then ten times more, at most SHIFT_TRIALS times.
+SHIFT_START = 1e-4
+SHIFT_TRIALS = 12
+
+
+class ClusterNewton:
+    """Precomputed incidence of a cage's free cells, for :meth:`refine` after every Newton step.
+
+    Parameters
+    ----------
+    energy : primo.energy.CouplingEnergy
+        Compiled (numba): the cluster's terms are evaluated by :mod:`primo.assembly`'s kernels.
+    free : (nf,) int
+        The solver's free cells, in the order of its unknowns.
+    """
+
+    def __init__(self, energy, free: np.ndarray):
+        if not energy.compiled:
+            raise ValueError("energy: ClusterNewton needs the compiled energy (numba)")
+        self.energy = energy
+        cage = energy.cage
+        n, m = cage.n_cells, len(energy.fi)
+        self.free = np.asarray(free, np.int64)
+        self.is_free = np.zeros(n, bool)
+        self.is_free[self.free] = True
+        ends = np.r_[energy.fi, energy.fj]
+        self.cell_faces = sp.csr_matrix((np.ones(2 * m), (ends, np.r_[np.arange(m), np.arange(m)])), shape=(n, m))
+        A = sp.coo_matrix((np.ones(m), (energy.fi, energy.fj)), shape=(n, n))
+        self.adjacency = (A + A.T).tocsr()
+        self.i4 = energy.idx_i.reshape(m, 4)
+        self.j4 = energy.idx_j.reshape(m, 4)
+        self.h = cage.h
+
+    def cluster(self, d: np.ndarray) -> np.ndarray | None:
+        """The cells (cage indices, sorted) a step ``d`` (nf, 6) concentrates on, or None if it is not local."""
+        w = np.einsum("ij,ij->i", d[:, :3], d[:, :3]) + np.einsum("ij,ij->i", d[:, 3:], d[:, 3:]) / (self.h * self.h)
+        total = float(w.sum())
+        if not total > 0:
+            return None
+        cap = min(CORE_CELLS, int(CORE_FRACTION * len(w)))
+        if cap < 1:
+            return None
+        # the cap largest first: most steps are not local, and this says so in O(nf)
+        top = np.argpartition(-w, cap - 1)[:cap] if cap < len(w) else np.arange(len(w))
+        if float(w[top].sum()) < SHARE * total:
+            return None
+        order = top[np.argsort(-w[top], kind="stable")]
+        core = min(int(np.searchsorted(np.cumsum(w[order]), SHARE * total)) + 1, len(order))
+        motion = np.zeros(len(self.is_free))
+        motion[self.free] = w
+        inside = np.zeros(len(self.is_free), bool)
+        inside[self.free[order[:core]]] = True
+        for _ in range(RING):
+            ring = np.flatnonzero((self.adjacency @ inside.astype(np.float64) > 0) & self.is_free & ~inside)
+            room = MAX_CELLS - int(inside.sum())
+            if room <= 0:
+                break
+            inside[ring[np.argsort(-motion[ring], kind="stable")[:room]]] = True
+        return np.flatnonzero(inside)
+
+    def refine(self, R: np.ndarray, t: np.ndarray, targets: np.ndarray | None, E: float, d: np.ndarray,
+               target: float) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+        """Local Newton on the cluster of step ``d`` from the state ``(R, t)`` of energy ``E``.
+
+        Parameters
+        ----------
+        R : (n, 3, 3) float64
+        t : (n, 3) float64
+        targets : (s, 3) float64 or None
+            The soft points' targets.
+        E : float
+            The whole cage's energy at ``(R, t)``.
+        d : (nf, 6) float64
+            The Newton step just taken, which picks the cluster (:meth:`cluster`).
+        target : float
+            The solver's stopping target on half the Newton decrement (``rel_tol`` times the energy).
+
+        Returns
+        -------
+        (R, t, E, iterations) or None
+            The new state, its energy (``E`` less the cluster's decrease) and the local Newton steps
+            taken; None when ``d`` is not local.
+        """
+        from .assembly import gn_dense, step_cells, value_gradient
+
+        cells = self.cluster(d)
+        if cells is None:
+            return None
+        en, c = self.energy, self.energy._cdata
+        n = len(self.is_free)
+        inside = np.zeros(n, bool)
+        inside[cells] = True
+        lmap = np.full(n, -1, np.int64)
+        lmap[cells] = np.arange(len(cells))
+        touching = np.unique(self.cell_faces[cells].indices)
+        inner = np.ascontiguousarray(touching[inside[en.fi[touching]] & inside[en.fj[touching]]], np.int64)
+        ii = np.ascontiguousarray(self.i4[touching].ravel())
+        jj = np.ascontiguousarray(self.j4[touching].ravel())
+        ks = np.flatnonzero(inside[en.sc]) if len(en.sc) else np.zeros(0, np.int64)
+        sc = np.ascontiguousarray(en.sc[ks], np.int64)
+        sq = np.ascontiguousarray(en.sq[ks], np.float64)
+        ss = np.ascontiguousarray(en.sscale[ks], np.float64)
+        y = np.zeros((0, 3)) if targets is None or not len(ks) else np.ascontiguousarray(targets[ks], np.float64)
+
+        def terms(R, t, grad):  # energy of the faces and soft points touching the cluster
+            return value_gradient(R, t, c["centres"], c["a"], ii, jj, c["mass"], en.scale, sc, sq, y, ss, grad, grad)
+
+        R = np.ascontiguousarray(R, np.float64)
+        t = np.ascontiguousarray(t, np.float64)
+        e, g, K = terms(R, t, True)
+        e0, steps, mu = e, 0, 0.0
+        for _ in range(MAX_ITER):
+            H = gn_dense(R, c["Ksum"], c["asum"], c["count"], c["fi"], c["fj"], c["Kij"], c["abar_i"],
+                         c["abar_j"], en.scale, sc, sq, ss, cells, lmap, inner, np.ascontiguousarray(K[cells]))
+            gc = g[cells].reshape(-1)
+            step, mu = _newton_step(H, gc, mu)
+            if step is None:
+                break
+            shifted = mu > 0
+            slope = float(gc @ step)
+            if not shifted and -0.5 * slope <= TOL * target:
+                break  # the cluster's decrement is below what the solver's test looks at
+            if not slope < 0:
+                break
+            step = step.reshape(-1, 6)
+            alpha, accepted = 1.0, False
+            for _ in range(LINE_SEARCH_TRIALS):
+                Rn, tn = step_cells(R, t, cells, step, alpha)
+                en_ = terms(Rn, tn, False)[0]
+                if en_ <= e + ARMIJO_C * alpha * slope and en_ < e:
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                break
+            R, t = Rn, tn
+            e, g, K = terms(R, t, True)
+            steps += 1
+        return R, t, E - (e0 - e), steps
+
+
+def _newton_step(H: np.ndarray, g: np.ndarray, last: float = 0.0) -> tuple[np.ndarray | None, float]:
+    """``-H^-1 g`` by Cholesky, or with the smallest Levenberg-Marquardt shift that factorises (starting
+    from a tenth of ``last``, the shift that worked at the previous step); and the shift used.
+    (None, inf) if no shift did."""
+    scale = float(np.trace(H)) / len(H)
+    mu = 0.1 * last if 0.1 * last >= SHIFT_START * scale else 0.0  # back to Newton as the shift decays
+    for _ in range(SHIFT_TRIALS + 1):
+        try:
+            f = sla.cho_factor(H + mu * np.eye(len(H)) if mu else H, check_finite=False)
+            step = -sla.cho_solve(f, g, check_finite=False)
+            if np.isfinite(step).all():
+                return step, mu
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+        mu = max(SHIFT_START * scale, 10 * mu)
+    return None, np.inf
