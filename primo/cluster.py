@@ -34,6 +34,10 @@ MAX_CELLS = 64
 # done to within what the global test looks at), or after MAX_ITER steps.
 TOL = 0.5
 MAX_ITER = 20
+# Only after a step that predicted a decrease of at least MIN_DECREASE times the stopping target: the last,
+# small steps of a solve often move few cells, whose cluster is converged already (no local step taken, a
+# dense factorisation paid: measured on the hand and figure 4 scenes).
+MIN_DECREASE = 10.0
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
 # Levenberg-Marquardt shift where the cluster's exact Hessian is indefinite: first SHIFT_START times its mean
@@ -98,7 +102,7 @@ class ClusterNewton:
         return np.flatnonzero(inside)
 
     def refine(self, R: np.ndarray, t: np.ndarray, targets: np.ndarray | None, E: float, d: np.ndarray,
-               target: float) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+               target: float, predicted: float = np.inf) -> tuple[np.ndarray, np.ndarray, float, int] | None:
         """Local Newton on the cluster of step ``d`` from the state ``(R, t)`` of energy ``E``.
 
         Parameters
@@ -113,45 +117,60 @@ class ClusterNewton:
             The Newton step just taken, which picks the cluster (:meth:`cluster`).
         target : float
             The solver's stopping target on half the Newton decrement (``rel_tol`` times the energy).
+        predicted : float
+            The decrease the step ``d`` predicted (half the Newton decrement; inf along negative curvature).
 
         Returns
         -------
         (R, t, E, iterations) or None
             The new state, its energy (``E`` less the cluster's decrease) and the local Newton steps
-            taken; None when ``d`` is not local.
+            taken; None when ``d`` is not local or predicted less than :data:`MIN_DECREASE` times ``target``.
         """
         from .assembly import gn_dense, step_cells, value_gradient
 
+        if not predicted >= MIN_DECREASE * target:
+            return None
         cells = self.cluster(d)
         if cells is None:
             return None
         en, c = self.energy, self.energy._cdata
-        n = len(self.is_free)
-        inside = np.zeros(n, bool)
-        inside[cells] = True
-        lmap = np.full(n, -1, np.int64)
-        lmap[cells] = np.arange(len(cells))
         touching = np.unique(self.cell_faces[cells].indices)
-        inner = np.ascontiguousarray(touching[inside[en.fi[touching]] & inside[en.fj[touching]]], np.int64)
-        ii = np.ascontiguousarray(self.i4[touching].ravel())
-        jj = np.ascontiguousarray(self.j4[touching].ravel())
-        ks = np.flatnonzero(inside[en.sc]) if len(en.sc) else np.zeros(0, np.int64)
-        sc = np.ascontiguousarray(en.sc[ks], np.int64)
+        # the cluster's support (its cells and their neighbours), renumbered: every array below is that
+        # small, so a local step costs in proportion to the cluster, not to the cage
+        support = np.unique(np.r_[cells, en.fi[touching], en.fj[touching]])
+        cmap = np.full(len(self.is_free), -1, np.int64)
+        cmap[support] = np.arange(len(support))
+        own = cmap[cells]  # the unknowns, in the support's numbering (support is sorted, so is own)
+        lmap = np.full(len(support), -1, np.int64)
+        lmap[own] = np.arange(len(own))
+        fi, fj = cmap[en.fi[touching]], cmap[en.fj[touching]]
+        inner = np.flatnonzero((lmap[fi] >= 0) & (lmap[fj] >= 0))
+        i4, j4 = self.i4[touching], self.j4[touching]
+        ii = np.ascontiguousarray((cmap[i4 // 8] * 8 + i4 % 8).ravel())
+        jj = np.ascontiguousarray((cmap[j4 // 8] * 8 + j4 % 8).ravel())
+        ks = np.flatnonzero(cmap[en.sc] >= 0) if len(en.sc) else np.zeros(0, np.int64)
+        ks = ks[lmap[cmap[en.sc[ks]]] >= 0]  # soft points on the cluster's own cells
+        sc = np.ascontiguousarray(cmap[en.sc[ks]], np.int64)
         sq = np.ascontiguousarray(en.sq[ks], np.float64)
         ss = np.ascontiguousarray(en.sscale[ks], np.float64)
         y = np.zeros((0, 3)) if targets is None or not len(ks) else np.ascontiguousarray(targets[ks], np.float64)
+        cen = np.ascontiguousarray(c["centres"][support])
+        Ksum, asum, count = (np.ascontiguousarray(c[k][support]) for k in ("Ksum", "asum", "count"))
+        Kij, abar_i, abar_j = (np.ascontiguousarray(c[k][touching]) for k in ("Kij", "abar_i", "abar_j"))
+        fi, fj = np.ascontiguousarray(fi), np.ascontiguousarray(fj)
 
         def terms(R, t, grad):  # energy of the faces and soft points touching the cluster
-            return value_gradient(R, t, c["centres"], c["a"], ii, jj, c["mass"], en.scale, sc, sq, y, ss, grad, grad)
+            return value_gradient(R, t, cen, c["a"], ii, jj, c["mass"], en.scale, sc, sq, y, ss, grad, grad)
 
-        R = np.ascontiguousarray(R, np.float64)
-        t = np.ascontiguousarray(t, np.float64)
-        e, g, K = terms(R, t, True)
+        R0 = np.ascontiguousarray(R[support], np.float64)
+        t0 = np.ascontiguousarray(t[support], np.float64)
+        Rc, tc = R0, t0
+        e, g, K = terms(Rc, tc, True)
         e0, steps, mu = e, 0, 0.0
         for _ in range(MAX_ITER):
-            H = gn_dense(R, c["Ksum"], c["asum"], c["count"], c["fi"], c["fj"], c["Kij"], c["abar_i"],
-                         c["abar_j"], en.scale, sc, sq, ss, cells, lmap, inner, np.ascontiguousarray(K[cells]))
-            gc = g[cells].reshape(-1)
+            H = gn_dense(Rc, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, en.scale, sc, sq, ss, own, lmap,
+                         inner, np.ascontiguousarray(K[own]))
+            gc = g[own].reshape(-1)
             step, mu = _newton_step(H, gc, mu)
             if step is None:
                 break
@@ -164,7 +183,7 @@ class ClusterNewton:
             step = step.reshape(-1, 6)
             alpha, accepted = 1.0, False
             for _ in range(LINE_SEARCH_TRIALS):
-                Rn, tn = step_cells(R, t, cells, step, alpha)
+                Rn, tn = step_cells(Rc, tc, own, step, alpha)
                 en_ = terms(Rn, tn, False)[0]
                 if en_ <= e + ARMIJO_C * alpha * slope and en_ < e:
                     accepted = True
@@ -172,9 +191,13 @@ class ClusterNewton:
                 alpha *= 0.5
             if not accepted:
                 break
-            R, t = Rn, tn
-            e, g, K = terms(R, t, True)
+            Rc, tc = Rn, tn
+            e, g, K = terms(Rc, tc, True)
             steps += 1
+        if not steps:
+            return R, t, E, 0
+        R, t = R.copy(), t.copy()
+        R[cells], t[cells] = Rc[own], tc[own]
         return R, t, E - (e0 - e), steps
 
 
