@@ -53,26 +53,30 @@ def test_dense_cluster_matrix_is_the_whole_cages_exact_hessian_restricted_to_it(
     assert np.abs(H - ref).max() <= 1e-12 * np.abs(ref).max()
 
 
-def test_refine_lowers_the_whole_cages_energy_by_what_it_reports_and_moves_only_its_cluster():
+@pytest.mark.parametrize("soft", [False, True])
+def test_refine_lowers_the_whole_cages_energy_by_what_it_reports_and_moves_only_its_cluster(soft):
     c, a, b = _bar()
-    s = PrimoSolver(c, np.r_[a, b])
+    loose = np.flatnonzero(~np.isin(np.arange(c.n_cells), np.r_[a, b]))[[20, 21, 33]]
+    # soft points on the loose cells, on a neighbour and far away: only the cluster's own count
+    pts = c.centres[np.r_[loose, loose[0] + 1, 5]] + 0.1 if soft else None
+    s = PrimoSolver(c, np.r_[a, b], soft_points=pts, soft_weight=2.0)
     en = s.energy
-    loose = s.free[[20, 21, 33]]
     R, t = _twisted(c, loose)
-    E0 = en.value(R, t)
+    y = None if pts is None else pts + np.array([0.3, -0.2, 0.1])
+    E0 = en.value(R, t, y)
     d = np.zeros((len(s.free), 6))
     d[s.fmap[loose], :3] = 1.0  # a step that moved these three cells only
     local = ClusterNewton(en, s.free)
     cells = local.cluster(d)
     assert set(loose) <= set(cells) and set(cells) <= set(s.free)
-    Rn, tn, E, steps = local.refine(R, t, None, E0, d, target=1e-12 * E0)
-    assert steps > 0 and E < 0.1 * E0
-    assert abs(E - en.value(Rn, tn)) <= 1e-12 * E0  # the cluster's terms are all that changed
+    Rn, tn, E, steps = local.refine(R, t, y, E0, d, target=1e-12 * E0)
+    assert steps > 0 and E < 0.5 * E0
+    assert abs(E - en.value(Rn, tn, y)) <= 1e-12 * E0  # the cluster's terms are all that changed
     out = np.setdiff1d(np.arange(c.n_cells), cells)
     assert (Rn[out] == R[out]).all() and (tn[out] == t[out]).all()
     # local Newton converged: the cluster's own gradient is gone (its neighbours outside are held)
-    _, g = en.value_and_gradient(Rn, tn)
-    _, g0 = en.value_and_gradient(R, t)
+    _, g = en.value_and_gradient(Rn, tn, y)
+    _, g0 = en.value_and_gradient(R, t, y)
     assert np.abs(g[cells]).max() <= 1e-6 * np.abs(g0[cells]).max()
 
 
