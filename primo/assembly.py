@@ -300,7 +300,7 @@ def _rcrt_into(R, i, C, k, j, tmp, out):
 
 @_jit
 def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale,
-           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K):
+           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K, out):
     """The free cells' Gauss-Newton matrix written straight into BSR block data (nblocks, 6, 6).
 
     The same blocks as :func:`gn_blocks` restricted to the free cells (``D[free]``, ``O[ff]``) and placed
@@ -321,9 +321,17 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
     K : (nf, 3, 3) float64
         Added to the rotation-rotation part of the diagonal blocks when ``add_K`` (the geometric stiffness).
     add_K : bool
+    out : (nblocks, 6, 6) float64, or any other shape
+        Written into and returned when it has the data's shape (a buffer kept from call to call: a fresh
+        array of tens of megabytes costs its page faults every time, as much as the assembly); else a new
+        array is returned.
     """
     n = R.shape[0]
-    data = np.zeros((nblocks, 6, 6))
+    if out.shape[0] == nblocks and out.shape[1] == 6 and out.shape[2] == 6:
+        data = out
+        data[:] = 0.0
+    else:
+        data = np.zeros((nblocks, 6, 6))
     C = np.empty((3, 3))
     tmp = np.empty((3, 3))
     bp = np.empty(3)

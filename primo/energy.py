@@ -263,8 +263,8 @@ class CouplingEnergy:
             D += (self.Ss @ Bs.reshape(-1, 36)).reshape(-1, 6, 6)
         return D, O
 
-    def hessian_bsr(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None
-                    ) -> np.ndarray:
+    def hessian_bsr(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None,
+                    out: np.ndarray | None = None) -> np.ndarray:
         """The free cells' Gauss-Newton matrix as BSR block data of ``pattern`` (nblocks, 6, 6).
 
         Parameters
@@ -277,6 +277,8 @@ class CouplingEnergy:
         pattern : primo.linalg.BlockPattern
         K : (nf, 3, 3) float, optional
             Added to the diagonal blocks' rotation part (the geometric stiffness: the exact Hessian).
+        out : (nblocks, 6, 6) float64, optional
+            A buffer to write the result into (compiled path; it is returned), reused from call to call.
         """
         if not self.compiled:
             D, O = self.hessian_blocks(R)
@@ -290,7 +292,7 @@ class CouplingEnergy:
                                 c["fj"], c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"],
                                 self.sscale, np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64),
                                 pattern.diag_slot, pattern.off_slot, pattern.offT_slot, pattern.nblocks, Kc,
-                                K is not None)
+                                K is not None, np.zeros((0, 6, 6)) if out is None else out)
 
 
 def _numba_available() -> bool:

@@ -292,6 +292,7 @@ class TwoLevel:
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
         self._count = np.bincount(self.agg, minlength=na).astype(np.float64)  # cells per aggregate
         self._Q = None
+        self._A = None
         self.coarse_factor_at = None  # rotations of the aggregates' first cells at the coarse factorisation
 
     def update(self, data: np.ndarray, centres: np.ndarray, R: np.ndarray, dK: np.ndarray | None = None,
@@ -319,7 +320,9 @@ class TwoLevel:
         pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) \
             / self._count[:, None]
         self._d = np.ascontiguousarray(centres - pc[self.agg])
-        self._A = p.bsr(data.astype(self._dtype, copy=False))
+        if self._A is None:  # one buffer for the smoother's matrix: a fresh copy a step costs its page faults
+            self._A = p.bsr(np.empty(data.shape, self._dtype))
+        np.copyto(self._A.data, data, casting="same_kind")
         Rrep = np.ascontiguousarray(R[self._rep], np.float64)
         if coarse or self.coarse_factor_at is None:
             c = self.coarse

@@ -328,6 +328,8 @@ class PrimoSolver:
             self._factor_rest()
             if self._refresh_cost_given is None and self.fac.cost_in_solves() is not None:
                 self.refresh_cost = self.fac.cost_in_solves()
+        self._hess_buf = None  # the Newton matrix's BSR data, rewritten every iteration (solve)
+        self._gn_buf = None  # the refreshed preconditioner's matrix (_refresh)
         self._local = None
         if local_newton and linear != "frozen" and self.energy.compiled and len(self.free):
             from .cluster import ClusterNewton
@@ -338,9 +340,9 @@ class PrimoSolver:
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
-    def _bsr(self, R, ridge=False, K=None):
+    def _bsr(self, R, ridge=False, K=None, out=None):
         # K, the geometric stiffness, goes onto the rotation-rotation diagonal blocks: the exact Hessian
-        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K)
+        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K, out)
         if ridge:
             # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
             D = data[self.pattern.diag_slot]
@@ -451,7 +453,10 @@ class PrimoSolver:
                 break
             Kf = None if K is None else K[free]
             tic = time.perf_counter()
-            data = self._bsr(R, K=Kf) if self.linear != "frozen" else None
+            if self._hess_buf is None and self.linear != "frozen":
+                self._hess_buf = np.empty((self.pattern.nblocks, 6, 6))
+            # each iteration's matrix in the same buffer: nothing keeps the last one past its iteration
+            data = self._bsr(R, K=Kf, out=self._hess_buf) if self.linear != "frozen" else None
             ta += time.perf_counter() - tic
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))
@@ -815,7 +820,10 @@ class PrimoSolver:
         tic = time.perf_counter()
         dg = self.pattern.diag_slot
         if Kf is not None:  # data holds this stiffness: swap it for its definite part
-            gn = data.copy()
+            if self._gn_buf is None or self._gn_buf.shape != data.shape:
+                self._gn_buf = np.empty_like(data)
+            gn = self._gn_buf
+            np.copyto(gn, data)
             gn[dg, :3, :3] += _psd(Kf) - Kf
         else:
             R = np.tile(np.eye(3), (self.cage.n_cells, 1, 1))
