@@ -377,75 +377,21 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
 
 
 @_jit
-def gn_dense(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale, cells, lmap, faces, K):
-    """The exact Hessian of a few cells' motions, the others held fixed: dense (6 s, 6 s).
-
-    The blocks of :func:`gn_bsr` restricted to ``cells`` and laid out densely, cell ``cells[k]`` at rows
-    ``6 k .. 6 k + 5``.
-
-    Parameters
-    ----------
-    R ... sscale
-        As :func:`gn_blocks`.
-    cells : (s,) int64
-        The cells (cage indices), none of them a handle.
-    lmap : (n,) int64
-        Position of every cell in ``cells``, -1 for the others.
-    faces : (p,) int64
-        The faces whose two cells are both in ``cells``.
-    K : (s, 3, 3) float64
-        Added to each cell's rotation-rotation block (the geometric stiffness).
-    """
-    s = cells.shape[0]
+def blocks_to_dense(data, s, li, lj):
+    """Dense (6 s, 6 s) matrix of 6 x 6 blocks: ``data[k]`` on the diagonal at ``k < s``, then ``data[s + q]``
+    at block (li[q], lj[q]) and ``data[s + p + q]`` at (lj[q], li[q]) for the p pairs (summed where repeated)."""
+    p = li.shape[0]
     H = np.zeros((6 * s, 6 * s))
-    blk = np.zeros((1, 6, 6))
-    C = np.empty((3, 3))
-    tmp = np.empty((3, 3))
-    bp = np.empty(3)
-    bq = np.empty(3)
-    two = 2.0 * scale
     for k in range(s):
-        i = cells[k]
-        blk[:] = 0.0
-        _rcrt_into(R, i, Ksum, i, i, tmp, C)
-        for r in range(3):
-            bp[r] = R[i, r, 0] * asum[i, 0] + R[i, r, 1] * asum[i, 1] + R[i, r, 2] * asum[i, 2]
-        _put_block(blk, 0, C, bp, bp, count[i], False, two)
         for r in range(6):
             for c in range(6):
-                H[6 * k + r, 6 * k + c] += blk[0, r, c]
-        for r in range(3):
-            for c in range(3):
-                H[6 * k + r, 6 * k + c] += K[k, r, c]
-    for q in range(faces.shape[0]):
-        f = faces[q]
-        i, j = fi[f], fj[f]
-        li, lj = lmap[i], lmap[j]
-        blk[:] = 0.0
-        _rcrt_into(R, i, Kij, f, j, tmp, C)
-        for r in range(3):
-            bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
-            bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
-        _put_block(blk, 0, C, bp, bq, 1.0, True, -two)
+                H[6 * k + r, 6 * k + c] += data[k, r, c]
+    for q in range(p):
+        a, b = 6 * li[q], 6 * lj[q]
         for r in range(6):
             for c in range(6):
-                H[6 * li + r, 6 * lj + c] += blk[0, r, c]
-                H[6 * lj + c, 6 * li + r] += blk[0, r, c]
-    for p in range(sc.shape[0]):
-        i = sc[p]
-        k = lmap[i]
-        if k < 0:
-            continue
-        blk[:] = 0.0
-        for r in range(3):
-            bp[r] = R[i, r, 0] * sq[p, 0] + R[i, r, 1] * sq[p, 1] + R[i, r, 2] * sq[p, 2]
-        for r in range(3):
-            for c in range(3):
-                C[r, c] = bp[r] * bp[c]
-        _put_block(blk, 0, C, bp, bp, 1.0, False, 2.0 * sscale[p])
-        for r in range(6):
-            for c in range(6):
-                H[6 * k + r, 6 * k + c] += blk[0, r, c]
+                H[a + r, b + c] += data[s + q, r, c]
+                H[b + r, a + c] += data[s + p + q, r, c]
     return H
 
 

@@ -4,8 +4,8 @@ On a deformation where every bone moves (the elephant's animation), a frame can 
 iterations on a handful of loosely held cells turning by 20-40 degrees a step, each global step paying for
 CG and refactorisations over the whole cage. When a step's motion is concentrated (a few cells carry most of
 its scaled length), :class:`ClusterNewton` solves for those cells and a ring of their neighbours alone, the
-other cells fixed: exact Newton on a dense matrix of at most :data:`MAX_CELLS` cells, energy terms of the
-faces touching the cluster only. Each accepted step lowers the energy exactly as much as the whole cage's
+other cells fixed: exact Newton on a dense matrix of at most :data:`MAX_CELLS` cells (:func:`dense_hessian`),
+energy terms of the faces touching the cluster only. Each accepted step lowers the energy exactly as much as the whole cage's
 energy falls (the other terms do not change), so the solver's guarantees stay: the energy never increases,
 and convergence is still decided by the whole cage's Newton decrement.
 
@@ -126,7 +126,7 @@ class ClusterNewton:
             The new state, its energy (``E`` less the cluster's decrease) and the local Newton steps
             taken; None when ``d`` is not local or predicted less than :data:`MIN_DECREASE` times ``target``.
         """
-        from .assembly import gn_dense, step_cells, value_gradient
+        from .assembly import step_cells, value_gradient
 
         if not predicted >= MIN_DECREASE * target:
             return None
@@ -168,8 +168,8 @@ class ClusterNewton:
         e, g, K = terms(Rc, tc, True)
         e0, steps, mu = e, 0, 0.0
         for _ in range(MAX_ITER):
-            H = gn_dense(Rc, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, en.scale, sc, sq, ss, own, lmap,
-                         inner, np.ascontiguousarray(K[own]))
+            H = dense_hessian(Rc, (Ksum, asum, count, fi, fj, Kij, abar_i, abar_j), en.scale, sc, sq, ss, lmap,
+                              inner, K[own])
             gc = g[own].reshape(-1)
             step, mu = _newton_step(H, gc, mu)
             if step is None:
@@ -199,6 +199,36 @@ class ClusterNewton:
         R, t = R.copy(), t.copy()
         R[cells], t[cells] = Rc[own], tc[own]
         return R, t, E - (e0 - e), steps
+
+
+def dense_hessian(R: np.ndarray, terms: tuple, scale: float, sc: np.ndarray, sq: np.ndarray, sscale: np.ndarray,
+                  lmap: np.ndarray, inner: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """The exact Hessian of the cells ``lmap >= 0`` with the others held, dense (6 s, 6 s), cell
+    ``lmap[i]`` at rows ``6 lmap[i] .. 6 lmap[i] + 5``: :func:`primo.assembly.gn_bsr`'s blocks (a pattern
+    of one diagonal block per cell and two per face of ``inner``) laid out densely.
+
+    Parameters
+    ----------
+    R : (n, 3, 3) float64
+    terms : tuple
+        ``(Ksum, asum, count, fi, fj, Kij, abar_i, abar_j)`` as :func:`primo.assembly.gn_blocks` takes them.
+    scale, sc, sq, sscale
+        As :func:`primo.assembly.gn_blocks` (the soft points of cells outside are skipped).
+    lmap : (n,) int64
+        Position of every cell among the unknowns, -1 for a held one.
+    inner : (p,) int64
+        The faces whose two cells are unknowns.
+    K : (s, 3, 3) float64
+        The geometric stiffness of the unknowns, in the order of ``lmap``.
+    """
+    from .assembly import blocks_to_dense, gn_bsr
+
+    s, p = int((lmap >= 0).sum()), len(inner)
+    fi, fj = terms[3], terms[4]
+    data = gn_bsr(np.ascontiguousarray(R, np.float64), *terms, scale, sc, sq, sscale, lmap,
+                  np.ascontiguousarray(inner, np.int64), np.arange(s), s + np.arange(p), s + p + np.arange(p),
+                  s + 2 * p, np.ascontiguousarray(K, np.float64), True, np.zeros((0, 6, 6)))
+    return blocks_to_dense(data, s, np.ascontiguousarray(lmap[fi[inner]]), np.ascontiguousarray(lmap[fj[inner]]))
 
 
 def _newton_step(H: np.ndarray, g: np.ndarray, last: float = 0.0) -> tuple[np.ndarray | None, float]:

@@ -4,7 +4,7 @@ import pytest
 
 from meshes import box_cage
 from primo import cluster
-from primo.cluster import ClusterNewton, _newton_step
+from primo.cluster import ClusterNewton, _newton_step, dense_hessian
 from primo.constraints import rigid_handle_motion
 from primo.energy import CouplingEnergy, rodrigues
 from primo.solver import PrimoSolver
@@ -43,11 +43,9 @@ def test_dense_cluster_matrix_is_the_whole_cages_exact_hessian_restricted_to_it(
     lmap[cells] = np.arange(len(cells))
     en = s.energy
     inner = np.flatnonzero((lmap[en.fi] >= 0) & (lmap[en.fj] >= 0))
-    from primo.assembly import gn_dense
-
     cd = en._cdata
-    H = gn_dense(R, cd["Ksum"], cd["asum"], cd["count"], cd["fi"], cd["fj"], cd["Kij"], cd["abar_i"], cd["abar_j"],
-                 en.scale, cd["sc"], cd["sq"], en.sscale, cells, lmap, inner, np.ascontiguousarray(K[cells]))
+    terms = tuple(cd[k] for k in ("Ksum", "asum", "count", "fi", "fj", "Kij", "abar_i", "abar_j"))
+    H = dense_hessian(R, terms, en.scale, cd["sc"], cd["sq"], en.sscale, lmap, inner, K[cells])
     idx = (6 * s.fmap[cells][:, None] + np.arange(6)).ravel()
     ref = full[np.ix_(idx, idx)]
     assert np.abs(H - ref).max() <= 1e-12 * np.abs(ref).max()
