@@ -38,6 +38,10 @@ MAX_ITER = 20
 # small steps of a solve often move few cells, whose cluster is converged already (no local step taken, a
 # dense factorisation paid: measured on the hand and figure 4 scenes).
 MIN_DECREASE = 10.0
+# Nor when the gradient after the step lies mostly outside the cells the step moved (less than GRADIENT_SHARE
+# of its squared scaled norm |g_w|^2 + h^2 |g_v|^2 on them): the step then finished its cells, as a Newton step on a nearly quadratic
+# stretch does (the hand's finger: every frame's first step, local but done, a dense factorisation for nothing).
+GRADIENT_SHARE = 0.5
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
 # Levenberg-Marquardt shift where the cluster's exact Hessian is indefinite: first SHIFT_START times its mean
@@ -74,8 +78,10 @@ class ClusterNewton:
         self.j4 = energy.idx_j.reshape(m, 4)
         self.h = cage.h
 
-    def cluster(self, d: np.ndarray) -> np.ndarray | None:
-        """The cells (cage indices, sorted) a step ``d`` (nf, 6) concentrates on, or None if it is not local."""
+    def cluster(self, d: np.ndarray, g: np.ndarray | None = None) -> np.ndarray | None:
+        """The cells (cage indices, sorted) a step ``d`` (nf, 6) concentrates on and their ring, or None if it
+        is not local or (given the gradient ``g`` (n, 6) after the step) has left less than
+        :data:`GRADIENT_SHARE` of it on those cells."""
         w = np.einsum("ij,ij->i", d[:, :3], d[:, :3]) + np.einsum("ij,ij->i", d[:, 3:], d[:, 3:]) / (self.h * self.h)
         total = float(w.sum())
         if not total > 0:
@@ -89,6 +95,11 @@ class ClusterNewton:
             return None
         order = top[np.argsort(-w[top], kind="stable")]
         core = min(int(np.searchsorted(np.cumsum(w[order]), SHARE * total)) + 1, len(order))
+        if g is not None:  # before the ring, which costs more than this test
+            gf = g[self.free]
+            gs = np.einsum("ij,ij->i", gf[:, :3], gf[:, :3]) + self.h * self.h * np.einsum("ij,ij->i", gf[:, 3:], gf[:, 3:])
+            if not gs[order[:core]].sum() >= GRADIENT_SHARE * gs.sum():
+                return None
         motion = np.zeros(len(self.is_free))
         motion[self.free] = w
         inside = np.zeros(len(self.is_free), bool)
@@ -102,7 +113,8 @@ class ClusterNewton:
         return np.flatnonzero(inside)
 
     def refine(self, R: np.ndarray, t: np.ndarray, targets: np.ndarray | None, E: float, d: np.ndarray,
-               target: float, predicted: float = np.inf) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+               target: float, predicted: float = np.inf, g: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, float, int] | None:
         """Local Newton on the cluster of step ``d`` from the state ``(R, t)`` of energy ``E``.
 
         Parameters
@@ -119,18 +131,21 @@ class ClusterNewton:
             The solver's stopping target on half the Newton decrement (``rel_tol`` times the energy).
         predicted : float
             The decrease the step ``d`` predicted (half the Newton decrement; inf along negative curvature).
+        g : (n, 6) float64, optional
+            The whole cage's gradient at ``(R, t)``, when the caller has it (:data:`GRADIENT_SHARE`).
 
         Returns
         -------
         (R, t, E, iterations) or None
             The new state, its energy (``E`` less the cluster's decrease) and the local Newton steps
-            taken; None when ``d`` is not local or predicted less than :data:`MIN_DECREASE` times ``target``.
+            taken; None when ``d`` is not local, predicted less than :data:`MIN_DECREASE` times ``target``, or
+            left less than :data:`GRADIENT_SHARE` of the gradient ``g`` on the cluster.
         """
         from .assembly import step_cells, value_gradient
 
         if not predicted >= MIN_DECREASE * target:
             return None
-        cells = self.cluster(d)
+        cells = self.cluster(d, g)
         if cells is None:
             return None
         en, c = self.energy, self.energy._cdata

@@ -504,7 +504,7 @@ class PrimoSolver:
             if not small and self._local is not None:
                 # a step that moved a few cells: finish them with the rest held (primo.cluster), cheaply
                 tic = time.perf_counter()
-                local = self._local.refine(Rn, tn, y, En, d, self._dec_target, np.inf if neg else 0.5 * self._dec)
+                local = self._local.refine(Rn, tn, y, En, d, self._dec_target, np.inf if neg else 0.5 * self._dec, gn)
                 if local is not None and local[3]:
                     El, gl, Kl = self._eval(local[0], local[1], y, newton)
                     n_local += local[3]

@@ -127,3 +127,20 @@ def test_local_newton_needs_the_compiled_energy():
         ClusterNewton(CouplingEnergy(c, compiled=False), np.arange(c.n_cells))
     s = PrimoSolver(c, np.r_[a, b], linear="frozen")
     assert s._local is None
+
+
+def test_refine_is_skipped_after_small_steps_and_where_the_gradient_left_the_cluster():
+    c, a, b = _bar()
+    s = PrimoSolver(c, np.r_[a, b])
+    en = s.energy
+    loose = s.free[[20, 21, 33]]
+    R, t = _twisted(c, loose)
+    E0, g = en.value_and_gradient(R, t)
+    d = np.zeros((len(s.free), 6))
+    d[s.fmap[loose], :3] = 1.0
+    local = ClusterNewton(en, s.free)
+    assert local.refine(R, t, None, E0, d, 1e-12 * E0, predicted=E0, g=g) is not None  # the gradient is there
+    assert local.refine(R, t, None, E0, d, 1e-3 * E0, predicted=5e-3 * E0) is None  # predicted < 10 x target
+    far = np.zeros_like(g)
+    far[s.free[-1]] = 1.0  # all of the gradient on a cell outside the cluster
+    assert local.refine(R, t, None, E0, d, 1e-12 * E0, predicted=E0, g=far) is None
