@@ -260,7 +260,7 @@ class PrimoSolver:
         After a Newton step that moved only a few cells, run Newton on those cells and their neighbours
         alone, the rest of the cage held (:mod:`primo.cluster`; compiled energy only): the frames where a
         handful of loosely held cells turn a long way take fewer whole-cage iterations. On the elephant's
-        457 frames, Newton iterations a frame 5.68 -> 4.92 (at most 19 -> 10). ``extra`` counts its steps.
+        457 frames, Newton iterations a frame 5.68 -> 4.93 (at most 19 -> 11). ``extra`` counts its steps.
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0, *,
