@@ -5,9 +5,9 @@ iterations on a handful of loosely held cells turning by 20-40 degrees a step, e
 CG and refactorisations over the whole cage. When a step's motion is concentrated (a few cells carry most of
 its scaled length), :class:`ClusterNewton` solves for those cells and a ring of their neighbours alone, the
 other cells fixed: exact Newton on a dense matrix of at most :data:`MAX_CELLS` cells (:func:`dense_hessian`),
-energy terms of the faces touching the cluster only. Each accepted step lowers the energy exactly as much as the whole cage's
-energy falls (the other terms do not change), so the solver's guarantees stay: the energy never increases,
-and convergence is still decided by the whole cage's Newton decrement.
+energy terms of the faces touching the cluster only. Each accepted step lowers the whole cage's energy by
+exactly the cluster's decrease (the other terms do not change), so the solver's guarantees stay: the energy
+never increases, and convergence is still decided by the whole cage's Newton decrement.
 
 Example
 -------
@@ -39,11 +39,10 @@ MAX_ITER = 20
 # dense factorisation paid: measured on the hand and figure 4 scenes).
 MIN_DECREASE = 10.0
 # Nor when the gradient after the step lies mostly outside the cells the step moved (less than GRADIENT_SHARE
-# of its squared scaled norm |g_w|^2 + h^2 |g_v|^2 on them): the step then finished its cells, as a Newton step on a nearly quadratic
-# stretch does (the hand's finger: every frame's first step, local but done, a dense factorisation for nothing).
+# of its squared scaled norm |g_w|^2 + h^2 |g_v|^2 on them): the step then finished its cells, as a Newton
+# step on a nearly quadratic stretch does (the hand's finger: every frame's first step, local but done, a
+# dense factorisation for nothing).
 GRADIENT_SHARE = 0.5
-ARMIJO_C = 1e-4
-LINE_SEARCH_TRIALS = 30
 # Levenberg-Marquardt shift where the cluster's exact Hessian is indefinite: first SHIFT_START times its mean
 # diagonal entry, then ten times more, at most SHIFT_TRIALS times.
 SHIFT_START = 1e-4
@@ -97,7 +96,8 @@ class ClusterNewton:
         core = min(int(np.searchsorted(np.cumsum(w[order]), SHARE * total)) + 1, len(order))
         if g is not None:  # before the ring, which costs more than this test
             gf = g[self.free]
-            gs = np.einsum("ij,ij->i", gf[:, :3], gf[:, :3]) + self.h * self.h * np.einsum("ij,ij->i", gf[:, 3:], gf[:, 3:])
+            gs = np.einsum("ij,ij->i", gf[:, :3], gf[:, :3]) \
+                + self.h * self.h * np.einsum("ij,ij->i", gf[:, 3:], gf[:, 3:])
             if not gs[order[:core]].sum() >= GRADIENT_SHARE * gs.sum():
                 return None
         motion = np.zeros(len(self.is_free))
@@ -142,6 +142,7 @@ class ClusterNewton:
             left less than :data:`GRADIENT_SHARE` of the gradient ``g`` on the cluster.
         """
         from .assembly import step_cells, value_gradient
+        from .solver import ARMIJO_C, LINE_SEARCH_TRIALS  # the whole cage's line search, the same rule
 
         if not predicted >= MIN_DECREASE * target:
             return None
