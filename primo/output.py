@@ -386,17 +386,31 @@ def _signals_deferred() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def _remove(path: Path) -> None:
-    """Remove a file, link or folder tree; what has already gone is fine."""
+def _identity_or_none(path: Path) -> tuple[int, int] | None:
+    """``(device, inode)`` of ``path`` itself (a link is not followed), None if nothing is there."""
     try:
         st = os.lstat(path)
     except FileNotFoundError:
-        return
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _remove(path: Path, identity: tuple[int, int] | None = None) -> bool:
+    """Remove a file, link or folder tree; what has already gone is fine. With ``identity`` (the
+    ``(device, inode)`` of what was checked), only if ``path`` is still that: something put in its place
+    since is left alone, and False returned."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return True
+    if identity is not None and (st.st_dev, st.st_ino) != tuple(identity):
+        return False
     if stat.S_ISDIR(st.st_mode):
         shutil.rmtree(path, onerror=lambda f, p, e: None if issubclass(e[0], FileNotFoundError) else _raise(e))
     else:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(path)
+    return True
 
 
 def _raise(exc_info):
@@ -455,9 +469,10 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
             continue
         p = out.parent / n
         try:
-            is_dir = stat.S_ISDIR(os.lstat(p).st_mode)
+            st = os.lstat(p)
         except OSError:
             continue
+        is_dir, ident = stat.S_ISDIR(st.st_mode), (st.st_dev, st.st_ino)
         if not is_dir:
             said.append(f"left alone {p}: named like primo's leftovers but not a folder primo made")
             continue
@@ -484,7 +499,9 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
             if added:  # a published result someone has added to since: theirs now, not a leftover
                 said.append(f"left alone {p}: it holds entries primo did not write ({added[0]}); remove it yourself")
                 continue
-        _remove(p)
+        if not _remove(p, ident):
+            said.append(f"left alone {p}: it was replaced while primo checked it")
+            continue
         said.append(f"removed {n}, left by a killed run")
     return said
 
@@ -506,7 +523,12 @@ def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
     with output_lock(out, wait=True):
         # what it leaves alone, atomic_dir has said already
         notes = [n for n in clean_leftovers(out) if not n.startswith("left alone")]
+        before = _identity_or_none(out)
         check_output_dir(out, force=force)  # again, under the lock: the place may have changed
+        checked = _identity_or_none(out)  # what was checked is all that may be removed below
+        if checked != before:
+            raise OutputError(f"{out}: changed while primo checked it (another program is writing there); "
+                              "nothing was replaced")
         with _signals_deferred():
             if not os.path.lexists(out):
                 if not _rename2(tmp, out, _RENAME_NOREPLACE):
@@ -519,7 +541,9 @@ def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
                 os.rename(out, gone)
                 os.rename(tmp, out)
         try:  # published: failing to delete the previous result is worth a note, not a failure
-            _remove(gone)
+            if checked is None or not _remove(gone, checked):
+                notes.append(f"left alone {gone}: the previous result was replaced by something else while primo "
+                             "checked it; it is now there, remove it yourself")
         except OSError as exc:
             notes.append(f"could not remove the previous result, moved to {gone}: {_reason(exc)}")
     return notes
@@ -559,11 +583,13 @@ def atomic_dir(out: str | os.PathLike, *, force: bool = False, identity: dict | 
         except OSError as exc:
             raise OutputError(f"{out}: cannot create the output folder ({_reason(exc)})") from None
         fcntl.flock(fd, fcntl.LOCK_EX)  # alive: clean_leftovers leaves it alone
+        st = os.fstat(fd)
+        made = (st.st_dev, st.st_ino)  # the folder made here: the only one ever removed under its name below
         try:  # a provisional marker: only a folder marked as primo's is ever removed as a leftover
             atomic_write_json(tmp / MARKER, {"written_by": "primo", "finished": None, "entries": []})
         except OSError as exc:
             os.close(fd)
-            _remove(tmp)
+            _remove(tmp, made)
             raise OutputError(f"{out}: cannot create the output folder ({_reason(exc)})") from None
     try:
         try:
@@ -580,8 +606,8 @@ def atomic_dir(out: str | os.PathLike, *, force: bool = False, identity: dict | 
         for n in notes:
             print(f"primo: note: {n}", flush=True)
     finally:
-        with contextlib.suppress(OSError):
-            _remove(tmp)
+        with contextlib.suppress(OSError):  # after a publish by exchange the name holds something else: kept
+            _remove(tmp, made)
         os.close(fd)
 
 

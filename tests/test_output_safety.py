@@ -693,3 +693,78 @@ def test_a_moved_aside_result_someone_added_to_is_left_alone(tmp_path):
     notes = clean_leftovers(out)
     assert len(notes) == 1 and notes[0].startswith("left alone") and "notes.txt" in notes[0], notes
     assert (old / "notes.txt").read_text() == "mine" and (old / "a").read_text() == "old"
+
+
+def test_what_is_swapped_in_while_or_after_the_publish_checks_is_never_removed(tmp_path, monkeypatch):
+    import primo.output as output
+
+    out = tmp_path / "o"
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("first")
+
+    def swap():  # a non-primo process replaces the checked result by a folder of its own
+        os.rename(out, tmp_path / f"first-{len(list(tmp_path.glob('first-*')))}")
+        out.mkdir()
+        (out / "mine.txt").write_text("theirs")
+
+    checked, calls = output.check_output_dir, []
+
+    def check_then_swap(p, **kw):
+        r = checked(p, **kw)
+        calls.append(p)
+        if len(calls) == 2:  # inside the check under the lock, just before the publish
+            swap()
+        return r
+
+    monkeypatch.setattr(output, "check_output_dir", check_then_swap)
+    with pytest.raises(OutputError, match="changed while primo checked it"):
+        with atomic_dir(out) as tmp:
+            (tmp / "a").write_text("second")
+    monkeypatch.undo()
+    assert (out / "mine.txt").read_text() == "theirs"
+    shutil.rmtree(out)
+    os.rename(tmp_path / "first-0", out)
+
+    rename2, done = output._rename2, []
+
+    def swap_then_rename(a, b, flags):  # after the checks, right before the exchange
+        if not done:
+            done.append(1)
+            swap()
+        return rename2(a, b, flags)
+
+    monkeypatch.setattr(output, "_rename2", swap_then_rename)
+    with atomic_dir(out) as tmp:
+        (tmp / "a").write_text("second")
+    monkeypatch.undo()
+    assert (out / "a").read_text() == "second"
+    kept = list(tmp_path.rglob("mine.txt"))
+    assert len(kept) == 1 and kept[0].read_text() == "theirs"  # moved out of the way, not deleted
+
+
+def test_a_leftover_replaced_while_it_is_checked_is_left_alone(tmp_path, monkeypatch):
+    import primo.output as output
+
+    out = tmp_path / "o"
+    with atomic_dir(tmp_path / "p") as tmp:
+        (tmp / "a").write_text("old")
+    old = tmp_path / ".o.old-999992"
+    os.rename(tmp_path / "p", old)
+    os.mkdir(out)  # out exists: the moved-aside result would be removed ...
+    with atomic_dir(tmp_path / "q") as tmp:
+        (tmp / "a").write_text("q")
+    read = output.read_marker
+
+    def read_then_swap(p):  # ... but someone puts another folder of that name there while it is checked
+        m = read(p)
+        if Path(p) == old and not (tmp_path / "checked").exists():
+            (tmp_path / "checked").write_text("")
+            os.rename(old, tmp_path / "was-old")
+            os.rename(tmp_path / "q", old)
+        return m
+
+    monkeypatch.setattr(output, "read_marker", read_then_swap)
+    notes = clean_leftovers(out)
+    monkeypatch.undo()
+    assert any(n.startswith("left alone") and "replaced" in n for n in notes), notes
+    assert (old / "a").read_text() == "q"
