@@ -4,14 +4,7 @@ import pytest
 
 from embedding.domains import dominant_bone, grow_rings, partition_domains, seam_vertices
 from embedding.sampling import poisson_disk_centres
-from primo.models.characters import capsule_model, uv_sphere
-
-
-@pytest.fixture(scope="module")
-def model():
-    V, F, W = capsule_model(14)
-    s = poisson_disk_centres(V, F, 120, seed=0)
-    return V, F, W, s
+from primo.models.characters import uv_sphere
 
 
 def test_partition_follows_dominant_bone(model):

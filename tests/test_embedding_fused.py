@@ -17,13 +17,6 @@ from primo.models.characters import capsule_model
 MODES = ["positions", "rest-corrected", "displacements"]
 
 
-@pytest.fixture(scope="module")
-def model():
-    V, F, W = capsule_model(14)
-    s = poisson_disk_centres(V, F, 120, seed=0)
-    return V, F, W, s
-
-
 def _rel(X, Xref, U):
     """Largest vertex error relative to the largest centre displacement."""
     return float(np.abs(X - Xref).max() / np.abs(U).max())

@@ -6,14 +6,6 @@ from scipy.interpolate import RBFInterpolator
 from embedding.baselines import geodesic_rbf_precompute, single_rbf_precompute
 from embedding.rbf import multi_domain_rbf_precompute
 from embedding.sampling import poisson_disk_centres
-from primo.models.characters import capsule_model
-
-
-@pytest.fixture(scope="module")
-def model():
-    V, F, W = capsule_model(14)
-    s = poisson_disk_centres(V, F, 120, seed=0)
-    return V, F, W, s
 
 
 def _affine(X):

@@ -6,15 +6,6 @@ from scipy.spatial.distance import cdist
 import embedding.rbf as rbf
 from embedding.baselines import single_rbf_precompute
 from embedding.rbf import multi_domain_rbf_precompute
-from embedding.sampling import poisson_disk_centres
-from primo.models.characters import capsule_model
-
-
-@pytest.fixture(scope="module")
-def model():
-    V, F, W = capsule_model(14)
-    s = poisson_disk_centres(V, F, 120, seed=0)
-    return V, F, W, s
 
 
 def _per_domain_solve(e, V, U):
