@@ -392,8 +392,11 @@ class Terminated(BaseException):
         self.signum = signum
 
 
-#: how long a signal may wait for numba's compiler or loader to return (seconds)
-_SIGNAL_DEFER_S = 1.0
+#: how long a signal may wait for numba's compiler or loader to return (seconds). Raised inside them, the
+#: exception can be swallowed (the run then went on and exited 0 after SIGTERM, seen in a fresh clone where
+#: kernels are compiled or loaded mid-run, taking over a second on a busy host): wait for them to return,
+#: up to a bound that only a stuck compiler reaches.
+_SIGNAL_DEFER_S = 30.0
 _deferred_since: list[float] = []
 
 
@@ -414,7 +417,7 @@ def _on_signal(signum, frame):
     if _in_compiled_code_loader(frame) and (not _deferred_since or now - _deferred_since[0] < _SIGNAL_DEFER_S):
         # An exception raised inside a callback from LLVM (numba compiling or
         # loading cached code) can crash the process: deliver the signal again
-        # a moment later, once that code has returned (for at most a second).
+        # a moment later, once that code has returned (for at most _SIGNAL_DEFER_S).
         import threading
 
         _deferred_since[:1] = _deferred_since[:1] or [now]
