@@ -460,64 +460,139 @@ def relative_rotations(R, Rref):
     return Q
 
 
+@_inline
+def _psd_jacobi(A, V, out, k):
+    """``out[k]`` = the PSD projection of the symmetric 3 x 3 ``A`` (overwritten) by cyclic Jacobi, to
+    rounding; ``V`` a 3 x 3 buffer."""
+    for r in range(3):
+        for c in range(3):
+            V[r, c] = 1.0 if r == c else 0.0
+    for sweep in range(50):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-36 * diag or off == 0.0:
+            break
+        for p in range(2):
+            for q in range(p + 1, 3):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                cs = 1.0 / np.sqrt(tt * tt + 1.0)
+                sn = tt * cs
+                for r in range(3):  # A <- A G (columns p, q)
+                    arp, arq = A[r, p], A[r, q]
+                    A[r, p] = cs * arp - sn * arq
+                    A[r, q] = sn * arp + cs * arq
+                for c in range(3):  # A <- G^T A (rows p, q)
+                    apc, aqc = A[p, c], A[q, c]
+                    A[p, c] = cs * apc - sn * aqc
+                    A[q, c] = sn * apc + cs * aqc
+                for r in range(3):
+                    vrp, vrq = V[r, p], V[r, q]
+                    V[r, p] = cs * vrp - sn * vrq
+                    V[r, q] = sn * vrp + cs * vrq
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for e in range(3):
+                lam = A[e, e]
+                if lam > 0.0:
+                    acc += V[r, e] * lam * V[c, e]
+            out[k, r, c] = acc
+
+
+#: Relative eigenvalue gap below which :func:`psd_part` leaves the closed form for Jacobi sweeps.
+PSD_GAP = 1e-3
+
+
+@_inline
+def _rayleigh(a00, a01, a02, a11, a12, a22, v):
+    """``v^T A v`` for the symmetric ``A`` given by its upper entries and a unit ``v``."""
+    x, y, z = v[0], v[1], v[2]
+    return a00 * x * x + a11 * y * y + a22 * z * z + 2.0 * (a01 * x * y + a02 * x * z + a12 * y * z)
+
+
+@_inline
+def _null_vector(a00, a01, a02, a11, a12, a22, lam, v):
+    """Unit ``v`` with ``(A - lam I) v = 0`` for a simple eigenvalue ``lam`` of the symmetric ``A``: the
+    longest cross product of two rows of ``A - lam I`` (each is orthogonal to the null vector)."""
+    r00, r11, r22 = a00 - lam, a11 - lam, a22 - lam
+    c0, c1, c2 = a01 * a12 - a02 * r11, a02 * a01 - r00 * a12, r00 * r11 - a01 * a01  # row 0 x row 1
+    d0, d1, d2 = a01 * r22 - a02 * a12, a02 * a02 - r00 * r22, r00 * a12 - a01 * a02  # row 0 x row 2
+    e0, e1, e2 = r11 * r22 - a12 * a12, a12 * a02 - a01 * r22, a01 * a12 - r11 * a02  # row 1 x row 2
+    nc, nd, ne = c0 * c0 + c1 * c1 + c2 * c2, d0 * d0 + d1 * d1 + d2 * d2, e0 * e0 + e1 * e1 + e2 * e2
+    if nd > nc and nd >= ne:
+        c0, c1, c2, nc = d0, d1, d2, nd
+    elif ne > nc:
+        c0, c1, c2, nc = e0, e1, e2, ne
+    f = 1.0 / np.sqrt(nc)
+    v[0], v[1], v[2] = c0 * f, c1 * f, c2 * f
+
+
 @_jit
 def psd_part(K):
     """Per block, the projection of symmetric (k, 3, 3) blocks onto the positive semidefinite cone,
-    ``V max(L, 0) V^T`` from each block's eigen-decomposition ``V L V^T`` (cyclic Jacobi, to rounding);
-    a block with no negative eigenvalue is returned as it is."""
+    ``V max(L, 0) V^T`` from each block's eigen-decomposition ``V L V^T``, to rounding; a block with no
+    negative eigenvalue is returned as it is.
+
+    Each block's eigenvalues in closed form (the trigonometric solution of the characteristic cubic);
+    the one eigenvector the projection needs (of the single negative or the single positive eigenvalue)
+    from a cross product of two rows of ``A - lam I``, with ``lam`` refined once by the Rayleigh quotient
+    in between. Where two eigenvalues are within ``PSD_GAP`` (relative) of each other, where the closed
+    form loses digits, cyclic Jacobi instead."""
     out = np.empty_like(K)
     A = np.empty((3, 3))
     V = np.empty((3, 3))
+    v = np.empty(3)
     for k in range(K.shape[0]):
-        for r in range(3):
-            for c in range(3):
-                A[r, c] = K[k, r, c]
+        a00, a01, a02, a11, a12, a22 = K[k, 0, 0], K[k, 0, 1], K[k, 0, 2], K[k, 1, 1], K[k, 1, 2], K[k, 2, 2]
         # a definite (or semidefinite with a positive pivot chain) block needs no projection: leading minors
-        d1 = A[0, 0]
-        d2 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        d3 = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
-              + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
-        if d1 > 0.0 and d2 > 0.0 and d3 > 0.0:
+        d2 = a00 * a11 - a01 * a01
+        d3 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02)
+        if a00 > 0.0 and d2 > 0.0 and d3 > 0.0:
             for r in range(3):
                 for c in range(3):
-                    out[k, r, c] = A[r, c]
+                    out[k, r, c] = K[k, r, c]
             continue
-        for r in range(3):
-            for c in range(3):
-                V[r, c] = 1.0 if r == c else 0.0
-        for sweep in range(50):
-            off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
-            diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
-            if off <= 1e-36 * diag or off == 0.0:
-                break
-            for p in range(2):
-                for q in range(p + 1, 3):
-                    apq = A[p, q]
-                    if apq == 0.0:
-                        continue
-                    theta = (A[q, q] - A[p, p]) / (2.0 * apq)
-                    tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                    cs = 1.0 / np.sqrt(tt * tt + 1.0)
-                    sn = tt * cs
-                    for r in range(3):  # A <- A G (columns p, q)
-                        arp, arq = A[r, p], A[r, q]
-                        A[r, p] = cs * arp - sn * arq
-                        A[r, q] = sn * arp + cs * arq
-                    for c in range(3):  # A <- G^T A (rows p, q)
-                        apc, aqc = A[p, c], A[q, c]
-                        A[p, c] = cs * apc - sn * aqc
-                        A[q, c] = sn * apc + cs * aqc
+        q = (a00 + a11 + a22) / 3.0
+        b00, b11, b22 = a00 - q, a11 - q, a22 - q
+        p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)
+        done = False
+        if p2 > 0.0:
+            pp = np.sqrt(p2 / 6.0)
+            h = 0.5 * (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+                       + a02 * (a01 * a12 - b11 * a02)) / (pp * pp * pp)
+            h = min(1.0, max(-1.0, h))
+            phi = np.arccos(h) / 3.0
+            l3 = q + 2.0 * pp * np.cos(phi)
+            l1 = q + 2.0 * pp * np.cos(phi + 2.0 * np.pi / 3.0)
+            l2 = 3.0 * q - l1 - l3
+            scale = max(abs(l1), abs(l3))
+            if l2 - l1 > PSD_GAP * scale and l3 - l2 > PSD_GAP * scale:  # three simple eigenvalues
+                done = True
+                if l1 >= 0.0:  # semidefinite, or negative only by rounding
                     for r in range(3):
-                        vrp, vrq = V[r, p], V[r, q]
-                        V[r, p] = cs * vrp - sn * vrq
-                        V[r, q] = sn * vrp + cs * vrq
-        for r in range(3):
-            for c in range(3):
-                acc = 0.0
-                for e in range(3):
-                    lam = A[e, e]
-                    if lam > 0.0:
-                        acc += V[r, e] * lam * V[c, e]
-                out[k, r, c] = acc
+                        for c in range(3):
+                            out[k, r, c] = K[k, r, c]
+                elif l3 <= 0.0:
+                    for r in range(3):
+                        for c in range(3):
+                            out[k, r, c] = 0.0
+                else:  # remove the one negative eigenvalue, or keep the one positive alone
+                    one = l2 >= 0.0
+                    _null_vector(a00, a01, a02, a11, a12, a22, l1 if one else l3, v)
+                    lam = _rayleigh(a00, a01, a02, a11, a12, a22, v)
+                    _null_vector(a00, a01, a02, a11, a12, a22, lam, v)
+                    lam = _rayleigh(a00, a01, a02, a11, a12, a22, v)
+                    for r in range(3):
+                        for c in range(3):
+                            out[k, r, c] = (K[k, r, c] if one else 0.0) - (1.0 if one else -1.0) * lam * v[r] * v[c]
+        if not done:
+            for r in range(3):
+                for c in range(3):
+                    A[r, c] = K[k, r, c]
+            _psd_jacobi(A, V, out, k)
     return out
 

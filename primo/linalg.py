@@ -24,6 +24,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+try:
+    import numba
+except ImportError:  # the products fall back on SciPy's BSR
+    numba = None
+
 BACKENDS = ("pardiso", "cholmod", "cholespy", "splu")
 
 
@@ -82,10 +87,81 @@ class BlockPattern:
     def bsr(self, data: np.ndarray) -> sp.bsr_matrix:
         return sp.bsr_matrix((data, self.indices, self.indptr), shape=self.shape)
 
+    def matvec(self, data: np.ndarray, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``A x`` for the symmetric matrix ``A`` whose BSR block data is ``data``.
+
+        Reads the diagonal and upper blocks only (each upper block serves its lower twin as its
+        transpose): fewer bytes than SciPy's ``bsr_matvec``, whose loop over blocks of any size the
+        compiler cannot unroll. ``data`` must be symmetric, as every matrix of this pattern is by
+        construction (:meth:`fill_bsr`).
+
+        Parameters
+        ----------
+        data : (nblocks, b, b) float64
+        x : (n b,) float64
+        out : (n b,) float64, optional
+            Where to write the product.
+
+        Returns
+        -------
+        (n b,) float64
+            The product (``out`` if given).
+
+        Examples
+        --------
+        >>> P = BlockPattern(2, [[0, 1]])
+        >>> data = P.fill_bsr(np.stack([np.eye(6), 2 * np.eye(6)]), np.ones((1, 6, 6)))
+        >>> bool(np.allclose(P.matvec(data, np.ones(12)), P.bsr(data) @ np.ones(12)))
+        True
+        """
+        if out is None:
+            out = np.empty(self.shape[0])
+        if numba is None or self.b != 6 or data.dtype != np.float64:
+            out[:] = self.bsr(data) @ x
+            return out
+        _sym_matvec6(data, self.indptr, self.indices, np.ascontiguousarray(x, np.float64), out)
+        return out
+
     def csr(self, data: np.ndarray) -> sp.csr_matrix:
         """Full CSR matrix from BSR block data."""
         return sp.csr_matrix((data.reshape(-1)[self.csr_from_bsr], self.csr_indices, self.csr_indptr),
                              shape=self.shape)
+
+
+def _sym_matvec6_py(data, indptr, indices, x, y):
+    """``y = A x`` over the diagonal and upper 6 x 6 blocks of a symmetric BSR matrix (sorted indices)."""
+    y[:] = 0.0
+    for i in range(indptr.shape[0] - 1):
+        oi = 6 * i
+        u0, u1, u2, u3, u4, u5 = x[oi], x[oi + 1], x[oi + 2], x[oi + 3], x[oi + 4], x[oi + 5]
+        a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+        for s in range(indptr[i], indptr[i + 1]):
+            j = indices[s]
+            if j < i:  # the lower twin of an upper block: served by it
+                continue
+            B = data[s]
+            o = 6 * j
+            x0, x1, x2, x3, x4, x5 = x[o], x[o + 1], x[o + 2], x[o + 3], x[o + 4], x[o + 5]
+            a0 += B[0, 0] * x0 + B[0, 1] * x1 + B[0, 2] * x2 + B[0, 3] * x3 + B[0, 4] * x4 + B[0, 5] * x5
+            a1 += B[1, 0] * x0 + B[1, 1] * x1 + B[1, 2] * x2 + B[1, 3] * x3 + B[1, 4] * x4 + B[1, 5] * x5
+            a2 += B[2, 0] * x0 + B[2, 1] * x1 + B[2, 2] * x2 + B[2, 3] * x3 + B[2, 4] * x4 + B[2, 5] * x5
+            a3 += B[3, 0] * x0 + B[3, 1] * x1 + B[3, 2] * x2 + B[3, 3] * x3 + B[3, 4] * x4 + B[3, 5] * x5
+            a4 += B[4, 0] * x0 + B[4, 1] * x1 + B[4, 2] * x2 + B[4, 3] * x3 + B[4, 4] * x4 + B[4, 5] * x5
+            a5 += B[5, 0] * x0 + B[5, 1] * x1 + B[5, 2] * x2 + B[5, 3] * x3 + B[5, 4] * x4 + B[5, 5] * x5
+            if j > i:
+                for c in range(6):
+                    y[o + c] += (B[0, c] * u0 + B[1, c] * u1 + B[2, c] * u2 + B[3, c] * u3 + B[4, c] * u4
+                                 + B[5, c] * u5)
+        y[oi] += a0
+        y[oi + 1] += a1
+        y[oi + 2] += a2
+        y[oi + 3] += a3
+        y[oi + 4] += a4
+        y[oi + 5] += a5
+
+
+_sym_matvec6 = _sym_matvec6_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False)(
+    _sym_matvec6_py)
 
 
 def available_backends() -> list[str]:

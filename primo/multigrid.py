@@ -258,8 +258,10 @@ class TwoLevel:
     backend : str
         Factorisation back-end of the coarse matrix (:func:`primo.linalg.make_factorization`).
     single : bool
-        The cycle's matrix-vector products and its coarse factor in single precision (half the memory
-        traffic, which is what they cost on large cages; a preconditioner needs no more), else double.
+        The coarse factor in single precision (a preconditioner needs no more), else double. The
+        smoother's products are in double precision on the model's own blocks
+        (:meth:`primo.linalg.BlockPattern.matvec`): a single-precision copy cost its copy every Newton
+        step and SciPy's single-precision BSR product was no faster than the compiled double one.
 
     Attributes
     ----------
@@ -286,13 +288,13 @@ class TwoLevel:
         ct_slot[cross] = np.where(fwd, offT, off)
         self._c_slot, self._ct_slot = c_slot, ct_slot
         self.fac = make_factorization(self.coarse, backend, single=single)
-        self._dtype = np.float32 if single else np.float64
         self._Dinv = np.empty((pattern.n, 6, 6))
         self._d = np.zeros((pattern.n, 3))
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
         self._count = np.bincount(self.agg, minlength=na).astype(np.float64)  # cells per aggregate
         self._Q = None
-        self._A = None
+        self._data = None  # the smoother's matrix: the model given to update, held (not copied)
+        self._Az = np.empty(6 * pattern.n)
         self.coarse_factor_at = None  # rotations of the aggregates' first cells at the coarse factorisation
 
     def update(self, data: np.ndarray, centres: np.ndarray, R: np.ndarray, dK: np.ndarray | None = None,
@@ -301,7 +303,8 @@ class TwoLevel:
         (nf, 3, 3) on the diagonal blocks' rotation parts, if given) of the free cells at current centres
         ``centres`` (nf, 3) and rotations ``R`` (nf, 3, 3).
 
-        The smoother always follows ``data``. With ``coarse`` the coarse matrix is assembled and
+        The smoother always follows ``data``, which is held, not copied: keep it unchanged while
+        :meth:`apply` is used. With ``coarse`` the coarse matrix is assembled and
         factorised again; without, the last coarse factor is reused, turned by each aggregate's
         rotation since (that of its first cell): exact where an aggregate has moved rigidly, as the
         Galerkin matrix of a rigidly turned aggregate is the turned matrix.
@@ -320,9 +323,7 @@ class TwoLevel:
         pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) \
             / self._count[:, None]
         self._d = np.ascontiguousarray(centres - pc[self.agg])
-        if self._A is None:  # one buffer for the smoother's matrix: a fresh copy a step costs its page faults
-            self._A = p.bsr(np.empty(data.shape, self._dtype))
-        np.copyto(self._A.data, data, casting="same_kind")
+        self._data = np.ascontiguousarray(data, np.float64)
         Rrep = np.ascontiguousarray(R[self._rep], np.float64)
         if coarse or self.coarse_factor_at is None:
             c = self.coarse
@@ -348,13 +349,13 @@ class TwoLevel:
 
     def apply(self, r: np.ndarray) -> np.ndarray:
         """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""
-        A, w = self._A, SMOOTHER_DAMPING
+        p, A, Az, w = self.pattern, self._data, self._Az, SMOOTHER_DAMPING
         z = _smooth(self._Dinv, r, w)
-        rc = _restrict(_residual(r, A @ z.astype(self._dtype, copy=False), self._dK, z), self.agg, self._d, self.n_aggregates)
+        rc = _restrict(_residual(r, p.matvec(A, z, Az), self._dK, z), self.agg, self._d, self.n_aggregates)
         if self._Q is None:
             xc = self.fac.solve(rc)
         else:  # the factor's frame: Dc Ac^-1 Dc^T with Dc = blockdiag(Q_I, Q_I)
             xc = rotate_pairs(self.fac.solve(rotate_pairs(rc, self._Q, False)), self._Q, True)
         _prolong_add(xc, self.agg, self._d, z)
-        z += _smooth(self._Dinv, _residual(r, A @ z.astype(self._dtype, copy=False), self._dK, z), w)
+        z += _smooth(self._Dinv, _residual(r, p.matvec(A, z, Az), self._dK, z), w)
         return z

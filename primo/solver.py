@@ -125,13 +125,13 @@ RIDGE = 1e-10
 #: refactorised when stale, or the rotated rest factor.
 PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
 #: ``precond="auto"``: the two-level cycle from this many free cells on, the refreshed factor below. On the
-#: Armadillo arm raise (one thread, one session, load 0.5-1.0) the refreshed factor is ahead at 646 and 1,691
-#: cells (3.0 / 9.1 against 3.8-4.1 / 11.8-12.7 ms a frame, median), the two are even at 3,529 and in the
-#: median at 6,396 (63 against 59-63 ms, mean 90 against 70), and the two-level cycle is ahead from there
-#: (19,205 cells: median 231 against 275-332 ms, mean 333 against 534-660): no fine factorisation, whose
-#: cost grows faster than the cycle's matrix-vector products and shows as spikes. The threshold keeps the
-#: 6,396-cell bench row, whose accuracy bar was measured with the refreshed factor, on it.
-TWO_LEVEL_MIN_CELLS = 8000
+#: Armadillo arm raise (one thread, the two alternated three times in one session, load 0.6-0.75): at 3,529
+#: cells (3,000 free) the two are even (median 13.3-15.6 against 14.3-17.9 ms a frame, mean 13.6-16.6
+#: against 14.2-19.0); at 6,396 (5,650 free) the two-level cycle is ahead (median 28.7-29.6 against
+#: 29.7-37.5, mean 34.6-36.2 against 45.2-57.2), and further ahead on larger cages. The fine factor's
+#: solve is what costs there: 7 ms at 6,396 cells inside a frame against 1.8 at 3,529, its fill growing
+#: faster than the cycle's matrix-vector products.
+TWO_LEVEL_MIN_CELLS = 4000
 
 # What a refactorisation of the preconditioner costs in CG steps when the back-end cannot estimate it
 # (:meth:`primo.linalg.Factorization.cost_in_solves`): Pardiso's ratio at about 1,700 cells.
@@ -851,7 +851,8 @@ class PrimoSolver:
         steps lost to a stale factor never exceed the factorisations' cost, which bounds the total by
         about twice the best refresh schedule in hindsight. Counting steps rather than seconds keeps
         the iterates independent of the machine's load."""
-        A = self.pattern.bsr(data)
+        P = self.pattern
+        Ap = np.empty_like(b)
         if self.precond == "twolevel":
             prec = self._two_level(data, Kf, t, Rf)
         else:
@@ -868,7 +869,7 @@ class PrimoSolver:
         self._dec = np.inf
         for k in range(1, self.cg_maxiter + 1):
             self._cg_waste += k > 1
-            Ap = A @ p
+            P.matvec(data, p, Ap)
             pAp = float(p @ Ap)
             if pAp <= CG_CURVATURE_TOL * rz:
                 # negative (or no) curvature along p: the model decreases without bound along it (b.p =

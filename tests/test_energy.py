@@ -252,7 +252,14 @@ def test_compiled_psd_part_matches_the_eigh_projection():
     special = [np.eye(3), -np.eye(3), np.zeros((3, 3)), np.diag([1.0, 1.0, -1.0]),  # repeated eigenvalues
                np.diag([1e-300, 2.0, 3.0]), np.diag([0.0, 2.0, 3.0]), 1e8 * np.diag([1.0, -1e-8, 2.0])]
     special += [q @ np.diag([2.0, -1.0, -1.0]) @ q.T for q in Q]  # a repeated negative pair, rotated
-    K = np.concatenate([K, np.array(special)])
+    # closed form and Jacobi both: two eigenvalues 1e-12 to 1e-1 apart (either side of PSD_GAP), and one
+    # eigenvalue of either sign 1e-14 to 1e-2 of the others (the sign decides which branch)
+    Qm = rodrigues(rng.normal(size=(600, 3)))
+    lam = rng.normal(size=(600, 3))
+    lam[:300, 1] = lam[:300, 0] + 10 ** rng.uniform(-12, -1, 300)
+    lam[300:, 0] = 10 ** rng.uniform(-14, -2, 300) * np.sign(rng.normal(size=300))
+    near = Qm @ (lam[:, :, None] * np.eye(3)) @ Qm.transpose(0, 2, 1)
+    K = np.concatenate([K, np.array(special), 0.5 * (near + near.transpose(0, 2, 1))])
     P, P0 = psd_part(K), _psd_reference(K)
     scale = np.abs(K).max(axis=(1, 2))[:, None, None] + 1e-300
     assert (np.abs(P - P0) / scale).max() <= 1e-13

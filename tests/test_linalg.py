@@ -245,3 +245,27 @@ def test_a_backend_that_cannot_estimate_falls_back_to_the_named_cost():
     c, hc, _, _ = bent_bar(6)
     s = PrimoSolver(c, hc, backend="splu")
     assert s.fac.cost_in_solves() is None and s.refresh_cost == REFRESH_COST
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_symmetric_block_product_equals_the_dense_one(compiled, monkeypatch):
+    """BlockPattern.matvec reads the diagonal and upper blocks only: it must still be the whole matrix's
+    product (on a pattern with chords, where a row's upper blocks are not its last ones), compiled and
+    on the SciPy fallback, and write into the buffer given."""
+    if not compiled:
+        monkeypatch.setattr(linalg, "numba", None)
+    p, data, A = spd_pattern(n=9, seed=3)
+    x = np.random.default_rng(4).standard_normal(A.shape[0])
+    out = np.full(A.shape[0], np.nan)
+    y = p.matvec(data, x, out)
+    assert y is out
+    assert np.abs(y - A @ x).max() <= 1e-13 * np.abs(A @ x).max()
+    # the Newton matrix of a bent cage, as the solver builds it
+    cage = box_cage((6, 3, 3), h=1.0)
+    s = PrimoSolver(cage, np.flatnonzero(cage.centres[:, 0] < 1))
+    R = rodrigues(np.random.default_rng(5).normal(0, 0.4, (cage.n_cells, 3)))
+    K = np.random.default_rng(6).normal(0, 1e-3, (len(s.free), 3, 3))
+    data = s._bsr(R, K=0.5 * (K + K.transpose(0, 2, 1)))
+    x = np.random.default_rng(7).standard_normal(6 * len(s.free))
+    ref = s.pattern.bsr(data) @ x
+    assert np.abs(s.pattern.matvec(data, x) - ref).max() <= 1e-13 * np.abs(ref).max()
