@@ -288,6 +288,38 @@ def _put_block(data, s, C, bp, bq, cnt, transpose, f):
 
 
 @_inline
+def _set_block(data, s, C, bp, bq, cnt, transpose, f):
+    """``data[s] = f * [[tr(C) I - C', [bp]x], [-[bq]x, cnt I]]``, every entry written (the zeros too); the
+    same values, to the bit, as :func:`_put_block` into a cleared slot."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    for r in range(3):
+        for c in range(3):
+            v = C[c, r] if transpose else C[r, c]
+            data[s, r, c] = -f * v
+            data[s, 3 + r, 3 + c] = 0.0
+        data[s, r, r] += f * tr
+        data[s, 3 + r, 3 + r] = f * cnt
+    data[s, 0, 3] = 0.0
+    data[s, 0, 4] = -f * bp[2]
+    data[s, 0, 5] = f * bp[1]
+    data[s, 1, 3] = f * bp[2]
+    data[s, 1, 4] = 0.0
+    data[s, 1, 5] = -f * bp[0]
+    data[s, 2, 3] = -f * bp[1]
+    data[s, 2, 4] = f * bp[0]
+    data[s, 2, 5] = 0.0
+    data[s, 3, 0] = 0.0
+    data[s, 3, 1] = f * bq[2]
+    data[s, 3, 2] = -f * bq[1]
+    data[s, 4, 0] = -f * bq[2]
+    data[s, 4, 1] = 0.0
+    data[s, 4, 2] = f * bq[0]
+    data[s, 5, 0] = f * bq[1]
+    data[s, 5, 1] = -f * bq[0]
+    data[s, 5, 2] = 0.0
+
+
+@_inline
 def _rcrt_into(R, i, C, k, j, tmp, out):
     """out = R[i] C[k] R[j]^T (3x3), through the 3x3 buffer ``tmp``."""
     for r in range(3):
@@ -327,11 +359,12 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         array is returned.
     """
     n = R.shape[0]
+    # every block is written whole below (each slot once: the pattern's pairs are distinct), so no clearing
+    # pass over the tens of megabytes first
     if out.shape[0] == nblocks and out.shape[1] == 6 and out.shape[2] == 6:
         data = out
-        data[:] = 0.0
     else:
-        data = np.zeros((nblocks, 6, 6))
+        data = np.empty((nblocks, 6, 6))
     C = np.empty((3, 3))
     tmp = np.empty((3, 3))
     bp = np.empty(3)
@@ -345,7 +378,7 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         _rcrt_into(R, i, Ksum, i, i, tmp, C)
         for r in range(3):
             bp[r] = R[i, r, 0] * asum[i, 0] + R[i, r, 1] * asum[i, 1] + R[i, r, 2] * asum[i, 2]
-        _put_block(data, sd, C, bp, bp, count[i], False, two)
+        _set_block(data, sd, C, bp, bp, count[i], False, two)
         if add_K:
             for r in range(3):
                 for c in range(3):
@@ -358,7 +391,7 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         for r in range(3):
             bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
             bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
-        _put_block(data, so, C, bp, bq, 1.0, True, -two)
+        _set_block(data, so, C, bp, bq, 1.0, True, -two)
         for r in range(6):
             for c in range(6):
                 data[st, c, r] = data[so, r, c]

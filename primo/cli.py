@@ -392,10 +392,9 @@ class Terminated(BaseException):
         self.signum = signum
 
 
-#: how long a signal may wait for numba's compiler or loader to return (seconds). Raised inside them, the
-#: exception can be swallowed (the run then went on and exited 0 after SIGTERM, seen in a fresh clone where
-#: kernels are compiled or loaded mid-run, taking over a second on a busy host): wait for them to return,
-#: up to a bound that only a stuck compiler reaches.
+#: how long a signal may wait for numba's compiler or loader to return (seconds): raised inside them, the
+#: exception could be lost; loading or compiling a kernel mid-run takes over a second on a busy host, and
+#: only a stuck compiler reaches this bound.
 _SIGNAL_DEFER_S = 30.0
 _deferred_since: list[float] = []
 

@@ -47,6 +47,10 @@ class BlockPattern:
 
     def __init__(self, n: int, pairs: np.ndarray, b: int = 6):
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        key = np.sort(pairs, axis=1)
+        if len(pairs) and (len(np.unique(key, axis=0)) < len(pairs) or (key[:, 0] == key[:, 1]).any()):
+            raise ValueError("pairs: a block position is given twice, or on the diagonal (each must be "
+                             "distinct and off the diagonal)")
         self.n, self.b, self.p = int(n), int(b), len(pairs)
         self.pairs = pairs
         rows = np.concatenate([np.arange(n), pairs[:, 0], pairs[:, 1]])

@@ -201,6 +201,13 @@ def test_compiled_bsr_fill_matches_blocks_and_pattern(cage, soft):
         assert np.abs(d1 - d0).max() <= 1e-12 * np.abs(d0).max()
         A = s.pattern.bsr(d1).toarray()
         assert np.abs(A - A.T).max() <= 1e-12 * np.abs(A).max()
+        # into a kept buffer (no clearing pass: every block is written whole), here one full of NaN and
+        # then one holding another matrix: the same bits as a fresh array
+        buf = np.full_like(d1, np.nan)
+        for _ in range(2):
+            assert fast.hessian_bsr(R, s.fmap, s.ff, s.pattern, k, out=buf) is buf
+            assert np.array_equal(buf, d1)
+            buf *= -3.0
 
 
 def test_compiled_frame_change_matches_batched_products():

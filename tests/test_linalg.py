@@ -269,3 +269,11 @@ def test_symmetric_block_product_equals_the_dense_one(compiled, monkeypatch):
     x = np.random.default_rng(7).standard_normal(6 * len(s.free))
     ref = s.pattern.bsr(data) @ x
     assert np.abs(s.pattern.matvec(data, x) - ref).max() <= 1e-13 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("pairs", [[[0, 1], [1, 2], [0, 1]], [[0, 1], [1, 0]], [[0, 1], [2, 2]]])
+def test_a_pattern_with_a_block_given_twice_is_refused(pairs):
+    # every slot is written once by the compiled fill (no clearing pass): a repeated pair would leave one
+    # copy's value only, and a pair on the diagonal would alias a diagonal block
+    with pytest.raises(ValueError, match="pairs: a block position is given twice"):
+        BlockPattern(3, pairs)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from meshes import ENV, ROOT, write_bar_scene
+from meshes import BAR_SCENE, ENV, ROOT, write_bar_scene
 from primo.cli import main
 from primo.output import MARKER, atomic_dir, atomic_write_json, check_output_dir, clean_leftovers, OutputError
 
@@ -326,8 +326,23 @@ def test_a_previous_result_moved_aside_is_restored(tmp_path):
 # ----------------------------------------------------------------------- signals and concurrency
 
 
-def _long_run(scene: Path, out: Path, frames: int = 3000) -> subprocess.Popen:
-    p = start("run", scene, "--out", out, "--quiet", "--frames", frames)
+def _long_scene(scene: Path, frames: int = 3000) -> Path:
+    """Beside ``scene``: the bar on a finer cage swinging back and forth over ``frames`` frames, every frame
+    moving (10-20 s a run). The bar's own two frames held for 3,000 frames took 0.6 s after the first ones
+    were written: a signal sent then could arrive after the run had finished and published."""
+    keys = list(range(0, frames, 250)) + [frames - 1]
+    rot = ", ".join("[0, 0, 30]" if k % 2 else "[0, 0, 0]" for k in range(len(keys)))
+    text = BAR_SCENE.format(output='meshes = "ply"').replace("frames = 2\n", f"frames = {frames}\n").replace(
+        "cells = 8\n", "cells = 20\n").replace(
+        "frames = [0, 1]\nrotations = [[0, 0, 0], [0, 0, 30]]", f"frames = {keys}\nrotations = [{rot}]")
+    assert f"frames = {keys}" in text
+    folder = scene.parent / "long"
+    folder.mkdir(exist_ok=True)
+    return write_bar_scene(folder, text)
+
+
+def _long_run(scene: Path, out: Path) -> subprocess.Popen:
+    p = start("run", _long_scene(scene), "--out", out, "--quiet")
     wait_for(lambda: any(out.parent.glob(f".{out.name}.*.tmp/meshes/frame_0001.ply")) or p.poll() is not None,
              what="the run's first frames")
     assert p.poll() is None, p.communicate()
