@@ -332,7 +332,7 @@ def _rcrt_into(R, i, C, k, j, tmp, out):
 
 @_jit
 def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale,
-           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K, out):
+           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K, out, upper_only=False):
     """The free cells' Gauss-Newton matrix written straight into BSR block data (nblocks, 6, 6).
 
     The same blocks as :func:`gn_blocks` restricted to the free cells (``D[free]``, ``O[ff]``) and placed
@@ -357,6 +357,10 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         Written into and returned when it has the data's shape (a buffer kept from call to call: a fresh
         array of tens of megabytes costs its page faults every time, as much as the assembly); else a new
         array is returned.
+    upper_only : bool
+        Write the diagonal blocks and, of each pair's two blocks, the one above the diagonal only (what
+        :meth:`primo.linalg.BlockPattern.matvec`, Pardiso and the two-level cycle read): a third fewer
+        bytes written, and the lower twins' memory is never touched. The other slots keep what they held.
     """
     n = R.shape[0]
     # every block is written whole below (each slot once: the pattern's pairs are distinct), so no clearing
@@ -391,7 +395,12 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         for r in range(3):
             bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
             bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
+        if upper_only and fmap[i] > fmap[j]:  # (i, j) is below the diagonal: its transpose, bit for bit
+            _set_block(data, st, C, bq, bp, 1.0, False, -two)
+            continue
         _set_block(data, so, C, bp, bq, 1.0, True, -two)
+        if upper_only:
+            continue
         for r in range(6):
             for c in range(6):
                 data[st, c, r] = data[so, r, c]

@@ -264,7 +264,7 @@ class CouplingEnergy:
         return D, O
 
     def hessian_bsr(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None,
-                    out: np.ndarray | None = None) -> np.ndarray:
+                    out: np.ndarray | None = None, upper_only: bool = False) -> np.ndarray:
         """The free cells' Gauss-Newton matrix as BSR block data of ``pattern`` (nblocks, 6, 6).
 
         Parameters
@@ -279,6 +279,9 @@ class CouplingEnergy:
             Added to the diagonal blocks' rotation part (the geometric stiffness: the exact Hessian).
         out : (nblocks, 6, 6) float64, optional
             A buffer to write the result into (compiled path; it is returned), reused from call to call.
+        upper_only : bool
+            Compiled path: the diagonal blocks and the blocks above the diagonal only, the others left as
+            they were (:func:`primo.assembly.gn_bsr`); the numpy path writes every block anyway.
         """
         if not self.compiled:
             D, O = self.hessian_blocks(R)
@@ -292,7 +295,7 @@ class CouplingEnergy:
                                 c["fj"], c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"],
                                 self.sscale, np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64),
                                 pattern.diag_slot, pattern.off_slot, pattern.offT_slot, pattern.nblocks, Kc,
-                                K is not None, np.zeros((0, 6, 6)) if out is None else out)
+                                K is not None, np.zeros((0, 6, 6)) if out is None else out, bool(upper_only))
 
 
 def _numba_available() -> bool:

@@ -213,9 +213,9 @@ def _ptbp(B, di, dj, C):
 
 
 @_jit
-def _galerkin(data, diag_slot, dK, off_slot, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncblocks):
+def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncblocks):
     """The coarse BSR block data ``P^T M P`` (ncblocks, 6, 6) from the fine blocks ``data`` (plus ``dK`` on
-    the diagonal blocks' rotation parts).
+    the diagonal blocks' rotation parts), of which it reads the diagonal and upper blocks only.
 
     ``c_slot[q]`` / ``ct_slot[q]``: where fine pair q's ``C = P_i^T B_ij P_j`` and its transpose land
     (the same coarse diagonal slot when both cells share an aggregate)."""
@@ -237,8 +237,13 @@ def _galerkin(data, diag_slot, dK, off_slot, pairs, agg, d, cdiag_slot, c_slot, 
                 out[s, r, c] += C[r, c]
     for q in range(off_slot.shape[0]):
         i, j = pairs[q, 0], pairs[q, 1]
-        _ptbp(data[off_slot[q]], d[i], d[j], C)
         s, st = c_slot[q], ct_slot[q]
+        if i > j:  # block (i, j) is below the diagonal: from its twin, C^T = P_j^T B_ji P_i
+            s, st = st, s
+            i, j = j, i
+            _ptbp(data[offT_slot[q]], d[i], d[j], C)
+        else:
+            _ptbp(data[off_slot[q]], d[i], d[j], C)
         for r in range(6):
             for c in range(6):
                 out[s, r, c] += C[r, c]
@@ -304,7 +309,8 @@ class TwoLevel:
         ``centres`` (nf, 3) and rotations ``R`` (nf, 3, 3).
 
         The smoother always follows ``data``, which is held, not copied: keep it unchanged while
-        :meth:`apply` is used. With ``coarse`` the coarse matrix is assembled and
+        :meth:`apply` is used. Only its diagonal and upper blocks are read (the lower ones may hold
+        anything). With ``coarse`` the coarse matrix is assembled and
         factorised again; without, the last coarse factor is reused, turned by each aggregate's
         rotation since (that of its first cell): exact where an aggregate has moved rigidly, as the
         Galerkin matrix of a rigidly turned aggregate is the turned matrix.
@@ -327,7 +333,7 @@ class TwoLevel:
         Rrep = np.ascontiguousarray(R[self._rep], np.float64)
         if coarse or self.coarse_factor_at is None:
             c = self.coarse
-            Ac = _galerkin(data, p.diag_slot, dK, p.off_slot, p.pairs, self.agg, self._d, c.diag_slot, self._c_slot,
+            Ac = _galerkin(data, p.diag_slot, dK, p.off_slot, p.offT_slot, p.pairs, self.agg, self._d, c.diag_slot, self._c_slot,
                            self._ct_slot, c.nblocks)
             Dc = Ac[c.diag_slot]
             Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)

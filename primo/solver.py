@@ -340,9 +340,9 @@ class PrimoSolver:
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
-    def _bsr(self, R, ridge=False, K=None, out=None):
+    def _bsr(self, R, ridge=False, K=None, out=None, upper_only=False):
         # K, the geometric stiffness, goes onto the rotation-rotation diagonal blocks: the exact Hessian
-        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K, out)
+        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K, out, upper_only)
         if ridge:
             # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
             D = data[self.pattern.diag_slot]
@@ -456,7 +456,10 @@ class PrimoSolver:
             if self._hess_buf is None and self.linear != "frozen":
                 self._hess_buf = np.empty((self.pattern.nblocks, 6, 6))
             # each iteration's matrix in the same buffer: nothing keeps the last one past its iteration
-            data = self._bsr(R, K=Kf, out=self._hess_buf) if self.linear != "frozen" else None
+            # PCG on the two-level cycle reads the diagonal and upper blocks only (matvec, smoother, Galerkin
+            # product): the lower twins are neither written nor brought into the cache
+            data = self._bsr(R, K=Kf, out=self._hess_buf, upper_only=self.precond == "twolevel"
+                             and self.linear == "pcg") if self.linear != "frozen" else None
             ta += time.perf_counter() - tic
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))

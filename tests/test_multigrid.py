@@ -64,7 +64,7 @@ def test_galerkin_matrix_and_cycle_equal_their_dense_definitions(monkeypatch):
     tl.update(data, cent, R[s.free], dK)
     M, P = _dense(s, data, dK, cent, tl.agg)
     Ac = P.T @ M @ P
-    Ag = tl.coarse.csr(multigrid._galerkin(data, s.pattern.diag_slot, dK, s.pattern.off_slot, s.pattern.pairs,
+    Ag = tl.coarse.csr(multigrid._galerkin(data, s.pattern.diag_slot, dK, s.pattern.off_slot, s.pattern.offT_slot, s.pattern.pairs,
                                            tl.agg, tl._d, tl.coarse.diag_slot, tl._c_slot, tl._ct_slot,
                                            tl.coarse.nblocks)).toarray()
     assert np.abs(Ag - Ac).max() <= 1e-13 * np.abs(Ac).max()
@@ -172,3 +172,54 @@ def test_two_level_with_soft_points_even_very_stiff_ones_reaches_the_refreshed_f
         assert r.converged and (np.diff(r.energies) <= 0).all()
         E[pc] = r.energy
     assert abs(E["twolevel"] - E["refresh"]) <= 1e-7 * E["refresh"]
+
+
+@pytest.mark.parametrize("order", ["faces", "reversed"])
+def test_the_upper_blocks_alone_serve_the_product_smoother_and_galerkin_matrix(order):
+    """PCG on the two-level cycle has the Newton matrix filled above the diagonal only: the product, the
+    cycle and its coarse matrix must not read a lower block. The free cells numbered in the faces' order
+    (every pair's own block is the upper one) and against it (every pair's own block is the lower one)."""
+    from primo.linalg import BlockPattern
+
+    c, s, R, t, _, _ = _setup()
+    free = s.free if order == "faces" else s.free[::-1].copy()
+    nf = len(free)
+    fmap = np.full(c.n_cells, -1, np.int64)
+    fmap[free] = np.arange(nf)
+    fi, fj = c.faces[s.ff, 0], c.faces[s.ff, 1]
+    pattern = BlockPattern(nf, np.stack([fmap[fi], fmap[fj]], 1))
+    assert ((pattern.pairs[:, 0] > pattern.pairs[:, 1]) == (order == "reversed")).all()
+    _, _, K = s.energy.value_and_gradient(R, t, None, geometric=True)
+    Kf = K[free]
+    dK = _psd(Kf) - Kf
+    full = s.energy.hessian_bsr(R, fmap, s.ff, pattern, Kf)
+    up = s.energy.hessian_bsr(R, fmap, s.ff, pattern, Kf, out=np.full_like(full, np.nan), upper_only=True)
+    lower = np.where(pattern.pairs[:, 0] < pattern.pairs[:, 1], pattern.offT_slot, pattern.off_slot)
+    kept = np.setdiff1d(np.arange(pattern.nblocks), lower)
+    assert np.isnan(up[lower]).all() and np.array_equal(up[kept], full[kept])
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(6 * nf)
+    ref = pattern.bsr(full) @ x
+    assert np.abs(pattern.matvec(up, x) - ref).max() <= 1e-13 * np.abs(ref).max()
+    agg = aggregates(c, free)
+    cent = (c.centres + t)[free]
+    z = []
+    for data in (full, up):
+        tl = multigrid.TwoLevel(pattern, agg, single=False)
+        tl.update(data, cent, R[free], dK)
+        z.append(tl.apply(x))
+        assert np.isfinite(z[-1]).all()
+    assert np.abs(z[1] - z[0]).max() <= 1e-13 * np.abs(z[0]).max()
+    M, P = _dense(_Free(free, pattern), full, dK, cent, agg)
+    Ag = tl.coarse.csr(multigrid._galerkin(up, pattern.diag_slot, dK, pattern.off_slot, pattern.offT_slot,
+                                           pattern.pairs, agg, tl._d, tl.coarse.diag_slot, tl._c_slot, tl._ct_slot,
+                                           tl.coarse.nblocks)).toarray()
+    Ac = P.T @ M @ P
+    assert np.abs(Ag - Ac).max() <= 1e-12 * np.abs(Ac).max()
+
+
+class _Free:
+    """What :func:`_dense` reads of a solver: its free cells and pattern."""
+
+    def __init__(self, free, pattern):
+        self.free, self.pattern = free, pattern
