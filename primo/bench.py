@@ -231,7 +231,8 @@ def bench_main(argv: list[str] | None = None) -> int:
                         "Gauss-Newton on the first)")
     p.add_argument("--no-reference", action="store_true", help="skip the 1e-12 reference solves")
     p.add_argument("--no-arap", action="store_true", help="skip libigl's ARAP beside every size")
-    p.add_argument("--scaling-repeats", type=int, default=1, help="runs per scaling size not in --cells")
+    p.add_argument("--scaling-repeats", type=int, default=2,
+                   help="runs per scaling size not in --cells (per-frame medians over them, as for --repeats)")
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--linear", default="pcg", help="linear step of the chosen configuration")
     p.add_argument("--backend", default="auto", help="back-end of the chosen configuration")
