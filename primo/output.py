@@ -372,6 +372,21 @@ def _rename2(src: Path, dst: Path, flags: int) -> bool:
     raise OSError(e, os.strerror(e), str(dst))
 
 
+def _move_to_absent(src: Path, dst: Path) -> None:
+    """Rename ``src`` to ``dst``, which must not exist: never replaces anything (FileExistsError if it is
+    there). Without ``renameat2`` an empty folder is made at ``dst`` first (atomically, failing if anything
+    is there), so the plain rename that follows can only replace that folder of primo's own."""
+    if _rename2(src, dst, _RENAME_NOREPLACE):
+        return
+    os.mkdir(dst, 0o700)
+    try:
+        os.rename(src, dst)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.rmdir(dst)  # only while it is still the empty folder just made
+        raise
+
+
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[None]:
     """Hold SIGINT, SIGTERM and SIGHUP while names are exchanged (they are delivered afterwards)."""
@@ -406,10 +421,50 @@ def _remove(path: Path, identity: tuple[int, int] | None = None) -> bool:
     if identity is not None and (st.st_dev, st.st_ino) != tuple(identity):
         return False
     if stat.S_ISDIR(st.st_mode):
-        shutil.rmtree(path, onerror=lambda f, p, e: None if issubclass(e[0], FileNotFoundError) else _raise(e))
+        return _remove_tree(path, (st.st_dev, st.st_ino))
     else:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(path)
+    return True
+
+
+def _remove_tree(path: Path, identity: tuple[int, int]) -> bool:
+    """Remove the folder ``path`` if it is still the one of ``identity``: its entries through a handle on that
+    very folder (a folder swapped in under the name after the check is not emptied), then the folder itself,
+    which ``rmdir`` removes only while empty. False if the name holds another folder, or something else."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return True
+    except OSError as exc:
+        if exc.errno in (errno.ELOOP, errno.ENOTDIR):  # a link or a file there now: not the folder checked
+            return False
+        raise
+    try:
+        st = os.fstat(fd)
+        if (st.st_dev, st.st_ino) != tuple(identity):
+            return False
+        ignore_gone = lambda f, p, e: None if issubclass(e[0], FileNotFoundError) else _raise(e)  # noqa: E731
+        for name in os.listdir(fd):
+            try:
+                is_dir = stat.S_ISDIR(os.lstat(name, dir_fd=fd).st_mode)
+            except FileNotFoundError:
+                continue
+            if is_dir:
+                shutil.rmtree(name, dir_fd=fd, onerror=ignore_gone)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(name, dir_fd=fd)
+    finally:
+        os.close(fd)
+    try:
+        os.rmdir(path)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        if exc.errno in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR):  # swapped for another since it was emptied
+            return False
+        raise
     return True
 
 
@@ -478,8 +533,7 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
             continue
         if mt["old"] and not os.path.lexists(out):
             try:
-                if not _rename2(p, out, _RENAME_NOREPLACE):
-                    os.rename(p, out)  # moves the folder back; out is absent (checked under the lock)
+                _move_to_absent(p, out)  # moves the folder back; out is absent (checked under the lock)
             except OSError as exc:  # something appeared at out meanwhile: replace nothing
                 said.append(f"left alone {p}: could not move it back to {out} ({_reason(exc)})")
                 continue
@@ -529,21 +583,36 @@ def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
         if checked != before:
             raise OutputError(f"{out}: changed while primo checked it (another program is writing there); "
                               "nothing was replaced")
+        changed = OutputError(f"{out}: changed while primo published the results (another program is writing "
+                              "there); it was put back, nothing was replaced")
         with _signals_deferred():
-            if not os.path.lexists(out):
-                if not _rename2(tmp, out, _RENAME_NOREPLACE):
-                    os.rename(tmp, out)
+            if checked is None or not os.path.lexists(out):
+                try:
+                    _move_to_absent(tmp, out)
+                except FileExistsError:  # something appeared there since the check
+                    raise changed from None
                 return notes
             if _rename2(tmp, out, _RENAME_EXCHANGE):
-                gone = tmp  # now holds the previous result
+                gone = tmp  # now holds what was at out: the previous result, unless it was swapped meanwhile
+                if _identity_or_none(gone) != checked:
+                    _rename2(tmp, out, _RENAME_EXCHANGE)  # theirs back under its name, ours back in tmp
+                    raise changed
             else:
                 gone = out.with_name(f".{out.name}.old-{os.getpid()}-{secrets.token_hex(4)}")
-                os.rename(out, gone)
-                os.rename(tmp, out)
+                _move_to_absent(out, gone)
+                if _identity_or_none(gone) != checked:
+                    _move_to_absent(gone, out)
+                    raise changed
+                try:
+                    _move_to_absent(tmp, out)
+                except FileExistsError:  # between the two renames: the previous result stays aside
+                    raise OutputError(f"{out}: changed while primo published the results (another program is "
+                                      f"writing there); nothing was replaced, the previous result is in {gone}"
+                                      ) from None
         try:  # published: failing to delete the previous result is worth a note, not a failure
-            if checked is None or not _remove(gone, checked):
+            if not _remove(gone, checked):
                 notes.append(f"left alone {gone}: the previous result was replaced by something else while primo "
-                             "checked it; it is now there, remove it yourself")
+                             "removed it; remove it yourself")
         except OSError as exc:
             notes.append(f"could not remove the previous result, moved to {gone}: {_reason(exc)}")
     return notes

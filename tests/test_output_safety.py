@@ -749,12 +749,64 @@ def test_what_is_swapped_in_while_or_after_the_publish_checks_is_never_removed(t
         return rename2(a, b, flags)
 
     monkeypatch.setattr(output, "_rename2", swap_then_rename)
-    with atomic_dir(out) as tmp:
-        (tmp / "a").write_text("second")
+    with pytest.raises(OutputError, match="changed while primo published the results.*put back"):
+        with atomic_dir(out) as tmp:
+            (tmp / "a").write_text("second")
     monkeypatch.undo()
-    assert (out / "a").read_text() == "second"
-    kept = list(tmp_path.rglob("mine.txt"))
-    assert len(kept) == 1 and kept[0].read_text() == "theirs"  # moved out of the way, not deleted
+    # theirs is back under its own name: neither removed nor hidden under one of primo's names
+    assert (out / "mine.txt").read_text() == "theirs" and not (out / "a").exists()
+    assert beside(out) == [] and [p.read_text() for p in tmp_path.rglob("mine.txt")] == ["theirs"]
+
+
+@pytest.mark.parametrize("present", [False, True])
+def test_without_renameat2_nothing_appearing_at_out_is_replaced_or_hidden(tmp_path, monkeypatch, present):
+    """Where renameat2 is missing (old C libraries, some file systems) the publish falls back on plain renames,
+    which replace an empty folder: one made at ``out`` after the checks must survive, under its name."""
+    import primo.output as output
+
+    out = tmp_path / "o"
+    if present:
+        with atomic_dir(out) as tmp:
+            (tmp / "a").write_text("first")
+    swapped = []
+
+    def no_renameat2(a, b, flags):
+        if not swapped:  # right after the checks: a non-primo process makes an empty folder of its own there
+            swapped.append(1)
+            if present:
+                os.rename(out, tmp_path / "first")
+            out.mkdir()
+        return False
+
+    monkeypatch.setattr(output, "_rename2", no_renameat2)
+    with pytest.raises(OutputError, match="changed while primo published the results"):
+        with atomic_dir(out) as tmp:
+            (tmp / "a").write_text("second")
+    assert out.is_dir() and os.listdir(out) == [] and beside(out) == []
+    os.rmdir(out)
+    if present:
+        os.rename(tmp_path / "first", out)
+    with atomic_dir(out) as tmp:  # and with nobody else writing there, the fallback publishes
+        (tmp / "a").write_text("third")
+    monkeypatch.undo()
+    assert (out / "a").read_text() == "third" and beside(out) == [] and not (tmp_path / "first").exists()
+
+
+def test_a_folder_swapped_in_after_its_check_is_not_emptied(tmp_path):
+    from primo.output import _identity_or_none, _remove_tree
+
+    ours, theirs = tmp_path / "ours", tmp_path / "theirs"
+    (ours / "sub").mkdir(parents=True)
+    (ours / "sub" / "f").write_text("primo")
+    ident = _identity_or_none(ours)
+    theirs.mkdir()
+    (theirs / "mine.txt").write_text("theirs")
+    os.rename(ours, tmp_path / "elsewhere")
+    os.rename(theirs, ours)  # under the checked name now
+    assert _remove_tree(ours, ident) is False
+    assert (ours / "mine.txt").read_text() == "theirs"
+    assert _remove_tree(tmp_path / "elsewhere", _identity_or_none(tmp_path / "elsewhere"))
+    assert not (tmp_path / "elsewhere").exists()
 
 
 def test_a_leftover_replaced_while_it_is_checked_is_left_alone(tmp_path, monkeypatch):
