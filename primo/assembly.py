@@ -395,15 +395,11 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         for r in range(3):
             bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
             bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
-        if upper_only and fmap[i] > fmap[j]:  # (i, j) is below the diagonal: its transpose, bit for bit
+        lower = fmap[i] > fmap[j]  # the pair's own block (i, j) lies below the diagonal
+        if not (upper_only and lower):
+            _set_block(data, so, C, bp, bq, 1.0, True, -two)
+        if not (upper_only and not lower):  # its transpose (j, i), the same values to the bit
             _set_block(data, st, C, bq, bp, 1.0, False, -two)
-            continue
-        _set_block(data, so, C, bp, bq, 1.0, True, -two)
-        if upper_only:
-            continue
-        for r in range(6):
-            for c in range(6):
-                data[st, c, r] = data[so, r, c]
     for s in range(sc.shape[0]):
         i = sc[s]
         k = fmap[i]

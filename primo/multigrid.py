@@ -330,17 +330,22 @@ class TwoLevel:
             / self._count[:, None]
         self._d = np.ascontiguousarray(centres - pc[self.agg])
         self._data = np.ascontiguousarray(data, np.float64)
-        Rrep = np.ascontiguousarray(R[self._rep], np.float64)
+        self._Rrep = np.ascontiguousarray(R[self._rep], np.float64)
         if coarse or self.coarse_factor_at is None:
-            c = self.coarse
-            Ac = _galerkin(data, p.diag_slot, dK, p.off_slot, p.offT_slot, p.pairs, self.agg, self._d, c.diag_slot, self._c_slot,
-                           self._ct_slot, c.nblocks)
-            Dc = Ac[c.diag_slot]
-            Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)
-            self.fac.factor(Ac)
-            self.coarse_factor_at, self._Q = Rrep, None
+            self.refactor()
         else:
-            self._Q = relative_rotations(Rrep, self.coarse_factor_at)
+            self._Q = relative_rotations(self._Rrep, self.coarse_factor_at)
+
+    def refactor(self) -> None:
+        """Assemble and factorise the coarse matrix again from the model last given to :meth:`update` (its
+        smoother is kept as it is)."""
+        p, c = self.pattern, self.coarse
+        Ac = _galerkin(self._data, p.diag_slot, self._dK, p.off_slot, p.offT_slot, p.pairs, self.agg, self._d,
+                       c.diag_slot, self._c_slot, self._ct_slot, c.nblocks)
+        Dc = Ac[c.diag_slot]
+        Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)
+        self.fac.factor(Ac)
+        self.coarse_factor_at, self._Q = self._Rrep, None
 
     def refresh_cost_in_cg_steps(self) -> float:
         """What a coarse refactorisation costs in CG steps (each: three fine matrix-vector products and one

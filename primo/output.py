@@ -422,9 +422,8 @@ def _remove(path: Path, identity: tuple[int, int] | None = None) -> bool:
         return False
     if stat.S_ISDIR(st.st_mode):
         return _remove_tree(path, (st.st_dev, st.st_ino))
-    else:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(path)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(path)
     return True
 
 

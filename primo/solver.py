@@ -796,24 +796,36 @@ class PrimoSolver:
 
         return prec
 
-    def _two_level(self, data, Kf, t, Rf, coarse=False):
+    def _two_level(self, data, Kf, t, Rf):
         """The two-grid cycle (:mod:`primo.multigrid`) on the positive definite model of ``data``: Gauss-
         Newton plus the definite part of the geometric stiffness ``Kf`` it holds, about the free cells'
-        current centres. The smoother always follows ``data``; the coarse matrix is assembled and
-        factorised again with ``coarse`` (or the first time), else its factor is turned with the
-        aggregates (the refresh rule of :meth:`_pcg` decides, as for the rotated fine factor)."""
+        current centres. The smoother always follows ``data``; the coarse factor is made the first time,
+        else turned with the aggregates until the refresh rule of :meth:`_pcg` asks for a new one
+        (:meth:`_refactor_coarse`), as for the rotated fine factor."""
         tic = time.perf_counter()
         dK = None if Kf is None else _psd(Kf) - Kf
         first = self._mg.coarse_factor_at is None
-        coarse = coarse or first
-        self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=coarse)
-        if coarse:  # counted as the rotated factor's refreshes are: factorisations
-            self.prec_stats["refreshes"] += 1
-            self._cg_waste = 0
-        if first and self._refresh_cost_given is None:  # the patterns decide it: once
-            self.refresh_cost = self._mg.refresh_cost_in_cg_steps()
-        self.prec_stats["refresh_s"] += time.perf_counter() - tic
+        self._mg.update(data, (self.cage.centres + t)[self.free], Rf, dK, coarse=first)
+        if first:
+            self._count_refresh(tic)
+            if self._refresh_cost_given is None:  # the patterns decide it: once
+                self.refresh_cost = self._mg.refresh_cost_in_cg_steps()
+        else:
+            self.prec_stats["refresh_s"] += time.perf_counter() - tic
         return self._mg.apply
+
+    def _refactor_coarse(self):
+        """The two-grid cycle's coarse matrix assembled and factorised again, from the model its last update
+        was given (the smoother stays as it is: the same Newton step)."""
+        tic = time.perf_counter()
+        self._mg.refactor()
+        self._count_refresh(tic)
+
+    def _count_refresh(self, tic):
+        # a factorisation, counted as the rotated factor's refreshes are
+        self.prec_stats["refreshes"] += 1
+        self._cg_waste = 0
+        self.prec_stats["refresh_s"] += time.perf_counter() - tic
 
     def _refresh(self, data, Rf, Kf=None):
         """Factorise the current matrix for the preconditioner: Gauss-Newton plus the positive semidefinite
@@ -837,9 +849,7 @@ class PrimoSolver:
         gn[dg] += RIDGE * np.mean(np.trace(gn[dg], axis1=1, axis2=2)) / 6 * np.eye(6)
         self.fac.factor(gn)
         self._Rref = Rf.copy()
-        self.prec_stats["refreshes"] += 1
-        self.prec_stats["refresh_s"] += time.perf_counter() - tic
-        self._cg_waste = 0
+        self._count_refresh(tic)
 
     def _pcg(self, data, b, Rf, Kf=None, t=None):
         """Preconditioned CG on ``data`` for ``b``: (x, CG steps, True if x follows negative curvature).
@@ -892,7 +902,7 @@ class PrimoSolver:
                 break
             if refresh and k >= self.cg_budget and self._cg_waste >= self.refresh_cost:
                 if self.precond == "twolevel":
-                    prec = self._two_level(data, Kf, t, Rf, coarse=True)
+                    self._refactor_coarse()  # prec, the cycle's apply, uses the new factor from now on
                 else:
                     self._refresh(data, Rf, Kf)
                     prec = self._prec(Rf)

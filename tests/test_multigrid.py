@@ -141,9 +141,18 @@ def test_coarse_factor_is_reused_turned_and_refactorised_only_by_the_refresh_rul
     x = c.centres[:, 0]
     a, b = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
     s = PrimoSolver(c, np.r_[a, b], precond="twolevel")
-    flags = []
-    update = s._mg.update
-    s._mg.update = lambda *args, coarse=True: flags.append(coarse) or update(*args, coarse=coarse)
+    flags = []  # per update of the cycle (one a Newton step): whether a coarse factorisation came with it
+    update, refactor = s._mg.update, s._mg.refactor
+    s._mg.update = lambda *args, coarse=True: flags.append(False) or update(*args, coarse=coarse)
+
+    factorisations = []
+
+    def counted_refactor():  # at the first update, or asked for by the refresh rule within the step
+        flags[-1] = True
+        factorisations.append(1)
+        refactor()
+
+    s._mg.refactor = counted_refactor
     prev, its = None, 0
     for ang in np.linspace(10.0, 120.0, 8):
         Rb = rodrigues(np.array([0.0, 0.0, np.deg2rad(ang)]))
@@ -152,7 +161,7 @@ def test_coarse_factor_is_reused_turned_and_refactorised_only_by_the_refresh_rul
         prev = s.solve(np.concatenate([ra, rb]), np.concatenate([ta, tb]), init=prev, rel_tol=1e-10)
         assert prev.converged
         its += prev.iterations
-    assert flags[0] and not all(flags) and sum(flags) == s.prec_stats["refreshes"] < len(flags)
+    assert flags[0] and not all(flags) and len(factorisations) == s.prec_stats["refreshes"] < len(flags)
 
 
 @pytest.mark.skipif("pardiso" not in available_backends(), reason="MKL Pardiso not available")
