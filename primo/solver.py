@@ -88,6 +88,7 @@ DEFAULT_ZERO_TOL = 1e-24
 # Inexact Newton forcing term: CG's relative residual at most cg_tol, and at most (|g| / |g0|)^FORCING_EXPONENT
 # with g0 the frame's first gradient (0.5: superlinear convergence; 1 would be quadratic at more CG steps).
 FORCING_EXPONENT = 0.5
+NEXT_DEC_FRACTION = 0.0
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
@@ -456,10 +457,12 @@ class PrimoSolver:
             if self._hess_buf is None and self.linear != "frozen":
                 self._hess_buf = np.empty((self.pattern.nblocks, 6, 6))
             # each iteration's matrix in the same buffer: nothing keeps the last one past its iteration
-            # PCG on the two-level cycle reads the diagonal and upper blocks only (matvec, smoother, Galerkin
-            # product): the lower twins are neither written nor brought into the cache
+            # PCG on the two-level cycle reads the diagonal and upper blocks only (smoother, Galerkin product,
+            # and the product unless it is MKL's): then the lower twins are neither written nor brought into
+            # the cache
             data = self._bsr(R, K=Kf, out=self._hess_buf, upper_only=self.precond == "twolevel"
-                             and self.linear == "pcg") if self.linear != "frozen" else None
+                             and self.linear == "pcg" and not self.pattern.matvec_reads_lower) \
+                if self.linear != "frozen" else None
             ta += time.perf_counter() - tic
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))
@@ -917,6 +920,8 @@ class PrimoSolver:
                 # converged already: lambda^2 = b.x + r^T H^-1 r exactly for a CG iterate (r is orthogonal
                 # to x), and r.z estimates the second term; further steps would only refine a bonus step
                 self._dec = bx + rz_new
+                break
+            if 0.5 * rz_new <= NEXT_DEC_FRACTION * target:
                 break
             p = z + (rz_new / rz) * p
             rz = rz_new

@@ -247,14 +247,21 @@ def test_a_backend_that_cannot_estimate_falls_back_to_the_named_cost():
     assert s.fac.cost_in_solves() is None and s.refresh_cost == REFRESH_COST
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_symmetric_block_product_equals_the_dense_one(compiled, monkeypatch):
-    """BlockPattern.matvec reads the diagonal and upper blocks only: it must still be the whole matrix's
-    product (on a pattern with chords, where a row's upper blocks are not its last ones), compiled and
-    on the SciPy fallback, and write into the buffer given."""
-    if not compiled:
+@pytest.mark.parametrize("product", ["mkl", "compiled", "scipy"])
+def test_block_product_equals_the_dense_one(product, monkeypatch):
+    """BlockPattern.matvec by MKL's sparse BLAS, by the compiled kernel that reads the diagonal and upper
+    blocks only, and by SciPy: each must be the whole matrix's product (on a pattern with chords, where a
+    row's upper blocks are not its last ones) and write into the buffer given."""
+    if product == "mkl":
+        if "pardiso" not in available_backends():
+            pytest.skip("MKL (mkl_rt, installed with pypardiso) not available")
+    else:
+        monkeypatch.setattr(linalg.BlockPattern, "_mkl_product", None)
+    if product == "scipy":
         monkeypatch.setattr(linalg, "numba", None)
     p, data, A = spd_pattern(n=9, seed=3)
+    assert (p._mkl_product is not None) == (product == "mkl")
+    assert p.matvec_reads_lower == (product != "compiled")
     x = np.random.default_rng(4).standard_normal(A.shape[0])
     out = np.full(A.shape[0], np.nan)
     y = p.matvec(data, x, out)
@@ -277,3 +284,44 @@ def test_a_pattern_with_a_block_given_twice_is_refused(pairs):
     # copy's value only, and a pair on the diagonal would alias a diagonal block
     with pytest.raises(ValueError, match="pairs: a block position is given twice"):
         BlockPattern(3, pairs)
+
+
+@needs_pardiso
+def test_mkl_product_reads_the_values_at_every_call():
+    """MKL's handle references the data buffer it was made for: values rewritten in place are the ones
+    multiplied (no copy taken at the first call), and another buffer is multiplied as it is."""
+    p, data, A = spd_pattern(n=9, seed=8)
+    x = np.random.default_rng(9).standard_normal(A.shape[0])
+    buf = data.copy()
+    assert np.allclose(p.matvec(buf, x), A @ x, rtol=0, atol=1e-13 * np.abs(A @ x).max())
+    buf *= -2.0  # the same buffer, new values
+    assert np.allclose(p.matvec(buf, x), -2.0 * (A @ x), rtol=0, atol=1e-12 * np.abs(A @ x).max())
+    other = 3.0 * data  # another buffer
+    assert np.allclose(p.matvec(other, x), 3.0 * (A @ x), rtol=0, atol=1e-12 * np.abs(A @ x).max())
+    assert np.allclose(p.matvec(buf, x), -2.0 * (A @ x), rtol=0, atol=1e-12 * np.abs(A @ x).max())
+    # a strided x and a float32 matrix take the same product
+    X = np.stack([x, x], 1)
+    assert np.allclose(p.matvec(data, X[:, 0]), A @ x, rtol=0, atol=1e-13 * np.abs(A @ x).max())
+    y32 = p.matvec(data.astype(np.float32), x)
+    assert np.abs(y32 - A @ x).max() <= 1e-5 * np.abs(A @ x).max()
+
+
+@pytest.mark.parametrize("mkl", [True, False])
+def test_two_level_solver_fills_the_lower_blocks_exactly_when_its_product_reads_them(mkl, monkeypatch):
+    """PCG on the two-level cycle fills the Newton matrix's lower blocks only for a product that reads them
+    (MKL's); the compiled symmetric kernel leaves them unwritten. Both reach the same minimum."""
+    if mkl and "pardiso" not in available_backends():
+        pytest.skip("MKL (mkl_rt, installed with pypardiso) not available")
+    if not mkl:
+        monkeypatch.setattr(linalg.BlockPattern, "_mkl_product", None)
+    c, hc, hR, ht = bent_bar(8)
+    s = PrimoSolver(c, hc, precond="twolevel", backend="splu")
+    assert s.pattern.matvec_reads_lower == mkl
+    s._hess_buf = np.full((s.pattern.nblocks, 6, 6), np.nan)
+    r = s.solve(hR, ht, rel_tol=1e-10)
+    assert r.converged
+    p = s.pattern
+    lower = np.where(p.pairs[:, 0] < p.pairs[:, 1], p.offT_slot, p.off_slot)
+    assert np.isnan(s._hess_buf[lower]).all() != mkl
+    ref = PrimoSolver(c, hc, linear="direct", backend="splu").solve(hR, ht, rel_tol=1e-10)
+    assert abs(r.energy - ref.energy) <= 1e-8 * ref.energy

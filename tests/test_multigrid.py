@@ -197,6 +197,8 @@ def test_the_upper_blocks_alone_serve_the_product_smoother_and_galerkin_matrix(o
     fmap[free] = np.arange(nf)
     fi, fj = c.faces[s.ff, 0], c.faces[s.ff, 1]
     pattern = BlockPattern(nf, np.stack([fmap[fi], fmap[fj]], 1))
+    pattern.__dict__["_mkl_product"] = None  # the compiled symmetric product (MKL's reads every block)
+    assert not pattern.matvec_reads_lower
     assert ((pattern.pairs[:, 0] > pattern.pairs[:, 1]) == (order == "reversed")).all()
     _, _, K = s.energy.value_and_gradient(R, t, None, geometric=True)
     Kf = K[free]
