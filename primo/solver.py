@@ -88,7 +88,12 @@ DEFAULT_ZERO_TOL = 1e-24
 # Inexact Newton forcing term: CG's relative residual at most cg_tol, and at most (|g| / |g0|)^FORCING_EXPONENT
 # with g0 the frame's first gradient (0.5: superlinear convergence; 1 would be quadratic at more CG steps).
 FORCING_EXPONENT = 0.5
-NEXT_DEC_FRACTION = 0.0
+# CG also stops once the decrement left after its iterate, r^T H^-1 r (estimated by r.z; the next Newton
+# iterate's decrement if the quadratic model held), is below this fraction of the stopping test's target:
+# further steps would buy a decrement the next iteration's test does not need. It only ends the last
+# Newton step early; the test itself is unchanged. On the elephant's 457 frames: CG steps 14.4 -> 13.6 a
+# frame, Newton iterations unchanged (4.9).
+NEXT_DECREMENT_FRACTION = 0.1
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
@@ -133,6 +138,16 @@ PRECONDITIONERS = ("auto", "twolevel", "refresh", "rest")
 #: solve is what costs there: 7 ms at 6,396 cells inside a frame against 1.8 at 3,529, its fill growing
 #: faster than the cycle's matrix-vector products.
 TWO_LEVEL_MIN_CELLS = 4000
+#: ``precond="auto"`` from this many free cells on (below :data:`TWO_LEVEL_MIN_CELLS`): the refreshed factor,
+#: switched for good to the two-level cycle once it has been refactorised :data:`TWO_LEVEL_AFTER_REFRESHES`
+#: times and at least once every :data:`TWO_LEVEL_REFRESH_EVERY` solves on average. A factor that keeps going
+#: stale says the cage works far from any one state (an animation driving every bone), where the cycle,
+#: rebuilt every Newton step, costs less than the factorisations; a cage that stays near one state (the arm
+#: raise: a refactorisation or two in 40 frames) keeps the factor, whose solves are cheaper at this size
+#: (results/primo_bench/bench.md).
+TWO_LEVEL_SWITCH_MIN_CELLS = 1000
+TWO_LEVEL_AFTER_REFRESHES = 8
+TWO_LEVEL_REFRESH_EVERY = 4
 
 # What a refactorisation of the preconditioner costs in CG steps when the back-end cannot estimate it
 # (:meth:`primo.linalg.Factorization.cost_in_solves`): Pardiso's ratio at about 1,700 cells.
@@ -249,7 +264,9 @@ class PrimoSolver:
         PCG's preconditioner: the two-grid cycle over the voxel hierarchy, its smoother on every Newton
         step's matrix and its coarse factor refreshed when stale (``"twolevel"``, :mod:`primo.multigrid`); the rotated rest factor refactorised at the current
         state when stale (``"refresh"``); the rotated rest factor for good (``"rest"``); ``"auto"``:
-        ``"twolevel"`` from :data:`TWO_LEVEL_MIN_CELLS` free cells on, else ``"refresh"``.
+        ``"twolevel"`` from :data:`TWO_LEVEL_MIN_CELLS` free cells on, else ``"refresh"``, switched to
+        ``"twolevel"`` for good when its factor goes stale often (:data:`TWO_LEVEL_SWITCH_MIN_CELLS`);
+        ``precond`` then says which is in use, ``prec_stats["two_level_from_solve"]`` from when.
     cg_budget, refresh_cost : int, float or None
         Refresh rule (:meth:`_pcg`): CG steps in one solve before a refresh may happen, and the cost of
         a factorisation in CG steps. ``None``: the factorisation's own estimate
@@ -304,6 +321,8 @@ class PrimoSolver:
         self._soft = None  # softest mode of the exact Hessian, tracked from frame to frame
         if precond not in PRECONDITIONERS:
             raise ValueError(f"precond: expected one of {PRECONDITIONERS}, got {precond!r}")
+        # "auto" below TWO_LEVEL_MIN_CELLS: may switch to the cycle later (_refresh)
+        self._may_switch = precond == "auto" and linear == "pcg" and len(self.free) >= TWO_LEVEL_SWITCH_MIN_CELLS
         if precond == "auto":
             precond = "twolevel" if linear == "pcg" and len(self.free) >= TWO_LEVEL_MIN_CELLS else "refresh"
         if int(cg_budget) < 1:
@@ -314,17 +333,17 @@ class PrimoSolver:
         self.refresh_cost = REFRESH_COST if refresh_cost is None else float(refresh_cost)
         self._refresh_cost_given = refresh_cost
         self._Rref = None  # rotations at which the preconditioner was last factorised (None: the rest state)
-        self.prec_stats = {"refreshes": 0, "refresh_s": 0.0}
+        self.prec_stats = {"refreshes": 0, "refresh_s": 0.0, "two_level_from_solve": None}
+        self._solves = self._fine_refreshes = 0  # Gauss-Newton solves, and the fine factor's refreshes in them
         self._cg_waste = 0  # CG steps beyond each Newton step's first since the last factorisation
         self.fac = make_factorization(self.pattern, backend, single=precond_single and linear != "direct")
         self.backend = self.fac.name
         self.time_factor_rest = 0.0
         self._rest_factored = False
         self._mg = None
+        self._backend_asked = backend
         if linear == "pcg" and precond == "twolevel" and len(self.free):
-            from .multigrid import TwoLevel, aggregates  # numba kernels: only when asked for
-
-            self._mg = TwoLevel(self.pattern, aggregates(cage, self.free), backend)
+            self._make_two_level()
         elif linear in ("pcg", "frozen") and len(self.free):
             self._factor_rest()
             if self._refresh_cost_given is None and self.fac.cost_in_solves() is not None:
@@ -431,6 +450,7 @@ class PrimoSolver:
         nf = len(free)
         newton = self.hessian == "newton"
         self._mu = 0.0
+        self._solves += 1
         ta = ts = tl = 0.0
         inner = n_neg = n_escape = n_proj = n_local = n_clusters = 0
         tloc = 0.0
@@ -817,6 +837,12 @@ class PrimoSolver:
             self.prec_stats["refresh_s"] += time.perf_counter() - tic
         return self._mg.apply
 
+    def _make_two_level(self):
+        from .multigrid import TwoLevel, aggregates  # numba kernels: only when asked for
+
+        self._mg = TwoLevel(self.pattern, aggregates(self.cage, self.free), self._backend_asked)
+        self.precond = "twolevel"
+
     def _refactor_coarse(self):
         """The two-grid cycle's coarse matrix assembled and factorised again, from the model its last update
         was given (the smoother stays as it is: the same Newton step)."""
@@ -853,6 +879,12 @@ class PrimoSolver:
         self.fac.factor(gn)
         self._Rref = Rf.copy()
         self._count_refresh(tic)
+        self._fine_refreshes += 1
+        if self._may_switch and self._fine_refreshes >= TWO_LEVEL_AFTER_REFRESHES \
+                and self._fine_refreshes * TWO_LEVEL_REFRESH_EVERY >= self._solves:
+            self._make_two_level()  # from the next Newton step on (this one goes on with the new factor)
+            self.prec_stats["two_level_from_solve"] = self._solves
+            self._may_switch = False
 
     def _pcg(self, data, b, Rf, Kf=None, t=None):
         """Preconditioned CG on ``data`` for ``b``: (x, CG steps, True if x follows negative curvature).
@@ -921,8 +953,8 @@ class PrimoSolver:
                 # to x), and r.z estimates the second term; further steps would only refine a bonus step
                 self._dec = bx + rz_new
                 break
-            if 0.5 * rz_new <= NEXT_DEC_FRACTION * target:
-                break
+            if 0.5 * rz_new <= NEXT_DECREMENT_FRACTION * target:
+                break  # the next iteration's test will pass (NEXT_DECREMENT_FRACTION): this step is good enough
             p = z + (rz_new / rz) * p
             rz = rz_new
         if not x.any():

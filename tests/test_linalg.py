@@ -325,3 +325,51 @@ def test_two_level_solver_fills_the_lower_blocks_exactly_when_its_product_reads_
     assert np.isnan(s._hess_buf[lower]).all() != mkl
     ref = PrimoSolver(c, hc, linear="direct", backend="splu").solve(hR, ht, rel_tol=1e-10)
     assert abs(r.energy - ref.energy) <= 1e-8 * ref.energy
+
+
+def _swinging_bar_frames(c, hc, angles):
+    x = c.centres[:, 0]
+    a, b = hc[x[hc] < 0], hc[x[hc] > 0]
+    frames = []
+    for ang in angles:
+        R = rodrigues(np.array([np.deg2rad(ang), 0.0, np.deg2rad(0.5 * ang)]))
+        ra, ta = rigid_handle_motion(c, a, np.eye(3))
+        rb, tb = rigid_handle_motion(c, b, R, pivot=c.centres[b].mean(0))
+        frames.append((np.concatenate([ra, rb]), np.concatenate([ta, tb])))
+    return frames
+
+
+def test_auto_preconditioner_switches_to_the_two_level_cycle_when_its_factor_keeps_going_stale(monkeypatch):
+    """precond="auto" below TWO_LEVEL_MIN_CELLS starts on the refreshed factor; a cage swung far every frame
+    refactorises it often and is switched to the two-level cycle for good, reaching the same minima; a cage
+    held near one state keeps the factor, and an explicit "refresh" never switches."""
+    from primo import solver as S
+
+    monkeypatch.setattr(S, "TWO_LEVEL_SWITCH_MIN_CELLS", 10)
+    monkeypatch.setattr(S, "TWO_LEVEL_AFTER_REFRESHES", 3)
+    c, hc, _, _ = bent_bar(12)
+    swing = _swinging_bar_frames(c, hc, [100, -100, 120, -90, 110, -120, 95, -105])
+    auto = PrimoSolver(c, hc, backend="splu")
+    fixed = PrimoSolver(c, hc, backend="splu", precond="refresh")
+    assert auto.precond == "refresh"
+    prev_a = prev_f = None
+    for hR, ht in swing:
+        ra = auto.solve(hR, ht, init=prev_a, rel_tol=1e-10)
+        rf = fixed.solve(hR, ht, init=prev_f, rel_tol=1e-10)
+        assert ra.converged and rf.converged
+        assert abs(ra.energy - rf.energy) <= 1e-7 * rf.energy
+        prev_a, prev_f = ra, rf
+    assert auto.precond == "twolevel" and auto.prec_stats["two_level_from_solve"] is not None
+    assert fixed.precond == "refresh" and fixed.prec_stats["two_level_from_solve"] is None
+    # one state held: a refactorisation or two, never often enough
+    calm = PrimoSolver(c, hc, backend="splu")
+    hR, ht = _swinging_bar_frames(c, hc, [30])[0]
+    prev = None
+    for _ in range(16):
+        prev = calm.solve(hR, ht, init=prev, rel_tol=1e-10)
+    assert calm.precond == "refresh" and calm.prec_stats["two_level_from_solve"] is None
+    # refactorised as often as the switch asks, but over many more solves: less than once every 4 on average
+    for hR, ht in swing[:3]:
+        prev = calm.solve(hR, ht, init=prev, rel_tol=1e-10)
+    assert calm._fine_refreshes >= 3 and calm._fine_refreshes * 4 < calm._solves
+    assert calm.precond == "refresh" and calm.prec_stats["two_level_from_solve"] is None
