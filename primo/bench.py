@@ -182,6 +182,12 @@ def _median_runs(scene, make, repeats, rel_tol, progress=None):
         runs.append(run_animation(scene, s, rel_tol))
         if progress is not None:
             progress.update(1)
+    return _summary(runs, s)
+
+
+def _summary(runs, s):
+    """The statistics of repeated runs of one scene (per-frame medians over the runs); ``s`` the last run's
+    solver."""
     t = np.median(np.stack([r["time"] for r in runs]), axis=0)  # per-frame median over repeats
     c = np.median(np.stack([r["cpu"] for r in runs]), axis=0)
     r0 = runs[-1]
@@ -232,7 +238,8 @@ def bench_main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-reference", action="store_true", help="skip the 1e-12 reference solves")
     p.add_argument("--no-arap", action="store_true", help="skip libigl's ARAP beside every size")
     p.add_argument("--scaling-repeats", type=int, default=2,
-                   help="runs per scaling size not in --cells (per-frame medians over them, as for --repeats)")
+                   help="runs per scaling size, the sizes in turn round after round (per-frame medians over "
+                        "them, as for --repeats)")
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--linear", default="pcg", help="linear step of the chosen configuration")
     p.add_argument("--backend", default="auto", help="back-end of the chosen configuration")
@@ -281,9 +288,9 @@ def _bench(a, command, T_start, tqdm) -> int:
             if gn:
                 cmp[pair]["linear"] = f"{lin} (gauss-newton)"
     # 2. the chosen configuration at every detailed size, with the reference
-    detail = {}
+    detail, scenes_ = {}, {}
     for n in a.cells:
-        sc = base if n == a.cells[0] else arm_scene(V, F, n, a.frames, a.angle)
+        sc = scenes_[n] = base if n == a.cells[0] else arm_scene(V, F, n, a.frames, a.angle)
         with tqdm(total=a.repeats + (0 if a.no_reference else a.frames), desc=f"{n} cells/axis",
                   file=sys.stderr) as bar:
             res = _median_runs(sc, lambda: PrimoSolver(sc.cage, sc.handles, linear=a.linear, backend=a.backend),
@@ -301,20 +308,29 @@ def _bench(a, command, T_start, tqdm) -> int:
         if not a.no_arap:
             res["arap"] = _arap_median(V, F, sc, a.repeats)
         detail[n] = res
-    # 3. scaling
+    # 3. scaling: the sizes' runs interleaved (round k in turn forwards and backwards over the sizes), so that
+    # the host's drift over the minutes of the benchmark reaches every size alike and the fit's ratios
+    # between sizes stay a measurement of the solver
+    scenes = {n: scenes_[n] for n in a.scaling if n in scenes_}
+    for n in a.scaling:
+        if n not in scenes:
+            scenes[n] = arm_scene(V, F, n, a.frames, a.angle)
+    runs = {n: [] for n in a.scaling}
+    last = {}
+    with tqdm(total=len(a.scaling) * a.scaling_repeats, desc="scaling", file=sys.stderr) as bar:
+        for k in range(a.scaling_repeats):
+            for n in (a.scaling if k % 2 == 0 else a.scaling[::-1]):
+                sc = scenes[n]
+                last[n] = PrimoSolver(sc.cage, sc.handles, linear=a.linear, backend=a.backend)
+                runs[n].append(run_animation(sc, last[n], a.rel_tol))
+                bar.update(1)
     scaling = {}
-    with tqdm(total=len(a.scaling), desc="scaling", file=sys.stderr) as bar:
-        for n in a.scaling:
-            if n in detail:
-                scaling[n] = detail[n]
-            else:
-                sc = arm_scene(V, F, n, a.frames, a.angle)
-                scaling[n] = _median_runs(sc, lambda: PrimoSolver(sc.cage, sc.handles, linear=a.linear,
-                                                                  backend=a.backend), a.scaling_repeats, a.rel_tol)
-                scaling[n]["n_cells"] = sc.cage.n_cells
-                if not a.no_arap:
-                    scaling[n]["arap"] = _arap_median(V, F, sc, a.scaling_repeats)
-            bar.update(1)
+    for n in a.scaling:
+        scaling[n] = _summary(runs[n], last[n])
+        scaling[n]["n_cells"] = scenes[n].cage.n_cells
+        if not a.no_arap:
+            scaling[n]["arap"] = detail[n]["arap"] if n in detail else _arap_median(V, F, scenes[n],
+                                                                                    a.scaling_repeats)
 
     # outputs
     hdr = ["table", "cells_per_axis", "n_cells", "linear", "backend", "ms_frame_median", "ms_frame_p90",
@@ -374,7 +390,8 @@ def _bench(a, command, T_start, tqdm) -> int:
               f"Model: {source} ({len(V)} vertices). Feet fixed (bottom 8 % of height), right arm "
               f"(x > 0.55 max x) rotated {a.angle:g} degrees about z through the shoulder over {a.frames} frames; "
               f"each frame warm-started from the last two, stopping at a relative energy decrease of {a.rel_tol:g}. "
-              f"Median over {a.repeats} runs of the per-frame time ({a.scaling_repeats} for the scaling-only sizes); "
+              f"Median over {a.repeats} runs of the per-frame time ({a.scaling_repeats} for the scaling table, "
+              "whose sizes run in turn, round after round); "
               f"one BLAS thread. Machine: {os.cpu_count()} cores, shared with other jobs (absolute times are noisy; "
               "the ratios against ARAP are measured in the same process). The paper: 1.64 s per frame.", "",
               "Solver: Newton on the exact Hessian (Gauss-Newton matrix plus the geometric stiffness of the "
@@ -383,7 +400,8 @@ def _bench(a, command, T_start, tqdm) -> int:
               f"{TWO_LEVEL_MIN_CELLS:,} free cells (`refresh`), by a "
               "single-precision factorisation rotated into each cell's frame, refactorised at the current state "
               "(Gauss-Newton plus the definite part of the geometric stiffness) once the CG steps lost to a stale "
-              "factor reach the cost of a factorisation (factorisations counted: these), and from there on "
+              "factor reach the cost of a factorisation (factorisations counted: these; switched to the "
+              "two-level cycle once it keeps going stale), and from there on "
               "(`twolevel`) by a two-grid cycle over the voxel hierarchy (block Jacobi on the current model, a "
               "coarse correction over rigid 2x2x2 aggregates whose Galerkin matrix is factorised once a frame: "
               "factorisations counted: these); where the Hessian is indefinite (the arm about to snap to "

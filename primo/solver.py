@@ -92,7 +92,8 @@ FORCING_EXPONENT = 0.5
 # iterate's decrement if the quadratic model held), is below this fraction of the stopping test's target:
 # further steps would buy a decrement the next iteration's test does not need. It only ends the last
 # Newton step early; the test itself is unchanged. On the elephant's 457 frames: CG steps 14.4 -> 13.6 a
-# frame, Newton iterations unchanged (4.9).
+# frame, Newton iterations unchanged (4.9). Not with the two-level cycle, whose r.z can be far below
+# r^T H^-1 r: the arm raise at 40 cells then ended a frame 1.1e-4 above its 1e-12 reference (7e-5 without).
 NEXT_DECREMENT_FRACTION = 0.1
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
 ARMIJO_C = 1e-4
@@ -906,6 +907,9 @@ class PrimoSolver:
         else:
             prec = self._prec(Rf)
         refresh = self.precond in ("refresh", "twolevel")
+        # the two-level cycle's r.z can fall short of r^T H^-1 r (primo.multigrid): a bound to aim at only
+        # with a factor
+        aim = self.precond != "twolevel"
         target = self._dec_target
         x = np.zeros_like(b)
         r = b.copy()
@@ -953,7 +957,7 @@ class PrimoSolver:
                 # to x), and r.z estimates the second term; further steps would only refine a bonus step
                 self._dec = bx + rz_new
                 break
-            if 0.5 * rz_new <= NEXT_DECREMENT_FRACTION * target:
+            if aim and 0.5 * rz_new <= NEXT_DECREMENT_FRACTION * target:
                 break  # the next iteration's test will pass (NEXT_DECREMENT_FRACTION): this step is good enough
             p = z + (rz_new / rz) * p
             rz = rz_new

@@ -48,3 +48,28 @@ def test_bench_csv_keeps_its_columns_and_adds_arap_and_cg(tmp_path, monkeypatch)
             assert float(r["cpu_ms_frame_median"]) > 0 and r["load_1min"]  # CPU time and load beside wall time
     md = (tmp_path / "bench.md").read_text()
     assert "PriMO / ARAP" in md and "Load average" in md
+
+
+def test_bench_scaling_sizes_run_in_turn(tmp_path, monkeypatch):
+    """The scaling fit is a ratio across sizes: its runs alternate between the sizes, round after round
+    (forwards, then backwards), so that the host's drift reaches every size alike."""
+    import primo.bench as B
+
+    V, F = small_model()
+    monkeypatch.setattr("primo.bench.load_armadillo", lambda: (V, F, "test sphere"))
+    seen = []
+    run = B.run_animation
+
+    def spy(scene, s, *args, **kw):
+        seen.append(scene.cage.n_cells)
+        return run(scene, s, *args, **kw)
+
+    monkeypatch.setattr(B, "run_animation", spy)
+    code = bench_main(["--cells", "8", "--scaling", "8", "10", "12", "--scaling-repeats", "2", "--frames", "2",
+                       "--repeats", "1", "--backends", "pcg/splu", "--out", str(tmp_path), "--angle", "20",
+                       "--no-reference", "--no-arap"])
+    assert code == 0
+    rows = {r["cells_per_axis"]: int(r["n_cells"]) for r in csv.DictReader(open(tmp_path / "bench.csv"))
+            if r["table"] == "scaling"}
+    n8, n10, n12 = rows["8"], rows["10"], rows["12"]
+    assert seen[-6:] == [n8, n10, n12, n12, n10, n8]
