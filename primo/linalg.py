@@ -404,7 +404,6 @@ class MklPardiso:
         if err.value != 0:
             raise np.linalg.LinAlgError(f"Pardiso phase {phase} failed with error {err.value}")
 
-
     def bsr_product(self, pattern: "BlockPattern") -> "MklBsrProduct | None":
         """The block product ``A x`` on ``pattern`` by the sparse BLAS (None: this MKL lacks it)."""
         return None if self._mv is None else MklBsrProduct(self, pattern)
@@ -448,9 +447,11 @@ class MklBsrProduct:
     """``y = A x`` for BSR block data of one :class:`BlockPattern`, by MKL's ``mkl_sparse_d_mv`` on the
     general matrix (every block is read, both triangles).
 
-    MKL's kernel is vectorised where a compiled loop over 6 x 6 blocks is scalar: on the Armadillo's cages,
-    3-5 times faster than the symmetric kernel that reads half the blocks. One handle is kept for the last
-    data buffer given (a handle costs about as much as a small product); MKL reads the values at every call.
+    MKL's kernel is vectorised where a compiled loop over 6 x 6 blocks is scalar: on the Armadillo's cages
+    3-5 times faster than the symmetric kernel that reads half the blocks when the matrix is in the cache,
+    1.5-2.7 times inside a frame, where it comes from memory. One handle is kept for the last data buffer
+    given (a handle costs about as much as a small product); MKL reads the values at every call. ``x`` and
+    ``out`` must not overlap.
     """
 
     def __init__(self, mkl: MklPardiso, pattern: "BlockPattern"):

@@ -91,8 +91,8 @@ FORCING_EXPONENT = 0.5
 # CG also stops once the decrement left after its iterate, r^T H^-1 r (estimated by r.z; the next Newton
 # iterate's decrement if the quadratic model held), is below this fraction of the stopping test's target:
 # further steps would buy a decrement the next iteration's test does not need. It only ends the last
-# Newton step early; the test itself is unchanged. On the elephant's 457 frames: CG steps 14.4 -> 13.6 a
-# frame, Newton iterations unchanged (4.9). Not with the two-level cycle, whose r.z can be far below
+# Newton step early; the test itself is unchanged. On the elephant's 457 frames, the factor preconditioning
+# them all: CG steps 14.4 -> 13.6 a frame, Newton iterations unchanged (4.9). Not with the two-level cycle, whose r.z can be far below
 # r^T H^-1 r: the arm raise at 40 cells then ended a frame 1.1e-4 above its 1e-12 reference (7e-5 without).
 NEXT_DECREMENT_FRACTION = 0.1
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
@@ -143,9 +143,10 @@ TWO_LEVEL_MIN_CELLS = 4000
 #: switched for good to the two-level cycle once it has been refactorised :data:`TWO_LEVEL_AFTER_REFRESHES`
 #: times and at least once every :data:`TWO_LEVEL_REFRESH_EVERY` solves on average. A factor that keeps going
 #: stale says the cage works far from any one state (an animation driving every bone), where the cycle,
-#: rebuilt every Newton step, costs less than the factorisations; a cage that stays near one state (the arm
-#: raise: a refactorisation or two in 40 frames) keeps the factor, whose solves are cheaper at this size
-#: (results/primo_bench/bench.md).
+#: rebuilt every Newton step, costs less than the factorisations (the elephant's animation: 0.49 of them a
+#: frame, 7-10 % faster in mean on the cycle at 1,520-1,894 free cells); a cage that stays near one state
+#: (the arm raise: one in 60 frames) keeps the factor, whose solves are cheaper at this size (5-15 % at
+#: 1,480-2,250 free cells). results/primo_bench/elephant.md, fifth session.
 TWO_LEVEL_SWITCH_MIN_CELLS = 1000
 TWO_LEVEL_AFTER_REFRESHES = 8
 TWO_LEVEL_REFRESH_EVERY = 4
