@@ -149,24 +149,39 @@ def _smooth(Dinv, r, omega):
 
 
 @_jit
-def _residual(r, Az, dK, z):
-    """``r - (A z + dK z)`` with ``dK`` (nf, 3, 3) on every cell's rotation part (none if empty)."""
-    out = r - Az
-    for k in range(dK.shape[0]):
+def _post_smooth(Dinv, r, Az, dK, z, omega):
+    """``z += omega D^-1 (r - A z - dK z)`` in place, cell by cell (the residual's vector never made), with
+    ``dK`` (nf, 3, 3) on every cell's rotation part (none if empty)."""
+    nf = Dinv.shape[0]
+    e = np.empty(6)
+    for k in range(nf):
         o = 6 * k
-        for a in range(3):
-            out[o + a] -= dK[k, a, 0] * z[o] + dK[k, a, 1] * z[o + 1] + dK[k, a, 2] * z[o + 2]
-    return out
+        for a in range(6):
+            e[a] = r[o + a] - Az[o + a]
+        if dK.shape[0]:
+            for a in range(3):
+                e[a] -= dK[k, a, 0] * z[o] + dK[k, a, 1] * z[o + 1] + dK[k, a, 2] * z[o + 2]
+        for a in range(6):
+            acc = 0.0
+            for b in range(6):
+                acc += Dinv[k, a, b] * e[b]
+            z[o + a] += omega * acc
 
 
 @_jit
-def _restrict(r, agg, d, na):
-    """``P^T r``: per aggregate ``(sum w + d x v, sum v)`` over its cells' ``(w, v)`` parts of ``r``."""
+def _restrict_residual(r, Az, dK, z, agg, d, na):
+    """``P^T (r - A z - dK z)``: per aggregate ``(sum e_w + d x e_v, sum e_v)`` over its cells' parts of the
+    residual ``e``, made cell by cell (its vector never made)."""
     out = np.zeros(6 * na)
     for i in range(agg.shape[0]):
         o, O = 6 * i, 6 * agg[i]
-        rw0, rw1, rw2 = r[o], r[o + 1], r[o + 2]
-        rv0, rv1, rv2 = r[o + 3], r[o + 4], r[o + 5]
+        rw0, rw1, rw2 = r[o] - Az[o], r[o + 1] - Az[o + 1], r[o + 2] - Az[o + 2]
+        if dK.shape[0]:
+            z0, z1, z2 = z[o], z[o + 1], z[o + 2]
+            rw0 -= dK[i, 0, 0] * z0 + dK[i, 0, 1] * z1 + dK[i, 0, 2] * z2
+            rw1 -= dK[i, 1, 0] * z0 + dK[i, 1, 1] * z1 + dK[i, 1, 2] * z2
+            rw2 -= dK[i, 2, 0] * z0 + dK[i, 2, 1] * z1 + dK[i, 2, 2] * z2
+        rv0, rv1, rv2 = r[o + 3] - Az[o + 3], r[o + 4] - Az[o + 4], r[o + 5] - Az[o + 5]
         out[O] += rw0 + d[i, 1] * rv2 - d[i, 2] * rv1
         out[O + 1] += rw1 + d[i, 2] * rv0 - d[i, 0] * rv2
         out[O + 2] += rw2 + d[i, 0] * rv1 - d[i, 1] * rv0
@@ -362,11 +377,11 @@ class TwoLevel:
         """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""
         p, A, Az, w = self.pattern, self._data, self._Az, SMOOTHER_DAMPING
         z = _smooth(self._Dinv, r, w)
-        rc = _restrict(_residual(r, p.matvec(A, z, Az), self._dK, z), self.agg, self._d, self.n_aggregates)
+        rc = _restrict_residual(r, p.matvec(A, z, Az), self._dK, z, self.agg, self._d, self.n_aggregates)
         if self._Q is None:
             xc = self.fac.solve(rc)
         else:  # the factor's frame: Dc Ac^-1 Dc^T with Dc = blockdiag(Q_I, Q_I)
             xc = rotate_pairs(self.fac.solve(rotate_pairs(rc, self._Q, False)), self._Q, True)
         _prolong_add(xc, self.agg, self._d, z)
-        z += _smooth(self._Dinv, _residual(r, p.matvec(A, z, Az), self._dK, z), w)
+        _post_smooth(self._Dinv, r, p.matvec(A, z, Az), self._dK, z, w)
         return z
