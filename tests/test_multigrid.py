@@ -125,6 +125,32 @@ def test_solver_with_the_two_level_preconditioner_reaches_the_same_minimum():
     assert np.abs(out["twolevel"].R - out["refresh"].R).max() <= 1e-5
 
 
+@pytest.mark.parametrize("precond", ["twolevel", "refresh"])
+def test_cg_aims_at_the_next_decrement_with_a_factor_only(precond, monkeypatch):
+    """CG's early stop at a small enough next decrement (NEXT_DECREMENT_FRACTION) trusts r.z, which the
+    two-level cycle can make far too small: on the cycle the rule must never fire (iterates unchanged by
+    the fraction, even at 1e6), with a factor it must (fewer CG steps at 1.0 than at 0)."""
+    from primo import solver as S
+
+    c = box_cage((12, 3, 3), h=1.0, origin=(-6.0, -1.5, -1.5))
+    x = c.centres[:, 0]
+    a, b = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
+    Rb = rodrigues(np.array([0.0, 0.0, np.deg2rad(90.0)]))
+    ra, ta = rigid_handle_motion(c, a, np.eye(3))
+    rb, tb = rigid_handle_motion(c, b, Rb, pivot=c.centres[b].mean(0))
+    runs = []
+    for frac in (0.0, 1e6 if precond == "twolevel" else 1.0):
+        monkeypatch.setattr(S, "NEXT_DECREMENT_FRACTION", frac)
+        r = PrimoSolver(c, np.r_[a, b], precond=precond).solve(np.concatenate([ra, rb]), np.concatenate([ta, tb]),
+                                                              rel_tol=1e-8)
+        assert r.converged
+        runs.append(r)
+    if precond == "twolevel":
+        assert runs[1].inner_iterations == runs[0].inner_iterations and np.array_equal(runs[1].R, runs[0].R)
+    else:
+        assert runs[1].inner_iterations < runs[0].inner_iterations
+
+
 def test_auto_takes_the_two_level_cycle_on_large_cages_only():
     from primo.solver import TWO_LEVEL_MIN_CELLS
 
