@@ -145,7 +145,7 @@ TWO_LEVEL_MIN_CELLS = 4000
 #: stale says the cage works far from any one state (an animation driving every bone), where the cycle,
 #: rebuilt every Newton step, costs less than the factorisations (the elephant's animation: 0.49 of them a
 #: frame, 7-10 % faster in mean on the cycle at 1,520-1,894 free cells); a cage that stays near one state
-#: (the arm raise: one in 60 frames) keeps the factor, whose solves are cheaper at this size (5-15 % at
+#: (the arm raise: one in 60 frames) keeps the factor, whose solves are cheaper at this size (3-18 % at
 #: 1,480-2,250 free cells). results/primo_bench/elephant.md, fifth session.
 TWO_LEVEL_SWITCH_MIN_CELLS = 1000
 TWO_LEVEL_AFTER_REFRESHES = 8
