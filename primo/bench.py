@@ -261,8 +261,11 @@ def bench_main(argv: list[str] | None = None) -> int:
 
 
 def _arap_median(V, F, scene, repeats):
-    ts = [arap_animation(V, F, scene)["time"] for _ in range(repeats)]
-    t = np.median(np.stack(ts), axis=0)
+    return _arap_summary([arap_animation(V, F, scene)["time"] for _ in range(repeats)])
+
+
+def _arap_summary(ts):
+    t = np.median(np.stack(ts), axis=0)  # per-frame median over the runs
     return {"ms_frame": 1e3 * float(np.median(t)), "ms_frame_mean": 1e3 * float(np.mean(t))}
 
 
@@ -315,7 +318,9 @@ def _bench(a, command, T_start, tqdm) -> int:
     for n in a.scaling:
         if n not in scenes:
             scenes[n] = arm_scene(V, F, n, a.frames, a.angle)
+    # (ARAP beside each run, so that the ratio column compares runs made next to each other)
     runs = {n: [] for n in a.scaling}
+    arap_runs = {n: [] for n in a.scaling}
     last = {}
     with tqdm(total=len(a.scaling) * a.scaling_repeats, desc="scaling", file=sys.stderr) as bar:
         for k in range(a.scaling_repeats):
@@ -323,14 +328,15 @@ def _bench(a, command, T_start, tqdm) -> int:
                 sc = scenes[n]
                 last[n] = PrimoSolver(sc.cage, sc.handles, linear=a.linear, backend=a.backend)
                 runs[n].append(run_animation(sc, last[n], a.rel_tol))
+                if not a.no_arap:
+                    arap_runs[n].append(arap_animation(V, F, sc)["time"])
                 bar.update(1)
     scaling = {}
     for n in a.scaling:
         scaling[n] = _summary(runs[n], last[n])
         scaling[n]["n_cells"] = scenes[n].cage.n_cells
         if not a.no_arap:
-            scaling[n]["arap"] = detail[n]["arap"] if n in detail else _arap_median(V, F, scenes[n],
-                                                                                    a.scaling_repeats)
+            scaling[n]["arap"] = _arap_summary(arap_runs[n])
 
     # outputs
     hdr = ["table", "cells_per_axis", "n_cells", "linear", "backend", "ms_frame_median", "ms_frame_p90",
