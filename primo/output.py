@@ -89,9 +89,15 @@ def _reason(exc: OSError) -> str:
 
 def read_marker(folder: str | os.PathLike) -> dict | None:
     """The marker of a folder primo wrote, or None (absent, unreadable or not primo's)."""
+    try:  # the marker itself: never through a link, and a FIFO or device is not waited on
+        fd = os.open(Path(folder) / MARKER, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return None
     try:
-        with open(Path(folder) / MARKER, encoding="utf-8") as fh:
-            m = json.load(fh)
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                return None
+            m = json.loads(fh.read().decode("utf-8"))
     except (OSError, ValueError):
         return None
     if not isinstance(m, dict) or m.get("written_by") != "primo" or not isinstance(m.get("entries"), list):
@@ -501,9 +507,10 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
     A temporary folder nobody holds locked is dead and removed. A ``.NAME.old-*``
     folder (the previous result, moved aside by a publish that was killed
     half-way) is moved back when ``out`` is missing, else removed. Only real
-    folders that carry primo's marker are removed (a temporary folder gets a
-    provisional one when it is made): a file, link, device or unmarked folder
-    that merely has such a name is left alone, and said so.
+    folders that carry primo's marker (a regular file, not a link) are moved
+    back or removed (a temporary folder gets a provisional one when it is
+    made): a file, link, device or unmarked folder that merely has such a name
+    is left alone, and said so.
 
     Returns
     -------
@@ -530,19 +537,28 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
         if not is_dir:
             said.append(f"left alone {p}: named like primo's leftovers but not a folder primo made")
             continue
+        if not mt["old"] and _is_locked(p):
+            continue
+        if read_marker(p) is None:
+            # unmarked: not primo's to move or remove (a folder replaced with --force and moved aside by a publish
+            # killed half-way is the user's, and is said so)
+            hint = (f"if it is the folder you replaced with --force, move it back to {out} yourself" if mt["old"]
+                    else "remove it yourself")
+            said.append(f"left alone {p}: it has no primo marker (a leftover of an older primo, or not primo's); "
+                        f"{hint}")
+            continue
         if mt["old"] and not os.path.lexists(out):
             try:
                 _move_to_absent(p, out)  # moves the folder back; out is absent (checked under the lock)
             except OSError as exc:  # something appeared at out meanwhile: replace nothing
                 said.append(f"left alone {p}: could not move it back to {out} ({_reason(exc)})")
                 continue
+            if _identity_or_none(out) != ident:  # swapped for another since it was checked: put it back
+                with contextlib.suppress(OSError):
+                    _move_to_absent(out, p)
+                said.append(f"left alone {p}: it was replaced while primo checked it")
+                continue
             said.append(f"restored the previous result {out} from {n} (left by a killed run)")
-            continue
-        if not mt["old"] and _is_locked(p):
-            continue
-        if read_marker(p) is None:
-            said.append(f"left alone {p}: it has no primo marker (a leftover of an older primo, or not primo's); "
-                        "remove it yourself")
             continue
         if mt["old"]:
             try:

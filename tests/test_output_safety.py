@@ -287,17 +287,21 @@ def test_things_merely_named_like_leftovers_are_left_alone(tmp_path):
     assert (tmp_path / ".o.999998-0123abcd.tmp").is_symlink() and (tmp_path / ".o.old-999997").is_symlink()
     assert (theirs / "keep.txt").read_text() == "mine" and (unmarked / "keep.txt").read_text() == "mine"
     assert (tmp_path / ".o.old-999995").is_dir() and (out / "a").read_text() == "1"
-    # with the output gone, the moved-aside folder goes back in its place (moving, replacing nothing); a
-    # moved-aside link is not "restored"
+    # with the output gone, a moved-aside result of primo's goes back in its place (moving, replacing nothing);
+    # neither an unmarked folder of that name (a user's, even one replaced with --force) nor a link is moved
     shutil.rmtree(out)
-    clean_leftovers(out)
-    assert out.is_dir() and not out.is_symlink() and not (tmp_path / ".o.old-999995").exists()
-    assert (tmp_path / ".o.old-999997").is_symlink()
+    with atomic_dir(tmp_path / "p") as tmp:
+        (tmp / "a").write_text("old")
+    os.rename(tmp_path / "p", tmp_path / ".o.old-999993")
+    notes = clean_leftovers(out)
+    assert out.is_dir() and not out.is_symlink() and (out / "a").read_text() == "old"
+    assert (tmp_path / ".o.old-999995").is_dir() and (tmp_path / ".o.old-999997").is_symlink()
+    assert any(".o.old-999995" in n and "move it back" in n for n in notes), notes
     # and a run beside them publishes, touching none of them
     with atomic_dir(out) as tmp:
         (tmp / "a").write_text("2")
     assert (out / "a").read_text() == "2" and (theirs / "keep.txt").read_text() == "mine"
-    assert len(beside(out)) == 5
+    assert len(beside(out)) == 6
 
 
 def test_the_lock_file_is_removed_only_if_it_is_still_the_one_held(tmp_path):
@@ -311,6 +315,55 @@ def test_the_lock_file_is_removed_only_if_it_is_still_the_one_held(tmp_path):
         os.unlink(lp)
         lp.symlink_to(target)  # someone put a link in its place meanwhile
     assert lp.is_symlink() and target.read_text() == "keep"
+
+
+@pytest.mark.parametrize("marker", ["link", "fifo"])
+def test_a_folder_whose_marker_is_a_link_or_a_fifo_is_not_primos(tmp_path, marker):
+    """A marker is primo's only as a regular file: a link to a real marker does not make a folder primo's
+    (it would be removed as a leftover), and a FIFO is not waited on (the run would hang)."""
+    from primo.output import MARKER, read_marker
+
+    with atomic_dir(tmp_path / "real") as tmp:
+        (tmp / "a").write_text("1")
+    old = tmp_path / ".o.old-999991"
+    old.mkdir()
+    (old / "mine.txt").write_text("keep")
+    if marker == "link":
+        (old / MARKER).symlink_to(tmp_path / "real" / MARKER)
+    else:
+        os.mkfifo(old / MARKER)
+    assert read_marker(old) is None
+    os.mkdir(tmp_path / "o")  # out exists: a marked leftover would be removed
+    notes = clean_leftovers(tmp_path / "o")
+    assert len(notes) == 1 and notes[0].startswith("left alone"), notes
+    assert (old / "mine.txt").read_text() == "keep"
+
+
+def test_a_leftover_swapped_while_it_is_restored_is_put_back(tmp_path, monkeypatch):
+    import primo.output as output
+
+    out = tmp_path / "o"
+    with atomic_dir(tmp_path / "p") as tmp:
+        (tmp / "a").write_text("old")
+    old = tmp_path / ".o.old-999990"
+    os.rename(tmp_path / "p", old)
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "mine.txt").write_text("keep")
+    move = output._move_to_absent
+
+    def swap_then_move(src, dst):  # another program swaps its folder in under the checked name first
+        if Path(src) == old and not (tmp_path / "swapped").exists():
+            (tmp_path / "swapped").write_text("")
+            os.rename(old, tmp_path / "was-old")
+            os.rename(theirs, old)
+        return move(src, dst)
+
+    monkeypatch.setattr(output, "_move_to_absent", swap_then_move)
+    notes = clean_leftovers(out)
+    monkeypatch.undo()
+    assert not out.exists() and (old / "mine.txt").read_text() == "keep", notes
+    assert len(notes) == 1 and "replaced while primo checked it" in notes[0]
 
 
 def test_a_previous_result_moved_aside_is_restored(tmp_path):
