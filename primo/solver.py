@@ -336,7 +336,7 @@ class PrimoSolver:
         self._refresh_cost_given = refresh_cost
         self._Rref = None  # rotations at which the preconditioner was last factorised (None: the rest state)
         self.prec_stats = {"refreshes": 0, "refresh_s": 0.0, "two_level_from_solve": None}
-        self._solves = self._fine_refreshes = 0  # Gauss-Newton solves, and the fine factor's refreshes in them
+        self._solves = 0  # Gauss-Newton solves (the switch's rate of refreshes)
         self._cg_waste = 0  # CG steps beyond each Newton step's first since the last factorisation
         self.fac = make_factorization(self.pattern, backend, single=precond_single and linear != "direct")
         self.backend = self.fac.name
@@ -881,9 +881,8 @@ class PrimoSolver:
         self.fac.factor(gn)
         self._Rref = Rf.copy()
         self._count_refresh(tic)
-        self._fine_refreshes += 1
-        if self._may_switch and self._fine_refreshes >= TWO_LEVEL_AFTER_REFRESHES \
-                and self._fine_refreshes * TWO_LEVEL_REFRESH_EVERY >= self._solves:
+        done = self.prec_stats["refreshes"]  # all the fine factor's: the cycle, counted too, is not in use yet
+        if self._may_switch and done >= TWO_LEVEL_AFTER_REFRESHES and done * TWO_LEVEL_REFRESH_EVERY >= self._solves:
             self._make_two_level()  # from the next Newton step on (this one goes on with the new factor)
             self.prec_stats["two_level_from_solve"] = self._solves
             self._may_switch = False

@@ -371,5 +371,5 @@ def test_auto_preconditioner_switches_to_the_two_level_cycle_when_its_factor_kee
     # refactorised as often as the switch asks, but over many more solves: less than once every 4 on average
     for hR, ht in swing[:3]:
         prev = calm.solve(hR, ht, init=prev, rel_tol=1e-10)
-    assert calm._fine_refreshes >= 3 and calm._fine_refreshes * 4 < calm._solves
+    assert calm.prec_stats["refreshes"] >= 3 and calm.prec_stats["refreshes"] * 4 < calm._solves
     assert calm.precond == "refresh" and calm.prec_stats["two_level_from_solve"] is None

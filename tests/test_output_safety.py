@@ -290,9 +290,7 @@ def test_things_merely_named_like_leftovers_are_left_alone(tmp_path):
     # with the output gone, a moved-aside result of primo's goes back in its place (moving, replacing nothing);
     # neither an unmarked folder of that name (a user's, even one replaced with --force) nor a link is moved
     shutil.rmtree(out)
-    with atomic_dir(tmp_path / "p") as tmp:
-        (tmp / "a").write_text("old")
-    os.rename(tmp_path / "p", tmp_path / ".o.old-999993")
+    _moved_aside(tmp_path, "999993")
     notes = clean_leftovers(out)
     assert out.is_dir() and not out.is_symlink() and (out / "a").read_text() == "old"
     assert (tmp_path / ".o.old-999995").is_dir() and (tmp_path / ".o.old-999997").is_symlink()
@@ -315,6 +313,15 @@ def test_the_lock_file_is_removed_only_if_it_is_still_the_one_held(tmp_path):
         os.unlink(lp)
         lp.symlink_to(target)  # someone put a link in its place meanwhile
     assert lp.is_symlink() and target.read_text() == "keep"
+
+
+def _moved_aside(tmp_path, n):
+    """A result of primo's moved aside as ``.o.old-N``, as a publish killed half-way leaves it (holds a = old)."""
+    with atomic_dir(tmp_path / "p") as tmp:
+        (tmp / "a").write_text("old")
+    old = tmp_path / f".o.old-{n}"
+    os.rename(tmp_path / "p", old)
+    return old
 
 
 @pytest.mark.parametrize("marker", ["link", "fifo"])
@@ -343,10 +350,7 @@ def test_a_leftover_swapped_while_it_is_restored_is_put_back(tmp_path, monkeypat
     import primo.output as output
 
     out = tmp_path / "o"
-    with atomic_dir(tmp_path / "p") as tmp:
-        (tmp / "a").write_text("old")
-    old = tmp_path / ".o.old-999990"
-    os.rename(tmp_path / "p", old)
+    old = _moved_aside(tmp_path, "999990")
     theirs = tmp_path / "theirs"
     theirs.mkdir()
     (theirs / "mine.txt").write_text("keep")
@@ -753,10 +757,7 @@ def test_a_moved_aside_result_someone_added_to_is_left_alone(tmp_path):
     out = tmp_path / "o"
     with atomic_dir(out) as tmp:
         (tmp / "a").write_text("1")
-    with atomic_dir(tmp_path / "p") as tmp:
-        (tmp / "a").write_text("old")
-    old = tmp_path / ".o.old-999993"
-    os.rename(tmp_path / "p", old)  # a result moved aside by a publish killed half-way ...
+    old = _moved_aside(tmp_path, "999993")  # a result moved aside by a publish killed half-way ...
     (old / "notes.txt").write_text("mine")  # ... that its owner has since written into
     notes = clean_leftovers(out)
     assert len(notes) == 1 and notes[0].startswith("left alone") and "notes.txt" in notes[0], notes
@@ -866,10 +867,7 @@ def test_a_leftover_replaced_while_it_is_checked_is_left_alone(tmp_path, monkeyp
     import primo.output as output
 
     out = tmp_path / "o"
-    with atomic_dir(tmp_path / "p") as tmp:
-        (tmp / "a").write_text("old")
-    old = tmp_path / ".o.old-999992"
-    os.rename(tmp_path / "p", old)
+    old = _moved_aside(tmp_path, "999992")
     os.mkdir(out)  # out exists: the moved-aside result would be removed ...
     with atomic_dir(tmp_path / "q") as tmp:
         (tmp / "a").write_text("q")
