@@ -332,7 +332,7 @@ def _rcrt_into(R, i, C, k, j, tmp, out):
 
 @_jit
 def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale,
-           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K, out, upper_only=False):
+           fmap, ff, diag_slot, off_slot, offT_slot, nblocks, K, add_K, out):
     """The free cells' Gauss-Newton matrix written straight into BSR block data (nblocks, 6, 6).
 
     The same blocks as :func:`gn_blocks` restricted to the free cells (``D[free]``, ``O[ff]``) and placed
@@ -357,12 +357,7 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
         Written into and returned when it has the data's shape (a buffer kept from call to call: a fresh
         array of tens of megabytes costs its page faults every time, as much as the assembly); else a new
         array is returned.
-    upper_only : bool
-        Write the diagonal blocks and, of each pair's two blocks, the one above the diagonal only (what
-        :meth:`primo.linalg.BlockPattern.matvec`, Pardiso and the two-level cycle read): a third fewer
-        bytes written, and the lower twins' memory is never touched. The other slots keep what they held.
     """
-    n = R.shape[0]
     # every block is written whole below (each slot once: the pattern's pairs are distinct), so no clearing
     # pass over the tens of megabytes first
     if out.shape[0] == nblocks and out.shape[1] == 6 and out.shape[2] == 6:
@@ -374,7 +369,27 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
     bp = np.empty(3)
     bq = np.empty(3)
     two = 2.0 * scale
-    for i in range(n):
+    _gn_diagonal(R, Ksum, asum, count, scale, sc, sq, sscale, fmap, diag_slot, K, add_K, data)
+    for q in range(ff.shape[0]):
+        f = ff[q]
+        i, j = fi[f], fj[f]
+        _rcrt_into(R, i, Kij, f, j, tmp, C)
+        for r in range(3):
+            bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
+            bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
+        _set_block(data, off_slot[q], C, bp, bq, 1.0, True, -two)
+        _set_block(data, offT_slot[q], C, bq, bp, 1.0, False, -two)  # its transpose, the same values to the bit
+    return data
+
+
+@_inline
+def _gn_diagonal(R, Ksum, asum, count, scale, sc, sq, sscale, fmap, diag_slot, K, add_K, data):
+    """The free cells' diagonal blocks (faces, soft points and ``K`` if ``add_K``) into ``data[diag_slot]``."""
+    C = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    bp = np.empty(3)
+    two = 2.0 * scale
+    for i in range(R.shape[0]):
         k = fmap[i]
         if k < 0:
             continue
@@ -387,19 +402,6 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
             for r in range(3):
                 for c in range(3):
                     data[sd, r, c] += K[k, r, c]
-    for q in range(ff.shape[0]):
-        f = ff[q]
-        i, j = fi[f], fj[f]
-        so, st = off_slot[q], offT_slot[q]
-        _rcrt_into(R, i, Kij, f, j, tmp, C)
-        for r in range(3):
-            bp[r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
-            bq[r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
-        lower = fmap[i] > fmap[j]  # the pair's own block (i, j) lies below the diagonal
-        if not (upper_only and lower):
-            _set_block(data, so, C, bp, bq, 1.0, True, -two)
-        if not (upper_only and not lower):  # its transpose (j, i), the same values to the bit
-            _set_block(data, st, C, bq, bp, 1.0, False, -two)
     for s in range(sc.shape[0]):
         i = sc[s]
         k = fmap[i]
@@ -411,7 +413,38 @@ def gn_bsr(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, ssc
             for c in range(3):
                 C[r, c] = bp[r] * bp[c]
         _put_block(data, diag_slot[k], C, bp, bp, 1.0, False, 2.0 * sscale[s])
-    return data
+
+
+@_jit
+def gn_pairs(R, Ksum, asum, count, fi, fj, Kij, abar_i, abar_j, scale, sc, sq, sscale, fmap, ff, K, add_K, D, Q):
+    """The free cells' Gauss-Newton matrix as :class:`primo.linalg.PairMatrix` arrays, written into ``D`` and
+    ``Q``: the diagonal blocks as :func:`gn_bsr` makes them, and each coupled pair's block as its 15
+    parameters, a third of the bytes.
+
+    Parameters
+    ----------
+    R ... ff, K, add_K
+        As :func:`gn_bsr`.
+    D : (nf, 6, 6) float64
+        Written with the free cells' diagonal blocks.
+    Q : (p, 15) float64
+        Written with pair ``q``'s ``(C, p, q)``: ``C = R_i K_f R_j^T`` row by row, ``p = R_i abar_i``,
+        ``q = R_j abar_j`` of its face ``f = ff[q]`` between cells ``i = fi[f]`` and ``j = fj[f]``. Its
+        block is then ``f [[tr(C) I - C^T, [p]x], [-[q]x, I]]`` with ``f = -2 scale``, the block
+        :func:`gn_bsr` writes at ``off_slot[q]``.
+    """
+    _gn_diagonal(R, Ksum, asum, count, scale, sc, sq, sscale, fmap, np.arange(D.shape[0]), K, add_K, D)
+    tmp = np.empty((3, 3))
+    C = np.empty((3, 3))
+    for q in range(ff.shape[0]):
+        f = ff[q]
+        i, j = fi[f], fj[f]
+        _rcrt_into(R, i, Kij, f, j, tmp, C)
+        for r in range(3):
+            for c in range(3):
+                Q[q, 3 * r + c] = C[r, c]
+            Q[q, 9 + r] = R[i, r, 0] * abar_i[f, 0] + R[i, r, 1] * abar_i[f, 1] + R[i, r, 2] * abar_i[f, 2]
+            Q[q, 12 + r] = R[j, r, 0] * abar_j[f, 0] + R[j, r, 1] * abar_j[f, 1] + R[j, r, 2] * abar_j[f, 2]
 
 
 @_jit

@@ -264,7 +264,7 @@ class CouplingEnergy:
         return D, O
 
     def hessian_bsr(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None,
-                    out: np.ndarray | None = None, upper_only: bool = False) -> np.ndarray:
+                    out: np.ndarray | None = None) -> np.ndarray:
         """The free cells' Gauss-Newton matrix as BSR block data of ``pattern`` (nblocks, 6, 6).
 
         Parameters
@@ -279,9 +279,6 @@ class CouplingEnergy:
             Added to the diagonal blocks' rotation part (the geometric stiffness: the exact Hessian).
         out : (nblocks, 6, 6) float64, optional
             A buffer to write the result into (compiled path; it is returned), reused from call to call.
-        upper_only : bool
-            Compiled path: the diagonal blocks and the blocks above the diagonal only, the others left as
-            they were (:func:`primo.assembly.gn_bsr`); the numpy path writes every block anyway.
         """
         if not self.compiled:
             D, O = self.hessian_blocks(R)
@@ -295,8 +292,36 @@ class CouplingEnergy:
                                 c["fj"], c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"],
                                 self.sscale, np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64),
                                 pattern.diag_slot, pattern.off_slot, pattern.offT_slot, pattern.nblocks, Kc,
-                                K is not None, np.zeros((0, 6, 6)) if out is None else out, bool(upper_only))
+                                K is not None, np.zeros((0, 6, 6)) if out is None else out)
 
+
+    def hessian_pairs(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None,
+                      out=None):
+        """The free cells' Gauss-Newton matrix as a :class:`primo.linalg.PairMatrix` on ``pattern``: the
+        matrix of :meth:`hessian_bsr` with each coupled pair's blocks kept as their 15 parameters (compiled
+        path only: :func:`primo.assembly.gn_pairs`).
+
+        Parameters
+        ----------
+        R, fmap, ff, pattern, K
+            As :meth:`hessian_bsr`.
+        out : primo.linalg.PairMatrix, optional
+            Rewritten in place and returned (its arrays are kept from call to call), if it is on ``pattern``.
+        """
+        from .linalg import PairMatrix
+
+        if not self.compiled:
+            raise RuntimeError("hessian_pairs needs the compiled energy (numba)")
+        if out is None or out.pattern is not pattern:
+            out = PairMatrix(pattern, np.empty((pattern.n, 6, 6)), np.empty((pattern.p, 15)), -2.0 * self.scale)
+        c = self._cdata
+        Kc = np.zeros((0, 3, 3)) if K is None else np.ascontiguousarray(K, np.float64)
+        self._asm.gn_pairs(np.ascontiguousarray(R, np.float64), c["Ksum"], c["asum"], c["count"], c["fi"], c["fj"],
+                           c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"], self.sscale,
+                           np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64), Kc,
+                           K is not None, out.D, out.Q)
+        out.f = -2.0 * self.scale
+        return out
 
 def _numba_available() -> bool:
     import importlib.util

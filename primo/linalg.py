@@ -3,7 +3,9 @@
 The Gauss-Newton matrix of a cage always has the same sparsity: one 6x6
 block per free cell and two per coupled pair of free cells. :class:`BlockPattern`
 computes once where every block lands in a BSR and a CSR array, so that a
-per-iteration fill is two fancy assignments and one gather.
+per-iteration fill is two fancy assignments and one gather. :class:`PairMatrix`
+holds the same matrix with each pair's two blocks as the 15 numbers they are
+made of, for the solvers that only multiply by it.
 
 Back-ends (:func:`make_factorization`), all for symmetric positive definite matrices:
 
@@ -129,6 +131,11 @@ class BlockPattern:
         return out
 
     @functools.cached_property
+    def pair_ends(self) -> tuple[np.ndarray, np.ndarray]:
+        """The cells (i, j) of every pair, as two contiguous int64 arrays (p,)."""
+        return np.ascontiguousarray(self.pairs[:, 0]), np.ascontiguousarray(self.pairs[:, 1])
+
+    @functools.cached_property
     def _mkl_product(self):
         try:
             return mkl_library().bsr_product(self)
@@ -181,6 +188,114 @@ def _sym_matvec6_py(data, indptr, indices, x, y):
 
 _sym_matvec6 = _sym_matvec6_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False)(
     _sym_matvec6_py)
+
+
+def _pair_matvec_py(D, Q, f, pi, pj, x, y):
+    """``y = A x`` for :class:`PairMatrix` arrays: every diagonal block, then every pair's two blocks from
+    its 15 parameters (read once for both)."""
+    for k in range(D.shape[0]):
+        o = 6 * k
+        for a in range(6):
+            acc = 0.0
+            for b in range(6):
+                acc += D[k, a, b] * x[o + b]
+            y[o + a] = acc
+    for q in range(Q.shape[0]):
+        i, j = 6 * pi[q], 6 * pj[q]
+        c0, c1, c2, c3, c4, c5, c6, c7, c8 = (Q[q, 0], Q[q, 1], Q[q, 2], Q[q, 3], Q[q, 4], Q[q, 5], Q[q, 6],
+                                              Q[q, 7], Q[q, 8])
+        p0, p1, p2, q0, q1, q2 = Q[q, 9], Q[q, 10], Q[q, 11], Q[q, 12], Q[q, 13], Q[q, 14]
+        tr = c0 + c4 + c8
+        wi0, wi1, wi2, ti0, ti1, ti2 = x[i], x[i + 1], x[i + 2], x[i + 3], x[i + 4], x[i + 5]
+        wj0, wj1, wj2, tj0, tj1, tj2 = x[j], x[j + 1], x[j + 2], x[j + 3], x[j + 4], x[j + 5]
+        # block (i, j) = f [[tr I - C^T, [p]x], [-[q]x, I]] times x_j
+        y[i] += f * (tr * wj0 - (c0 * wj0 + c3 * wj1 + c6 * wj2) + (p1 * tj2 - p2 * tj1))
+        y[i + 1] += f * (tr * wj1 - (c1 * wj0 + c4 * wj1 + c7 * wj2) + (p2 * tj0 - p0 * tj2))
+        y[i + 2] += f * (tr * wj2 - (c2 * wj0 + c5 * wj1 + c8 * wj2) + (p0 * tj1 - p1 * tj0))
+        y[i + 3] += f * (tj0 - (q1 * wj2 - q2 * wj1))
+        y[i + 4] += f * (tj1 - (q2 * wj0 - q0 * wj2))
+        y[i + 5] += f * (tj2 - (q0 * wj1 - q1 * wj0))
+        # its transpose (j, i) = f [[tr I - C, [q]x], [-[p]x, I]] times x_i
+        y[j] += f * (tr * wi0 - (c0 * wi0 + c1 * wi1 + c2 * wi2) + (q1 * ti2 - q2 * ti1))
+        y[j + 1] += f * (tr * wi1 - (c3 * wi0 + c4 * wi1 + c5 * wi2) + (q2 * ti0 - q0 * ti2))
+        y[j + 2] += f * (tr * wi2 - (c6 * wi0 + c7 * wi1 + c8 * wi2) + (q0 * ti1 - q1 * ti0))
+        y[j + 3] += f * (ti0 - (p1 * wi2 - p2 * wi1))
+        y[j + 4] += f * (ti1 - (p2 * wi0 - p0 * wi2))
+        y[j + 5] += f * (ti2 - (p0 * wi1 - p1 * wi0))
+
+
+_pair_matvec = _pair_matvec_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False)(
+    _pair_matvec_py)
+
+
+class PairMatrix:
+    """A symmetric matrix of 6 x 6 blocks on a :class:`BlockPattern` whose off-diagonal blocks are PriMO's
+    Gauss-Newton coupling blocks, each kept as its 15 parameters instead of the 72 numbers of the block and
+    its transpose.
+
+    Pair ``q`` of the pattern, cells ``(i, j) = pattern.pairs[q]``, has the blocks
+
+        B_ij = f [[tr(C) I - C^T, [p]x], [-[q]x, I]],    B_ji = B_ij^T,
+
+    with ``Q[q] = (C row by row, p, q)`` ((15,): 3 x 3 ``C``, then the 3-vectors ``p`` and ``q``;
+    ``[v]x`` is the cross-product matrix) and one ``f`` for all. A face's coupling has this form
+    whatever the rotations (:func:`primo.assembly.gn_pairs`). Against the BSR data the matrix is a third
+    of the bytes, written once per Newton step and read once per product for both blocks of a pair: on
+    the cages whose matrix leaves the cache the product is that much less memory traffic.
+
+    Parameters
+    ----------
+    pattern : BlockPattern
+    D : (n, 6, 6) float64
+        The diagonal blocks, in the pattern's cell order.
+    Q : (p, 15) float64
+        The pairs' parameters, in the pattern's pair order.
+    f : float
+        The pairs' common factor.
+
+    Examples
+    --------
+    >>> P = BlockPattern(2, [[0, 1]])
+    >>> A = PairMatrix(P, np.stack([4 * np.eye(6)] * 2), np.arange(15.0)[None] / 10, -1.0)
+    >>> bool(np.allclose(A.matvec(np.ones(12)), P.bsr(A.bsr_data()) @ np.ones(12)))
+    True
+    """
+
+    def __init__(self, pattern: BlockPattern, D: np.ndarray, Q: np.ndarray, f: float):
+        self.pattern, self.D, self.Q, self.f = pattern, D, Q, float(f)
+        if D.shape != (pattern.n, 6, 6) or Q.shape != (pattern.p, 15):
+            raise ValueError(f"PairMatrix: D {D.shape} and Q {Q.shape} do not fit the pattern "
+                             f"({pattern.n} cells, {pattern.p} pairs)")
+        self._pi, self._pj = pattern.pair_ends
+
+    def matvec(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``A x`` (6 n,); written into ``out`` if given."""
+        if out is None:
+            out = np.empty(6 * self.pattern.n)
+        _pair_matvec(self.D, self.Q, self.f, self._pi, self._pj, np.ascontiguousarray(x, np.float64), out)
+        return out
+
+    def off_blocks(self) -> np.ndarray:
+        """The blocks ``B_ij`` (p, 6, 6) of the pairs, in the pattern's pair order."""
+        p, Q, f = self.pattern.p, self.Q, self.f
+        C = Q[:, :9].reshape(p, 3, 3)
+        B = np.zeros((p, 6, 6))
+        B[:, :3, :3] = np.trace(C, axis1=1, axis2=2)[:, None, None] * np.eye(3) - C.transpose(0, 2, 1)
+        B[:, :3, 3:] = _cross_matrices(Q[:, 9:12])
+        B[:, 3:, :3] = -_cross_matrices(Q[:, 12:15])
+        B[:, 3:, 3:] = np.eye(3)
+        return f * B
+
+    def bsr_data(self) -> np.ndarray:
+        """The same matrix as BSR block data of the pattern (nblocks, 6, 6)."""
+        return self.pattern.fill_bsr(self.D, self.off_blocks())
+
+
+def _cross_matrices(v: np.ndarray) -> np.ndarray:
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
 
 
 def available_backends() -> list[str]:

@@ -31,13 +31,15 @@ Use :func:`aggregates` once per set of free cells, :class:`TwoLevel` once per so
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .assembly import relative_rotations, rotate_pairs
 from .cage import Cage
-from .linalg import BlockPattern, make_factorization
+from .linalg import BlockPattern, PairMatrix, make_factorization
 
 try:
     import numba
@@ -227,14 +229,12 @@ def _ptbp(B, di, dj, C):
         C[5, c] = x5
 
 
-@_jit
-def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncblocks):
-    """The coarse BSR block data ``P^T M P`` (ncblocks, 6, 6) from the fine blocks ``data`` (plus ``dK`` on
-    the diagonal blocks' rotation parts), of which it reads the diagonal and upper blocks only.
+_inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
 
-    ``c_slot[q]`` / ``ct_slot[q]``: where fine pair q's ``C = P_i^T B_ij P_j`` and its transpose land
-    (the same coarse diagonal slot when both cells share an aggregate)."""
-    out = np.zeros((ncblocks, 6, 6))
+
+@_inline
+def _galerkin_diagonal(out, data, diag_slot, dK, agg, d, cdiag_slot):
+    """``out[aggregate's diagonal slot] += P_k^T (B_kk + dK_k) P_k`` for every cell ``k``."""
     C = np.empty((6, 6))
     B = np.empty((6, 6))
     for k in range(diag_slot.shape[0]):
@@ -250,6 +250,18 @@ def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slo
         for r in range(6):
             for c in range(6):
                 out[s, r, c] += C[r, c]
+
+
+@_jit
+def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncblocks):
+    """The coarse BSR block data ``P^T M P`` (ncblocks, 6, 6) from the fine blocks ``data`` (plus ``dK`` on
+    the diagonal blocks' rotation parts), of which it reads the diagonal and upper blocks only.
+
+    ``c_slot[q]`` / ``ct_slot[q]``: where fine pair q's ``C = P_i^T B_ij P_j`` and its transpose land
+    (the same coarse diagonal slot when both cells share an aggregate)."""
+    out = np.zeros((ncblocks, 6, 6))
+    C = np.empty((6, 6))
+    _galerkin_diagonal(out, data, diag_slot, dK, agg, d, cdiag_slot)
     for q in range(off_slot.shape[0]):
         i, j = pairs[q, 0], pairs[q, 1]
         s, st = c_slot[q], ct_slot[q]
@@ -259,6 +271,36 @@ def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slo
             _ptbp(data[offT_slot[q]], d[i], d[j], C)
         else:
             _ptbp(data[off_slot[q]], d[i], d[j], C)
+        for r in range(6):
+            for c in range(6):
+                out[s, r, c] += C[r, c]
+                out[st, c, r] += C[r, c]
+    return out
+
+
+@_jit
+def _galerkin_pairs(D, Q, f, dK, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncblocks):
+    """:func:`_galerkin` from :class:`~primo.linalg.PairMatrix` arrays: each pair's block made from its 15
+    parameters, in the pair's own orientation."""
+    out = np.zeros((ncblocks, 6, 6))
+    C = np.empty((6, 6))
+    B = np.empty((6, 6))
+    _galerkin_diagonal(out, D, np.arange(D.shape[0]), dK, agg, d, cdiag_slot)
+    for q in range(Q.shape[0]):
+        tr = Q[q, 0] + Q[q, 4] + Q[q, 8]
+        for r in range(3):
+            for c in range(3):
+                B[r, c] = -f * Q[q, 3 * c + r]  # f (tr I - C^T)
+                B[r, 3 + c] = 0.0
+                B[3 + r, c] = 0.0
+                B[3 + r, 3 + c] = 0.0
+            B[r, r] += f * tr
+            B[3 + r, 3 + r] = f
+        p0, p1, p2, q0, q1, q2 = f * Q[q, 9], f * Q[q, 10], f * Q[q, 11], f * Q[q, 12], f * Q[q, 13], f * Q[q, 14]
+        B[0, 4], B[0, 5], B[1, 3], B[1, 5], B[2, 3], B[2, 4] = -p2, p1, p2, -p0, -p1, p0  # f [p]x
+        B[3, 1], B[3, 2], B[4, 0], B[4, 2], B[5, 0], B[5, 1] = q2, -q1, -q2, q0, q1, -q0  # -f [q]x
+        _ptbp(B, d[pairs[q, 0]], d[pairs[q, 1]], C)
+        s, st = c_slot[q], ct_slot[q]
         for r in range(6):
             for c in range(6):
                 out[s, r, c] += C[r, c]
@@ -279,9 +321,10 @@ class TwoLevel:
         Factorisation back-end of the coarse matrix (:func:`primo.linalg.make_factorization`).
     single : bool
         The coarse factor in single precision (a preconditioner needs no more), else double. The
-        smoother's products are in double precision on the model's own blocks
-        (:meth:`primo.linalg.BlockPattern.matvec`): a single-precision copy cost its copy every Newton
-        step and SciPy's single-precision BSR product was no faster than the compiled double one.
+        smoother's products are in double precision on the model given to :meth:`update`
+        (:meth:`primo.linalg.PairMatrix.matvec` or :meth:`primo.linalg.BlockPattern.matvec`): a
+        single-precision copy cost its copy every Newton step, and MKL's single-precision block product
+        was no faster than its double one.
 
     Attributes
     ----------
@@ -317,15 +360,15 @@ class TwoLevel:
         self._Az = np.empty(6 * pattern.n)
         self.coarse_factor_at = None  # rotations of the aggregates' first cells at the coarse factorisation
 
-    def update(self, data: np.ndarray, centres: np.ndarray, R: np.ndarray, dK: np.ndarray | None = None,
-               coarse: bool = True) -> None:
-        """Rebuild from the positive definite model ``data`` (BSR block data of the pattern; plus ``dK``
-        (nf, 3, 3) on the diagonal blocks' rotation parts, if given) of the free cells at current centres
-        ``centres`` (nf, 3) and rotations ``R`` (nf, 3, 3).
+    def update(self, data: np.ndarray | PairMatrix, centres: np.ndarray, R: np.ndarray,
+               dK: np.ndarray | None = None, coarse: bool = True) -> None:
+        """Rebuild from the positive definite model ``data`` (BSR block data of the pattern, or a
+        :class:`~primo.linalg.PairMatrix` on it, the solver's form; plus ``dK`` (nf, 3, 3) on the diagonal
+        blocks' rotation parts, if given) of the free cells at current centres ``centres`` (nf, 3) and
+        rotations ``R`` (nf, 3, 3).
 
         The smoother always follows ``data``, which is held, not copied: keep it unchanged while
-        :meth:`apply` is used. Only its diagonal and upper blocks are read (the lower ones may hold
-        anything). With ``coarse`` the coarse matrix is assembled and
+        :meth:`apply` is used. With ``coarse`` the coarse matrix is assembled and
         factorised again; without, the last coarse factor is reused, turned by each aggregate's
         rotation since (that of its first cell): exact where an aggregate has moved rigidly, as the
         Galerkin matrix of a rigidly turned aggregate is the turned matrix.
@@ -338,13 +381,16 @@ class TwoLevel:
         p = self.pattern
         dK = np.zeros((0, 3, 3)) if dK is None else np.ascontiguousarray(dK, np.float64)
         self._dK = dK
-        if not _block_jacobi(data, p.diag_slot, dK, self._Dinv):
+        pm = isinstance(data, PairMatrix)
+        if not (_block_jacobi(data.D, np.arange(p.n), dK, self._Dinv) if pm else
+                _block_jacobi(data, p.diag_slot, dK, self._Dinv)):
             raise np.linalg.LinAlgError("two-level preconditioner: a diagonal block is not positive definite")
         na = self.n_aggregates
         pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) \
             / self._count[:, None]
         self._d = np.ascontiguousarray(centres - pc[self.agg])
-        self._data = np.ascontiguousarray(data, np.float64)
+        self._data = data if pm else np.ascontiguousarray(data, np.float64)
+        self._mv = data.matvec if pm else functools.partial(p.matvec, self._data)
         self._Rrep = np.ascontiguousarray(R[self._rep], np.float64)
         if coarse or self.coarse_factor_at is None:
             self.refactor()
@@ -355,8 +401,13 @@ class TwoLevel:
         """Assemble and factorise the coarse matrix again from the model last given to :meth:`update` (its
         smoother is kept as it is)."""
         p, c = self.pattern, self.coarse
-        Ac = _galerkin(self._data, p.diag_slot, self._dK, p.off_slot, p.offT_slot, p.pairs, self.agg, self._d,
-                       c.diag_slot, self._c_slot, self._ct_slot, c.nblocks)
+        A = self._data
+        if isinstance(A, PairMatrix):
+            Ac = _galerkin_pairs(A.D, A.Q, A.f, self._dK, p.pairs, self.agg, self._d, c.diag_slot, self._c_slot,
+                                 self._ct_slot, c.nblocks)
+        else:
+            Ac = _galerkin(A, p.diag_slot, self._dK, p.off_slot, p.offT_slot, p.pairs, self.agg, self._d,
+                           c.diag_slot, self._c_slot, self._ct_slot, c.nblocks)
         Dc = Ac[c.diag_slot]
         Ac[c.diag_slot] += COARSE_RIDGE * np.mean(np.trace(Dc, axis1=1, axis2=2)) / 6 * np.eye(6)
         self.fac.factor(Ac)
@@ -375,13 +426,13 @@ class TwoLevel:
 
     def apply(self, r: np.ndarray) -> np.ndarray:
         """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""
-        p, A, Az, w = self.pattern, self._data, self._Az, SMOOTHER_DAMPING
+        mv, Az, w = self._mv, self._Az, SMOOTHER_DAMPING
         z = _smooth(self._Dinv, r, w)
-        rc = _restrict_residual(r, p.matvec(A, z, Az), self._dK, z, self.agg, self._d, self.n_aggregates)
+        rc = _restrict_residual(r, mv(z, Az), self._dK, z, self.agg, self._d, self.n_aggregates)
         if self._Q is None:
             xc = self.fac.solve(rc)
         else:  # the factor's frame: Dc Ac^-1 Dc^T with Dc = blockdiag(Q_I, Q_I)
             xc = rotate_pairs(self.fac.solve(rotate_pairs(rc, self._Q, False)), self._Q, True)
         _prolong_add(xc, self.agg, self._d, z)
-        _post_smooth(self._Dinv, r, p.matvec(A, z, Az), self._dK, z, w)
+        _post_smooth(self._Dinv, r, mv(z, Az), self._dK, z, w)
         return z

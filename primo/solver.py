@@ -70,7 +70,7 @@ import numpy as np
 from .cage import Cage
 from .constraints import check_cells, check_rotations, check_vectors
 from .energy import CouplingEnergy, _numba_available, rodrigues, skew
-from .linalg import BlockPattern, make_factorization
+from .linalg import BlockPattern, PairMatrix, make_factorization
 
 # Defaults of one frame's solve, shared with the scene keys ``[cage] tolerance`` and ``max_iterations``
 # (primo.scene reads them from here), so that a scene and a library call stop at the same point.
@@ -351,6 +351,7 @@ class PrimoSolver:
             if self._refresh_cost_given is None and self.fac.cost_in_solves() is not None:
                 self.refresh_cost = self.fac.cost_in_solves()
         self._hess_buf = None  # the Newton matrix's BSR data, rewritten every iteration (solve)
+        self._pair_buf = None  # the same as a PairMatrix, on the two-level cycle
         self._gn_buf = None  # the refreshed preconditioner's matrix (_refresh)
         self._local = None
         if local_newton and linear != "frozen" and self.energy.compiled and len(self.free):
@@ -362,9 +363,24 @@ class PrimoSolver:
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
-    def _bsr(self, R, ridge=False, K=None, out=None, upper_only=False):
+    def _newton_matrix(self, R, Kf, reuse=False):
+        """The Newton matrix (Gauss-Newton plus ``Kf``, if given) of the free cells: a
+        :class:`~primo.linalg.PairMatrix` for PCG on the two-level cycle (a third of the BSR data's bytes:
+        the cycle and its products only multiply), else BSR block data. With ``reuse``, in the buffer kept
+        for it (rewritten every iteration)."""
+        if self.precond == "twolevel" and self.linear == "pcg" and self.energy.compiled:
+            A = self.energy.hessian_pairs(R, self.fmap, self.ff, self.pattern, Kf,
+                                          out=self._pair_buf if reuse else None)
+            if reuse:
+                self._pair_buf = A
+            return A
+        if reuse and self._hess_buf is None:
+            self._hess_buf = np.empty((self.pattern.nblocks, 6, 6))
+        return self._bsr(R, K=Kf, out=self._hess_buf if reuse else None)
+
+    def _bsr(self, R, ridge=False, K=None, out=None):
         # K, the geometric stiffness, goes onto the rotation-rotation diagonal blocks: the exact Hessian
-        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K, out, upper_only)
+        data = self.energy.hessian_bsr(R, self.fmap, self.ff, self.pattern, K, out)
         if ridge:
             # a whisper of regularisation keeps H0 definite when only a few soft points pin the cage
             D = data[self.pattern.diag_slot]
@@ -476,15 +492,8 @@ class PrimoSolver:
                 break
             Kf = None if K is None else K[free]
             tic = time.perf_counter()
-            if self._hess_buf is None and self.linear != "frozen":
-                self._hess_buf = np.empty((self.pattern.nblocks, 6, 6))
             # each iteration's matrix in the same buffer: nothing keeps the last one past its iteration
-            # PCG on the two-level cycle reads the diagonal and upper blocks only (smoother, Galerkin product,
-            # and the product unless it is MKL's): then the lower twins are neither written nor brought into
-            # the cache
-            data = self._bsr(R, K=Kf, out=self._hess_buf, upper_only=self.precond == "twolevel"
-                             and self.linear == "pcg" and not self.pattern.matvec_reads_lower) \
-                if self.linear != "frozen" else None
+            data = self._newton_matrix(R, Kf, reuse=True) if self.linear != "frozen" else None
             ta += time.perf_counter() - tic
             tic = time.perf_counter()
             gnorm = float(np.linalg.norm(gf))
@@ -515,7 +524,7 @@ class PrimoSolver:
                 tl += time.perf_counter() - tic
                 tic = time.perf_counter()
                 self._dec_target = 0.0  # a full CG solve: this step does not decide convergence
-                dp, kp, _ = self._step(self._bsr(R, K=_psd(Kf)), gf, R, None, t)
+                dp, kp, _ = self._step(self._newton_matrix(R, _psd(Kf)), gf, R, None, t)
                 inner += kp
                 ts += time.perf_counter() - tic
                 tic = time.perf_counter()
@@ -636,7 +645,7 @@ class PrimoSolver:
         eta, self._eta = self._eta, CERTIFICATE_CG_TOL
         self._dec_target = 0.0  # the tight solve in full: its decrement is reported, not only tested
         try:
-            d, _, neg = self._step(self._bsr(R, K=Kf) if self.linear != "frozen" else None, gf, R, Kf, t)
+            d, _, neg = self._step(self._newton_matrix(R, Kf) if self.linear != "frozen" else None, gf, R, Kf, t)
         finally:
             self._eta = eta
         dec = 0.5 * self._dec / E
@@ -902,6 +911,7 @@ class PrimoSolver:
         the iterates independent of the machine's load."""
         P = self.pattern
         Ap = np.empty_like(b)
+        pair = isinstance(data, PairMatrix)
         if self.precond == "twolevel":
             prec = self._two_level(data, Kf, t, Rf)
         else:
@@ -921,7 +931,10 @@ class PrimoSolver:
         self._dec = np.inf
         for k in range(1, self.cg_maxiter + 1):
             self._cg_waste += k > 1
-            P.matvec(data, p, Ap)
+            if pair:
+                data.matvec(p, Ap)
+            else:
+                P.matvec(data, p, Ap)
             pAp = float(p @ Ap)
             if pAp <= CG_CURVATURE_TOL * rz:
                 # negative (or no) curvature along p: the model decreases without bound along it (b.p =

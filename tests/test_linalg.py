@@ -307,22 +307,18 @@ def test_mkl_product_reads_the_values_at_every_call():
 
 
 @pytest.mark.parametrize("mkl", [True, False])
-def test_two_level_solver_fills_the_lower_blocks_exactly_when_its_product_reads_them(mkl, monkeypatch):
-    """PCG on the two-level cycle fills the Newton matrix's lower blocks only for a product that reads them
-    (MKL's); the compiled symmetric kernel leaves them unwritten. Both reach the same minimum."""
+def test_two_level_solver_works_on_the_pair_matrix_and_reaches_the_direct_minimum(mkl, monkeypatch):
+    """PCG on the two-level cycle keeps its Newton matrix as a PairMatrix (no BSR data is made for it), with
+    MKL's product or without; it reaches the direct solver's minimum."""
     if mkl and "pardiso" not in available_backends():
         pytest.skip("MKL (mkl_rt, installed with pypardiso) not available")
     if not mkl:
         monkeypatch.setattr(linalg.BlockPattern, "_mkl_product", None)
     c, hc, hR, ht = bent_bar(8)
     s = PrimoSolver(c, hc, precond="twolevel", backend="splu")
-    assert s.pattern.matvec_reads_lower == mkl
-    s._hess_buf = np.full((s.pattern.nblocks, 6, 6), np.nan)
     r = s.solve(hR, ht, rel_tol=1e-10)
     assert r.converged
-    p = s.pattern
-    lower = np.where(p.pairs[:, 0] < p.pairs[:, 1], p.offT_slot, p.off_slot)
-    assert np.isnan(s._hess_buf[lower]).all() != mkl
+    assert isinstance(s._pair_buf, linalg.PairMatrix) and s._hess_buf is None
     ref = PrimoSolver(c, hc, linear="direct", backend="splu").solve(hR, ht, rel_tol=1e-10)
     assert abs(r.energy - ref.energy) <= 1e-8 * ref.energy
 

@@ -210,11 +210,12 @@ def test_two_level_with_soft_points_even_very_stiff_ones_reaches_the_refreshed_f
 
 
 @pytest.mark.parametrize("order", ["faces", "reversed"])
-def test_the_upper_blocks_alone_serve_the_product_smoother_and_galerkin_matrix(order):
-    """PCG on the two-level cycle has the Newton matrix filled above the diagonal only: the product, the
-    cycle and its coarse matrix must not read a lower block. The free cells numbered in the faces' order
-    (every pair's own block is the upper one) and against it (every pair's own block is the lower one)."""
-    from primo.linalg import BlockPattern
+def test_the_pair_matrix_is_the_bsr_matrix_for_the_product_smoother_and_galerkin_matrix(order):
+    """The solver gives the cycle its Newton matrix as a PairMatrix (each pair's blocks as 15 numbers): it must
+    be the BSR matrix, and the cycle and its coarse matrix on it the same as on the BSR data and as the dense
+    definition. The free cells numbered in the faces' order (every pair's own block is the upper one) and
+    against it (every pair's own block is the lower one)."""
+    from primo.linalg import BlockPattern, PairMatrix
 
     c, s, R, t, _, _ = _setup()
     free = s.free if order == "faces" else s.free[::-1].copy()
@@ -223,34 +224,33 @@ def test_the_upper_blocks_alone_serve_the_product_smoother_and_galerkin_matrix(o
     fmap[free] = np.arange(nf)
     fi, fj = c.faces[s.ff, 0], c.faces[s.ff, 1]
     pattern = BlockPattern(nf, np.stack([fmap[fi], fmap[fj]], 1))
-    pattern.__dict__["_mkl_product"] = None  # the compiled symmetric product (MKL's reads every block)
-    assert not pattern.matvec_reads_lower
     assert ((pattern.pairs[:, 0] > pattern.pairs[:, 1]) == (order == "reversed")).all()
     _, _, K = s.energy.value_and_gradient(R, t, None, geometric=True)
     Kf = K[free]
     dK = _psd(Kf) - Kf
     full = s.energy.hessian_bsr(R, fmap, s.ff, pattern, Kf)
-    up = s.energy.hessian_bsr(R, fmap, s.ff, pattern, Kf, out=np.full_like(full, np.nan), upper_only=True)
-    lower = np.where(pattern.pairs[:, 0] < pattern.pairs[:, 1], pattern.offT_slot, pattern.off_slot)
-    kept = np.setdiff1d(np.arange(pattern.nblocks), lower)
-    assert np.isnan(up[lower]).all() and np.array_equal(up[kept], full[kept])
+    A = s.energy.hessian_pairs(R, fmap, s.ff, pattern, Kf)
+    assert isinstance(A, PairMatrix) and A.Q.shape == (pattern.p, 15)
+    assert np.abs(A.bsr_data() - full).max() <= 1e-14 * np.abs(full).max()
+    assert np.array_equal(A.D, full[pattern.diag_slot])  # the same loop writes them
+    again = s.energy.hessian_pairs(R, fmap, s.ff, pattern, Kf, out=A)  # the buffer is rewritten in place
+    assert again is A and np.abs(A.bsr_data() - full).max() <= 1e-14 * np.abs(full).max()
     rng = np.random.default_rng(3)
     x = rng.standard_normal(6 * nf)
     ref = pattern.bsr(full) @ x
-    assert np.abs(pattern.matvec(up, x) - ref).max() <= 1e-13 * np.abs(ref).max()
+    assert np.abs(A.matvec(x) - ref).max() <= 1e-13 * np.abs(ref).max()
     agg = aggregates(c, free)
     cent = (c.centres + t)[free]
     z = []
-    for data in (full, up):
+    for data in (full, A):
         tl = multigrid.TwoLevel(pattern, agg, single=False)
         tl.update(data, cent, R[free], dK)
         z.append(tl.apply(x))
         assert np.isfinite(z[-1]).all()
-    assert np.abs(z[1] - z[0]).max() <= 1e-13 * np.abs(z[0]).max()
+    assert np.abs(z[1] - z[0]).max() <= 1e-12 * np.abs(z[0]).max()
     M, P = _dense(_Free(free, pattern), full, dK, cent, agg)
-    Ag = tl.coarse.csr(multigrid._galerkin(up, pattern.diag_slot, dK, pattern.off_slot, pattern.offT_slot,
-                                           pattern.pairs, agg, tl._d, tl.coarse.diag_slot, tl._c_slot, tl._ct_slot,
-                                           tl.coarse.nblocks)).toarray()
+    Ag = tl.coarse.csr(multigrid._galerkin_pairs(A.D, A.Q, A.f, dK, pattern.pairs, agg, tl._d, tl.coarse.diag_slot,
+                                                 tl._c_slot, tl._ct_slot, tl.coarse.nblocks)).toarray()
     Ac = P.T @ M @ P
     assert np.abs(Ag - Ac).max() <= 1e-12 * np.abs(Ac).max()
 
