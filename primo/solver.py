@@ -365,10 +365,10 @@ class PrimoSolver:
     # ------------------------------------------------------------------ pieces
     def _newton_matrix(self, R, Kf, reuse=False):
         """The Newton matrix (Gauss-Newton plus ``Kf``, if given) of the free cells: a
-        :class:`~primo.linalg.PairMatrix` for PCG on the two-level cycle (a third of the BSR data's bytes:
-        the cycle and its products only multiply), else BSR block data. With ``reuse``, in the buffer kept
-        for it (rewritten every iteration)."""
-        if self.precond == "twolevel" and self.linear == "pcg" and self.energy.compiled:
+        :class:`~primo.linalg.PairMatrix` for PCG (a third of the BSR data's bytes: PCG only multiplies
+        by it, and a refresh fills its factor's matrix itself), else BSR block data. With ``reuse``, in
+        the buffer kept for it (rewritten every iteration)."""
+        if self.linear == "pcg" and self.energy.compiled:
             A = self.energy.hessian_pairs(R, self.fmap, self.ff, self.pattern, Kf,
                                           out=self._pair_buf if reuse else None)
             if reuse:
@@ -874,7 +874,15 @@ class PrimoSolver:
         saddle; it then follows the cells' rotations from ``Rf``."""
         tic = time.perf_counter()
         dg = self.pattern.diag_slot
-        if Kf is not None:  # data holds this stiffness: swap it for its definite part
+        if isinstance(data, PairMatrix):  # the factor needs BSR data: the Gauss-Newton part filled again
+            R = np.tile(np.eye(3), (self.cage.n_cells, 1, 1))
+            R[self.free] = Rf
+            if self._gn_buf is None:
+                self._gn_buf = np.empty((self.pattern.nblocks, 6, 6))
+            gn = self._bsr(R, out=self._gn_buf)  # free cells' blocks depend on free cells' rotations only
+            K = Kf if Kf is not None else data.D[:, :3, :3] - gn[dg, :3, :3]
+            gn[dg, :3, :3] += _psd(K) if Kf is not None else _psd(0.5 * (K + K.transpose(0, 2, 1)))
+        elif Kf is not None:  # data holds this stiffness: swap it for its definite part
             if self._gn_buf is None or self._gn_buf.shape != data.shape:
                 self._gn_buf = np.empty_like(data)
             gn = self._gn_buf
