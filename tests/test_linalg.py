@@ -369,3 +369,25 @@ def test_auto_preconditioner_switches_to_the_two_level_cycle_when_its_factor_kee
         prev = calm.solve(hR, ht, init=prev, rel_tol=1e-10)
     assert calm.prec_stats["refreshes"] >= 3 and calm.prec_stats["refreshes"] * 4 < calm._solves
     assert calm.precond == "refresh" and calm.prec_stats["two_level_from_solve"] is None
+
+
+@pytest.mark.parametrize("stiffness_given", [True, False])
+def test_a_refresh_from_the_pair_matrix_factorises_the_matrix_a_refresh_from_bsr_does(stiffness_given):
+    """The factor path's PCG hands its refresh a PairMatrix, from which the factor's BSR matrix is filled
+    again: Gauss-Newton plus the definite part of the stiffness, the same matrix as from the BSR data."""
+    from primo.solver import _psd
+
+    c, hc, hR, ht = bent_bar(6)
+    s = PrimoSolver(c, hc, precond="refresh", backend="splu")
+    rng = np.random.default_rng(5)
+    R = rodrigues(0.5 * rng.standard_normal((c.n_cells, 3)))
+    t = 0.3 * rng.standard_normal((c.n_cells, 3))
+    _, _, K = s.energy.value_and_gradient(R, t, None, geometric=True)
+    Kf = K[s.free]
+    assert np.abs(_psd(Kf) - Kf).max() > 1e-3 * np.abs(Kf).max()  # the stiffness is indefinite here
+    made = []
+    s.fac.factor = lambda data: made.append(np.array(data))  # what the refresh factorises
+    for data in (s._bsr(R, K=Kf), s.energy.hessian_pairs(R, s.fmap, s.ff, s.pattern, Kf)):
+        s._refresh(data, R[s.free], Kf if stiffness_given else None)
+    assert isinstance(data, linalg.PairMatrix)
+    assert np.abs(made[1] - made[0]).max() <= 1e-12 * np.abs(made[0]).max()
