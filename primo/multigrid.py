@@ -47,6 +47,7 @@ except ImportError as exc:  # a dependency; say so rather than fail in a solve
     raise ImportError("primo.multigrid needs numba (pip install 'numba>=0.68')") from exc
 
 _jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+_inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")  # 6 x 6 helpers of the loops
 
 #: Damping of the block-Jacobi smoother (the cycle is symmetric positive definite while the smoother
 #: converges, i.e. while it is below 2 / lambda_max(D^-1 M); block Jacobi on the cage's six-neighbour
@@ -207,10 +208,10 @@ def _prolong_add(x, agg, d, z):
         z[o + 5] += x[O + 5] + w0 * d[i, 1] - w1 * d[i, 0]
 
 
-@_jit
-def _ptbp(B, di, dj, C):
-    """``C = P_i^T B P_j`` for P_k = [[I, 0], [-[d_k]x, I]] (so P_k^T = [[I, [d_k]x], [0, I]])."""
-    X = np.empty((6, 6))
+@_inline
+def _ptbp(B, di, dj, C, X):
+    """``C = P_i^T B P_j`` for P_k = [[I, 0], [-[d_k]x, I]] (so P_k^T = [[I, [d_k]x], [0, I]]), through the
+    6 x 6 buffer ``X``."""
     for r in range(6):  # X = B P_j: columns 0..2 gain B[:, 3:] (-[d_j]x)
         b3, b4, b5 = B[r, 3], B[r, 4], B[r, 5]
         X[r, 0] = B[r, 0] - b4 * dj[2] + b5 * dj[1]
@@ -229,13 +230,11 @@ def _ptbp(B, di, dj, C):
         C[5, c] = x5
 
 
-_inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
-
-
 @_inline
 def _galerkin_diagonal(out, data, diag_slot, dK, agg, d, cdiag_slot):
     """``out[aggregate's diagonal slot] += P_k^T (B_kk + dK_k) P_k`` for every cell ``k``."""
     C = np.empty((6, 6))
+    X = np.empty((6, 6))
     B = np.empty((6, 6))
     for k in range(diag_slot.shape[0]):
         for r in range(6):
@@ -245,7 +244,7 @@ def _galerkin_diagonal(out, data, diag_slot, dK, agg, d, cdiag_slot):
             for r in range(3):
                 for c in range(3):
                     B[r, c] += dK[k, r, c]
-        _ptbp(B, d[k], d[k], C)
+        _ptbp(B, d[k], d[k], C, X)
         s = cdiag_slot[agg[k]]
         for r in range(6):
             for c in range(6):
@@ -261,6 +260,7 @@ def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slo
     (the same coarse diagonal slot when both cells share an aggregate)."""
     out = np.zeros((ncblocks, 6, 6))
     C = np.empty((6, 6))
+    X = np.empty((6, 6))
     _galerkin_diagonal(out, data, diag_slot, dK, agg, d, cdiag_slot)
     for q in range(off_slot.shape[0]):
         i, j = pairs[q, 0], pairs[q, 1]
@@ -268,9 +268,9 @@ def _galerkin(data, diag_slot, dK, off_slot, offT_slot, pairs, agg, d, cdiag_slo
         if i > j:  # block (i, j) is below the diagonal: from its twin, C^T = P_j^T B_ji P_i
             s, st = st, s
             i, j = j, i
-            _ptbp(data[offT_slot[q]], d[i], d[j], C)
+            _ptbp(data[offT_slot[q]], d[i], d[j], C, X)
         else:
-            _ptbp(data[off_slot[q]], d[i], d[j], C)
+            _ptbp(data[off_slot[q]], d[i], d[j], C, X)
         for r in range(6):
             for c in range(6):
                 out[s, r, c] += C[r, c]
@@ -284,6 +284,7 @@ def _galerkin_pairs(D, Q, f, dK, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncb
     parameters, in the pair's own orientation."""
     out = np.zeros((ncblocks, 6, 6))
     C = np.empty((6, 6))
+    X = np.empty((6, 6))
     B = np.empty((6, 6))
     _galerkin_diagonal(out, D, np.arange(D.shape[0]), dK, agg, d, cdiag_slot)
     for q in range(Q.shape[0]):
@@ -299,7 +300,7 @@ def _galerkin_pairs(D, Q, f, dK, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncb
         p0, p1, p2, q0, q1, q2 = f * Q[q, 9], f * Q[q, 10], f * Q[q, 11], f * Q[q, 12], f * Q[q, 13], f * Q[q, 14]
         B[0, 4], B[0, 5], B[1, 3], B[1, 5], B[2, 3], B[2, 4] = -p2, p1, p2, -p0, -p1, p0  # f [p]x
         B[3, 1], B[3, 2], B[4, 0], B[4, 2], B[5, 0], B[5, 1] = q2, -q1, -q2, q0, q1, -q0  # -f [q]x
-        _ptbp(B, d[pairs[q, 0]], d[pairs[q, 1]], C)
+        _ptbp(B, d[pairs[q, 0]], d[pairs[q, 1]], C, X)
         s, st = c_slot[q], ct_slot[q]
         for r in range(6):
             for c in range(6):
