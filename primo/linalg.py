@@ -98,7 +98,7 @@ class BlockPattern:
 
         With MKL, its sparse BLAS on every block (:class:`MklBsrProduct`, vectorised); else a compiled
         kernel that reads the diagonal and upper blocks only, each upper block serving its lower twin as
-        its transpose (:attr:`matvec_reads_lower` says which); else SciPy's ``bsr_matvec``. ``data`` must
+        its transpose; else SciPy's ``bsr_matvec``. ``data`` must
         be symmetric, as every matrix of this pattern is by construction (:meth:`fill_bsr`).
 
         Parameters
@@ -141,12 +141,6 @@ class BlockPattern:
             return mkl_library().bsr_product(self)
         except ImportError:
             return None
-
-    @property
-    def matvec_reads_lower(self) -> bool:
-        """True when :meth:`matvec` reads the lower blocks too (MKL's or SciPy's product); False when it
-        reads the diagonal and upper blocks only, so that the lower ones may hold anything."""
-        return self._mkl_product is not None or numba is None or self.b != 6
 
     def csr(self, data: np.ndarray) -> sp.csr_matrix:
         """Full CSR matrix from BSR block data."""

@@ -351,7 +351,7 @@ class PrimoSolver:
             if self._refresh_cost_given is None and self.fac.cost_in_solves() is not None:
                 self.refresh_cost = self.fac.cost_in_solves()
         self._hess_buf = None  # the Newton matrix's BSR data, rewritten every iteration (solve)
-        self._pair_buf = None  # the same as a PairMatrix, on the two-level cycle
+        self._pair_buf = None  # the same as a PairMatrix, for PCG (_newton_matrix)
         self._gn_buf = None  # the refreshed preconditioner's matrix (_refresh)
         self._local = None
         if local_newton and linear != "frozen" and self.energy.compiled and len(self.free):
@@ -880,8 +880,11 @@ class PrimoSolver:
             if self._gn_buf is None:
                 self._gn_buf = np.empty((self.pattern.nblocks, 6, 6))
             gn = self._bsr(R, out=self._gn_buf)  # free cells' blocks depend on free cells' rotations only
-            K = Kf if Kf is not None else data.D[:, :3, :3] - gn[dg, :3, :3]
-            gn[dg, :3, :3] += _psd(K) if Kf is not None else _psd(0.5 * (K + K.transpose(0, 2, 1)))
+            if Kf is not None:
+                gn[dg, :3, :3] += _psd(Kf)
+            else:
+                K = data.D[:, :3, :3] - gn[dg, :3, :3]
+                gn[dg, :3, :3] += _psd(0.5 * (K + K.transpose(0, 2, 1)))
         elif Kf is not None:  # data holds this stiffness: swap it for its definite part
             if self._gn_buf is None or self._gn_buf.shape != data.shape:
                 self._gn_buf = np.empty_like(data)

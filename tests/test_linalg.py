@@ -261,7 +261,6 @@ def test_block_product_equals_the_dense_one(product, monkeypatch):
         monkeypatch.setattr(linalg, "numba", None)
     p, data, A = spd_pattern(n=9, seed=3)
     assert (p._mkl_product is not None) == (product == "mkl")
-    assert p.matvec_reads_lower == (product != "compiled")
     x = np.random.default_rng(4).standard_normal(A.shape[0])
     out = np.full(A.shape[0], np.nan)
     y = p.matvec(data, x, out)
