@@ -402,7 +402,8 @@ def _bench(a, command, T_start, tqdm) -> int:
               "the ratios against ARAP are measured in the same process). The paper: 1.64 s per frame.", "",
               "Solver: Newton on the exact Hessian (Gauss-Newton matrix plus the geometric stiffness of the "
               "rotation chart), inexact PCG steps (forcing term min(0.3, sqrt(|g|/|g0|)); the stopping test's "
-              "Newton decrement estimated as b.x + r.z, CG stopping once it meets the target) preconditioned, below "
+              "Newton decrement estimated as b.x + r.z, CG stopping once it meets the target) on the Newton matrix "
+              "kept as each coupled pair's 15 parameters (`primo.linalg.PairMatrix`), preconditioned, below "
               f"{TWO_LEVEL_MIN_CELLS:,} free cells (`refresh`), by a "
               "single-precision factorisation rotated into each cell's frame, refactorised at the current state "
               "(Gauss-Newton plus the definite part of the geometric stiffness) once the CG steps lost to a stale "
