@@ -49,10 +49,12 @@ except ImportError as exc:  # a dependency; say so rather than fail in a solve
 _jit = numba.njit(cache=True, nogil=True, boundscheck=False)
 _inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")  # 6 x 6 helpers of the loops
 
-#: Damping of the block-Jacobi smoother (the cycle is symmetric positive definite while the smoother
-#: converges, i.e. while it is below 2 / lambda_max(D^-1 M); block Jacobi on the cage's six-neighbour
-#: coupling has lambda_max near 2).
-SMOOTHER_DAMPING = 0.6
+#: Damping of the block-Jacobi smoother. The cycle is symmetric positive definite while the smoother
+#: converges, i.e. while the damping is below 2 / lambda_max(D^-1 M). The cells' face coupling is
+#: bipartite (a face joins voxels of opposite parity, split pieces included), so the eigenvalues of
+#: D^-1 M lie in (0, 2) for any positive definite M: any damping below 1 is safe. 0.9 against 0.6: 15 %
+#: fewer CG steps on the arm raise at 40-60 cells (results/primo_bench/bench.md, sixth session).
+SMOOTHER_DAMPING = 0.9
 #: Relative ridge on the coarse matrix's diagonal blocks (as on the fine factor's).
 COARSE_RIDGE = 1e-10
 

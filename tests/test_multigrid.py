@@ -260,3 +260,39 @@ class _Free:
 
     def __init__(self, free, pattern):
         self.free, self.pattern = free, pattern
+
+
+@pytest.mark.parametrize("which", ["box", "split"])
+def test_block_jacobi_eigenvalues_lie_below_two_so_the_damped_cycle_stays_definite(which):
+    """SMOOTHER_DAMPING may be anything below 1 because the face coupling is bipartite (split pieces
+    included): the eigenvalues of D^-1 M lie in (0, 2) for the definite model M of a bent state, and the
+    cycle is a symmetric positive definite preconditioner at the damping used."""
+    from test_cage_split import small_split_cage
+
+    if which == "box":
+        c = box_cage((5, 4, 3), h=1.0)
+    else:
+        c, _, _ = small_split_cage()
+        assert c.pieces is not None
+    x = c.centres[:, 0]
+    s = PrimoSolver(c, np.flatnonzero(x == x.min()), precond="twolevel")
+    rng = np.random.default_rng(7)
+    R = rodrigues(0.6 * rng.standard_normal((c.n_cells, 3)))
+    t = 0.3 * rng.standard_normal((c.n_cells, 3))
+    _, _, K = s.energy.value_and_gradient(R, t, None, geometric=True)
+    Kf = K[s.free]
+    dK = _psd(Kf) - Kf
+    A = s.energy.hessian_pairs(R, s.fmap, s.ff, s.pattern, Kf)
+    cent = (c.centres + t)[s.free]
+    M, _ = _dense(s, A.bsr_data(), dK, cent, s._mg.agg)
+    D = np.zeros_like(M)
+    for k in range(len(s.free)):
+        D[6 * k:6 * k + 6, 6 * k:6 * k + 6] = M[6 * k:6 * k + 6, 6 * k:6 * k + 6]
+    lam = np.linalg.eigvals(np.linalg.solve(D, M)).real
+    assert lam.min() > 0 and lam.max() < 2
+    assert SMOOTHER_DAMPING < 1
+    tl = multigrid.TwoLevel(s.pattern, s._mg.agg, single=False)
+    tl.update(A, cent, R[s.free], dK)
+    B = np.column_stack([tl.apply(e) for e in np.eye(M.shape[0])])
+    assert np.abs(B - B.T).max() <= 1e-9 * np.abs(B).max()
+    assert np.linalg.eigvalsh(0.5 * (B + B.T)).min() > 0
