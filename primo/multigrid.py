@@ -52,9 +52,11 @@ _inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
 #: Damping of the block-Jacobi smoother. The cycle is symmetric positive definite while the smoother
 #: converges, i.e. while the damping is below 2 / lambda_max(D^-1 M). The cells' face coupling is
 #: bipartite (a face joins voxels of opposite parity, split pieces included), so the eigenvalues of
-#: D^-1 M lie in (0, 2) for any positive definite M: any damping below 1 is safe. 0.9 against 0.6: 15 %
-#: fewer CG steps on the arm raise at 40-60 cells (results/primo_bench/bench.md, sixth session).
-SMOOTHER_DAMPING = 0.9
+#: D^-1 M lie in (0, 2) for any positive definite M: any damping below 1 is safe. 0.9 gave 15 % fewer CG
+#: steps on the arm raise at 40-60 cells, but its worst 40-cell frame ended 9.2e-5 above the 1e-12
+#: reference (7.0e-5 at 0.6; the benchmark's bar is 1e-4): the cycle's r.z, which the stopping test
+#: reads, falls further short of r^T H^-1 r (results/primo_bench/bench.md, sixth session).
+SMOOTHER_DAMPING = 0.6
 #: Relative ridge on the coarse matrix's diagonal blocks (as on the fine factor's).
 COARSE_RIDGE = 1e-10
 
