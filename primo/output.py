@@ -462,8 +462,11 @@ def _remove_tree(path: Path, identity: tuple[int, int]) -> bool:
                     os.unlink(name, dir_fd=fd)
     finally:
         os.close(fd)
+    now = _identity_or_none(path)
+    if now != tuple(identity):  # gone, or swapped for another (empty) folder since it was emptied
+        return now is None
     try:
-        os.rmdir(path)
+        os.rmdir(path)  # only while empty; the window between that check and this call remains (no compare-and-rmdir)
     except FileNotFoundError:
         pass
     except OSError as exc:

@@ -863,6 +863,31 @@ def test_a_folder_swapped_in_after_its_check_is_not_emptied(tmp_path):
     assert not (tmp_path / "elsewhere").exists()
 
 
+def test_an_empty_folder_swapped_in_after_the_tree_was_emptied_is_not_removed(tmp_path, monkeypatch):
+    """Between emptying primo's folder through its handle and removing the name, another (empty) folder put
+    under the name is left alone."""
+    import primo.output as output
+
+    ours = tmp_path / "ours"
+    (ours / "sub").mkdir(parents=True)
+    (ours / "sub" / "f").write_text("primo")
+    ident = output._identity_or_none(ours)
+    real_close, swapped = os.close, []
+
+    def close_then_swap(fd):
+        real_close(fd)
+        if not swapped:  # the folder's handle, closed once it is emptied
+            swapped.append(True)
+            os.rename(ours, tmp_path / "emptied")
+            os.mkdir(ours)  # theirs, empty
+
+    monkeypatch.setattr(output.os, "close", close_then_swap)
+    assert output._remove_tree(ours, ident) is False
+    monkeypatch.undo()
+    assert swapped and ours.is_dir() and (tmp_path / "emptied").is_dir()
+    assert list((tmp_path / "emptied").iterdir()) == []
+
+
 def test_a_leftover_replaced_while_it_is_checked_is_left_alone(tmp_path, monkeypatch):
     import primo.output as output
 
