@@ -96,10 +96,10 @@ class BlockPattern:
     def matvec(self, data: np.ndarray, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``A x`` for the symmetric matrix ``A`` whose BSR block data is ``data``.
 
-        With MKL, its sparse BLAS on every block (:class:`MklBsrProduct`, vectorised); else a compiled
-        kernel that reads the diagonal and upper blocks only, each upper block serving its lower twin as
-        its transpose; else SciPy's ``bsr_matvec``. ``data`` must
-        be symmetric, as every matrix of this pattern is by construction (:meth:`fill_bsr`).
+        Reads the diagonal and upper blocks only (each upper block serves its lower twin as its
+        transpose): fewer bytes than SciPy's ``bsr_matvec``, whose loop over blocks of any size the
+        compiler cannot unroll. ``data`` must be symmetric, as every matrix of this pattern is by
+        construction (:meth:`fill_bsr`). (PCG multiplies by a :class:`PairMatrix` instead.)
 
         Parameters
         ----------
@@ -122,8 +122,6 @@ class BlockPattern:
         """
         if out is None:
             out = np.empty(self.shape[0])
-        if self._mkl_product is not None and data.dtype == np.float64:
-            return self._mkl_product(data, x, out)
         if numba is None or self.b != 6 or data.dtype != np.float64:
             out[:] = self.bsr(data) @ x
             return out
@@ -134,13 +132,6 @@ class BlockPattern:
     def pair_ends(self) -> tuple[np.ndarray, np.ndarray]:
         """The cells (i, j) of every pair, as two contiguous int64 arrays (p,)."""
         return np.ascontiguousarray(self.pairs[:, 0]), np.ascontiguousarray(self.pairs[:, 1])
-
-    @functools.cached_property
-    def _mkl_product(self):
-        try:
-            return mkl_library().bsr_product(self)
-        except ImportError:
-            return None
 
     def csr(self, data: np.ndarray) -> sp.csr_matrix:
         """Full CSR matrix from BSR block data."""
@@ -271,25 +262,20 @@ class PairMatrix:
 
     def off_blocks(self) -> np.ndarray:
         """The blocks ``B_ij`` (p, 6, 6) of the pairs, in the pattern's pair order."""
+        from .energy import skew
+
         p, Q, f = self.pattern.p, self.Q, self.f
         C = Q[:, :9].reshape(p, 3, 3)
         B = np.zeros((p, 6, 6))
         B[:, :3, :3] = np.trace(C, axis1=1, axis2=2)[:, None, None] * np.eye(3) - C.transpose(0, 2, 1)
-        B[:, :3, 3:] = _cross_matrices(Q[:, 9:12])
-        B[:, 3:, :3] = -_cross_matrices(Q[:, 12:15])
+        B[:, :3, 3:] = skew(Q[:, 9:12])
+        B[:, 3:, :3] = -skew(Q[:, 12:15])
         B[:, 3:, 3:] = np.eye(3)
         return f * B
 
     def bsr_data(self) -> np.ndarray:
         """The same matrix as BSR block data of the pattern (nblocks, 6, 6)."""
         return self.pattern.fill_bsr(self.D, self.off_blocks())
-
-
-def _cross_matrices(v: np.ndarray) -> np.ndarray:
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return S
 
 
 def available_backends() -> list[str]:
@@ -431,8 +417,7 @@ def _find_mkl_rt() -> str:
 
 
 class MklPardiso:
-    """The one place that talks to MKL's C interface (LP64: 32-bit integers): Pardiso (``pardiso``) and the
-    sparse BLAS's block product (:meth:`bsr_product`).
+    """The one place that talks to MKL Pardiso's C interface (``pardiso``, LP64: 32-bit integers).
 
     Parameters
     ----------
@@ -473,16 +458,6 @@ class MklPardiso:
         f.restype = None
         self._f = f
         self.lib.MKL_Get_Max_Threads.restype = ct.c_int
-        self._mv = None
-        if all(hasattr(self.lib, k) for k in ("mkl_sparse_d_create_bsr", "mkl_sparse_d_mv", "mkl_sparse_destroy")):
-            self.lib.mkl_sparse_d_create_bsr.argtypes = [ct.POINTER(ct.c_void_p), ct.c_int, ct.c_int, ct.c_int32,
-                                                         ct.c_int32, ct.c_int32, vp, vp, vp, vp]
-            self.lib.mkl_sparse_d_create_bsr.restype = ct.c_int
-            self.lib.mkl_sparse_destroy.argtypes = [ct.c_void_p]
-            self.lib.mkl_sparse_destroy.restype = ct.c_int
-            self._mv = self.lib.mkl_sparse_d_mv
-            self._mv.argtypes = [ct.c_int, ct.c_double, ct.c_void_p, _mkl_matrix_descr(ct), vp, ct.c_double, vp]
-            self._mv.restype = ct.c_int
 
     def max_threads(self) -> int:
         """MKL's current thread count (``threadpoolctl`` limits change it)."""
@@ -512,85 +487,6 @@ class MklPardiso:
                 iparm.ctypes.data_as(ip), i32(0), b.ctypes.data, x.ctypes.data, ct.byref(err))
         if err.value != 0:
             raise np.linalg.LinAlgError(f"Pardiso phase {phase} failed with error {err.value}")
-
-    def bsr_product(self, pattern: "BlockPattern") -> "MklBsrProduct | None":
-        """The block product ``A x`` on ``pattern`` by the sparse BLAS (None: this MKL lacks it)."""
-        return None if self._mv is None else MklBsrProduct(self, pattern)
-
-
-@functools.lru_cache(maxsize=1)
-def _mkl_matrix_descr(ct):
-    class MatrixDescr(ct.Structure):  # struct matrix_descr of mkl_spblas.h, passed by value
-        _fields_ = [("type", ct.c_int), ("mode", ct.c_int), ("diag", ct.c_int)]
-
-    return MatrixDescr
-
-
-# mkl_spblas.h's enumerations used here
-_SPARSE_INDEX_BASE_ZERO, _SPARSE_LAYOUT_ROW_MAJOR, _SPARSE_OPERATION_NON_TRANSPOSE = 0, 101, 10
-_SPARSE_MATRIX_TYPE_GENERAL, _SPARSE_FILL_MODE_UPPER, _SPARSE_DIAG_NON_UNIT = 20, 41, 50
-
-
-class _MklHandle:
-    """An MKL sparse matrix handle over one BSR data buffer (its arrays are referenced, not copied), destroyed
-    with its last reference (so a product under way in another thread keeps it)."""
-
-    def __init__(self, mkl, pattern_arrays, data):
-        ct = mkl.ct
-        n, b, ia, ja = pattern_arrays
-        self.mkl, self.ptr, self.data = mkl, ct.c_void_p(), data
-        status = mkl.lib.mkl_sparse_d_create_bsr(
-            ct.byref(self.ptr), _SPARSE_INDEX_BASE_ZERO, _SPARSE_LAYOUT_ROW_MAJOR, n, n, b, ia.ctypes.data,
-            ia[1:].ctypes.data, ja.ctypes.data, data.ctypes.data)
-        if status != 0:
-            raise RuntimeError(f"mkl_sparse_d_create_bsr failed with status {status}")
-
-    def __del__(self):
-        try:
-            self.mkl.lib.mkl_sparse_destroy(self.ptr)
-        except Exception:
-            pass
-
-
-class MklBsrProduct:
-    """``y = A x`` for BSR block data of one :class:`BlockPattern`, by MKL's ``mkl_sparse_d_mv`` on the
-    general matrix (every block is read, both triangles).
-
-    MKL's kernel is vectorised where a compiled loop over 6 x 6 blocks is scalar: on the Armadillo's cages
-    3-5 times faster than the symmetric kernel that reads half the blocks when the matrix is in the cache,
-    1.5-2.7 times inside a frame, where it comes from memory. One handle is kept for the last data buffer
-    given (a handle costs about as much as a small product); MKL reads the values at every call. ``x`` and
-    ``out`` must not overlap.
-    """
-
-    def __init__(self, mkl: MklPardiso, pattern: "BlockPattern"):
-        import threading
-
-        self.mkl, self.nblocks, self.b = mkl, pattern.nblocks, pattern.b
-        self._arrays = (pattern.n, pattern.b, np.ascontiguousarray(pattern.indptr, np.int32),
-                        np.ascontiguousarray(pattern.indices, np.int32))
-        D = _mkl_matrix_descr(mkl.ct)
-        self._descr = D(_SPARSE_MATRIX_TYPE_GENERAL, _SPARSE_FILL_MODE_UPPER, _SPARSE_DIAG_NON_UNIT)
-        self._handle = None
-        self._lock = threading.Lock()
-
-    def __call__(self, data: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
-        b = self.b
-        if data.dtype != np.float64 or data.shape != (self.nblocks, b, b) or not data.flags.c_contiguous:
-            data = np.ascontiguousarray(data, np.float64).reshape(self.nblocks, b, b)
-        x = np.ascontiguousarray(x, np.float64)
-        y = out if out.dtype == np.float64 and out.flags.c_contiguous else np.empty(out.shape)
-        with self._lock:
-            h = self._handle
-            if h is None or h.data is not data and h.data.ctypes.data != data.ctypes.data:
-                h = self._handle = _MklHandle(self.mkl, self._arrays, data)
-        status = self.mkl._mv(_SPARSE_OPERATION_NON_TRANSPOSE, 1.0, h.ptr, self._descr, x.ctypes.data, 0.0,
-                              y.ctypes.data)
-        if status != 0:
-            raise RuntimeError(f"mkl_sparse_d_mv failed with status {status}")
-        if y is not out:
-            out[:] = y
-        return out
 
 
 FACTOR_COST_SQRT = 2.3

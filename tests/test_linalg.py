@@ -247,20 +247,14 @@ def test_a_backend_that_cannot_estimate_falls_back_to_the_named_cost():
     assert s.fac.cost_in_solves() is None and s.refresh_cost == REFRESH_COST
 
 
-@pytest.mark.parametrize("product", ["mkl", "compiled", "scipy"])
+@pytest.mark.parametrize("product", ["compiled", "scipy"])
 def test_block_product_equals_the_dense_one(product, monkeypatch):
-    """BlockPattern.matvec by MKL's sparse BLAS, by the compiled kernel that reads the diagonal and upper
-    blocks only, and by SciPy: each must be the whole matrix's product (on a pattern with chords, where a
-    row's upper blocks are not its last ones) and write into the buffer given."""
-    if product == "mkl":
-        if "pardiso" not in available_backends():
-            pytest.skip("MKL (mkl_rt, installed with pypardiso) not available")
-    else:
-        monkeypatch.setattr(linalg.BlockPattern, "_mkl_product", None)
+    """BlockPattern.matvec by the compiled kernel that reads the diagonal and upper blocks only, and by
+    SciPy: each must be the whole matrix's product (on a pattern with chords, where a row's upper blocks are
+    not its last ones) and write into the buffer given."""
     if product == "scipy":
         monkeypatch.setattr(linalg, "numba", None)
     p, data, A = spd_pattern(n=9, seed=3)
-    assert (p._mkl_product is not None) == (product == "mkl")
     x = np.random.default_rng(4).standard_normal(A.shape[0])
     out = np.full(A.shape[0], np.nan)
     y = p.matvec(data, x, out)
@@ -285,10 +279,9 @@ def test_a_pattern_with_a_block_given_twice_is_refused(pairs):
         BlockPattern(3, pairs)
 
 
-@needs_pardiso
-def test_mkl_product_reads_the_values_at_every_call():
-    """MKL's handle references the data buffer it was made for: values rewritten in place are the ones
-    multiplied (no copy taken at the first call), and another buffer is multiplied as it is."""
+def test_block_product_reads_the_values_at_every_call():
+    """Values rewritten in place are the ones multiplied (nothing kept from the first call), and another
+    buffer is multiplied as it is."""
     p, data, A = spd_pattern(n=9, seed=8)
     x = np.random.default_rng(9).standard_normal(A.shape[0])
     buf = data.copy()
@@ -305,14 +298,9 @@ def test_mkl_product_reads_the_values_at_every_call():
     assert np.abs(y32 - A @ x).max() <= 1e-5 * np.abs(A @ x).max()
 
 
-@pytest.mark.parametrize("mkl", [True, False])
-def test_two_level_solver_works_on_the_pair_matrix_and_reaches_the_direct_minimum(mkl, monkeypatch):
-    """PCG on the two-level cycle keeps its Newton matrix as a PairMatrix (no BSR data is made for it), with
-    MKL's product or without; it reaches the direct solver's minimum."""
-    if mkl and "pardiso" not in available_backends():
-        pytest.skip("MKL (mkl_rt, installed with pypardiso) not available")
-    if not mkl:
-        monkeypatch.setattr(linalg.BlockPattern, "_mkl_product", None)
+def test_two_level_solver_works_on_the_pair_matrix_and_reaches_the_direct_minimum():
+    """PCG on the two-level cycle keeps its Newton matrix as a PairMatrix (no BSR data is made for it); it
+    reaches the direct solver's minimum."""
     c, hc, hR, ht = bent_bar(8)
     s = PrimoSolver(c, hc, precond="twolevel", backend="splu")
     r = s.solve(hR, ht, rel_tol=1e-10)
