@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .assembly import relative_rotations, rotate_pairs
+from .assembly import _set_block, relative_rotations, rotate_pairs
 from .cage import Cage
 from .linalg import BlockPattern, PairMatrix, make_factorization
 
@@ -289,22 +289,17 @@ def _galerkin_pairs(D, Q, f, dK, pairs, agg, d, cdiag_slot, c_slot, ct_slot, ncb
     out = np.zeros((ncblocks, 6, 6))
     C = np.empty((6, 6))
     X = np.empty((6, 6))
-    B = np.empty((6, 6))
+    B = np.empty((1, 6, 6))
+    Cq, pq, qq = np.empty((3, 3)), np.empty(3), np.empty(3)
     _galerkin_diagonal(out, D, np.arange(D.shape[0]), dK, agg, d, cdiag_slot)
     for q in range(Q.shape[0]):
-        tr = Q[q, 0] + Q[q, 4] + Q[q, 8]
+        # the pair's block (i, j) = f [[tr(C) I - C^T, [p]x], [-[q]x, I]], as the BSR fill writes it
         for r in range(3):
             for c in range(3):
-                B[r, c] = -f * Q[q, 3 * c + r]  # f (tr I - C^T)
-                B[r, 3 + c] = 0.0
-                B[3 + r, c] = 0.0
-                B[3 + r, 3 + c] = 0.0
-            B[r, r] += f * tr
-            B[3 + r, 3 + r] = f
-        p0, p1, p2, q0, q1, q2 = f * Q[q, 9], f * Q[q, 10], f * Q[q, 11], f * Q[q, 12], f * Q[q, 13], f * Q[q, 14]
-        B[0, 4], B[0, 5], B[1, 3], B[1, 5], B[2, 3], B[2, 4] = -p2, p1, p2, -p0, -p1, p0  # f [p]x
-        B[3, 1], B[3, 2], B[4, 0], B[4, 2], B[5, 0], B[5, 1] = q2, -q1, -q2, q0, q1, -q0  # -f [q]x
-        _ptbp(B, d[pairs[q, 0]], d[pairs[q, 1]], C, X)
+                Cq[r, c] = Q[q, 3 * r + c]
+            pq[r], qq[r] = Q[q, 9 + r], Q[q, 12 + r]
+        _set_block(B, 0, Cq, pq, qq, 1.0, True, f)
+        _ptbp(B[0], d[pairs[q, 0]], d[pairs[q, 1]], C, X)
         s, st = c_slot[q], ct_slot[q]
         for r in range(6):
             for c in range(6):
@@ -357,6 +352,7 @@ class TwoLevel:
         self._c_slot, self._ct_slot = c_slot, ct_slot
         self.fac = make_factorization(self.coarse, backend, single=single)
         self._Dinv = np.empty((pattern.n, 6, 6))
+        self._cells = np.arange(pattern.n)  # a PairMatrix's diagonal blocks are in cell order
         self._d = np.zeros((pattern.n, 3))
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
         self._count = np.bincount(self.agg, minlength=na).astype(np.float64)  # cells per aggregate
@@ -387,7 +383,7 @@ class TwoLevel:
         dK = np.zeros((0, 3, 3)) if dK is None else np.ascontiguousarray(dK, np.float64)
         self._dK = dK
         pm = isinstance(data, PairMatrix)
-        if not (_block_jacobi(data.D, np.arange(p.n), dK, self._Dinv) if pm else
+        if not (_block_jacobi(data.D, self._cells, dK, self._Dinv) if pm else
                 _block_jacobi(data, p.diag_slot, dK, self._Dinv)):
             raise np.linalg.LinAlgError("two-level preconditioner: a diagonal block is not positive definite")
         na = self.n_aggregates
