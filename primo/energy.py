@@ -286,13 +286,18 @@ class CouplingEnergy:
             if K is not None:
                 D[:, :3, :3] += K
             return pattern.fill_bsr(D, O[ff])
+        faces, cells, K_args = self._gn_args(R, fmap, ff, K)
+        return self._asm.gn_bsr(*faces, *cells, pattern.diag_slot, pattern.off_slot, pattern.offT_slot,
+                                pattern.nblocks, *K_args, np.zeros((0, 6, 6)) if out is None else out)
+
+    def _gn_args(self, R, fmap, ff, K):
+        """The compiled Gauss-Newton fills' shared arguments: (``R ... sscale``, ``(fmap, ff)``, ``(K, add_K)``)."""
         c = self._cdata
+        faces = (np.ascontiguousarray(R, np.float64), c["Ksum"], c["asum"], c["count"], c["fi"], c["fj"], c["Kij"],
+                 c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"], self.sscale)
+        cells = (np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64))
         Kc = np.zeros((0, 3, 3)) if K is None else np.ascontiguousarray(K, np.float64)
-        return self._asm.gn_bsr(np.ascontiguousarray(R, np.float64), c["Ksum"], c["asum"], c["count"], c["fi"],
-                                c["fj"], c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"],
-                                self.sscale, np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64),
-                                pattern.diag_slot, pattern.off_slot, pattern.offT_slot, pattern.nblocks, Kc,
-                                K is not None, np.zeros((0, 6, 6)) if out is None else out)
+        return faces, cells, (Kc, K is not None)
 
 
     def hessian_pairs(self, R: np.ndarray, fmap: np.ndarray, ff: np.ndarray, pattern, K: np.ndarray | None = None,
@@ -314,12 +319,8 @@ class CouplingEnergy:
             raise RuntimeError("hessian_pairs needs the compiled energy (numba)")
         if out is None or out.pattern is not pattern:
             out = PairMatrix(pattern, np.empty((pattern.n, 6, 6)), np.empty((pattern.p, 15)), -2.0 * self.scale)
-        c = self._cdata
-        Kc = np.zeros((0, 3, 3)) if K is None else np.ascontiguousarray(K, np.float64)
-        self._asm.gn_pairs(np.ascontiguousarray(R, np.float64), c["Ksum"], c["asum"], c["count"], c["fi"], c["fj"],
-                           c["Kij"], c["abar_i"], c["abar_j"], self.scale, c["sc"], c["sq"], self.sscale,
-                           np.ascontiguousarray(fmap, np.int64), np.ascontiguousarray(ff, np.int64), Kc,
-                           K is not None, out.D, out.Q)
+        faces, cells, K_args = self._gn_args(R, fmap, ff, K)
+        self._asm.gn_pairs(*faces, *cells, *K_args, out.D, out.Q)
         out.f = -2.0 * self.scale
         return out
 
