@@ -94,16 +94,18 @@ def aggregates(cage: Cage, free: np.ndarray) -> np.ndarray:
 
 @_jit
 def _block_jacobi(data, diag_slot, dK, out):
-    """``out[k]`` = inverse of the SPD 6 x 6 block ``data[diag_slot[k]]`` plus ``dK[k]`` on its rotation
-    part (Cholesky); False if one is not positive definite."""
+    """``out[k]`` (21,) = the inverse Cholesky factor ``L^-1`` (lower triangular, row by row) of the SPD
+    6 x 6 block ``data[diag_slot[k]]`` plus ``dK[k]`` on its rotation part, so that the block's inverse is
+    ``L^-T L^-1``: 21 numbers to read per smoothing instead of the inverse's 36. False if a block is not
+    positive definite."""
     L = np.empty((6, 6))
     Linv = np.empty((6, 6))
     B = np.empty((6, 6))
+    rd = np.empty(6)  # 1 / L[j, j]
     for k in range(diag_slot.shape[0]):
         s = diag_slot[k]
         for r in range(6):
             for c in range(6):
-                L[r, c] = 0.0
                 B[r, c] = data[s, r, c]
         if dK.shape[0]:
             for r in range(3):
@@ -116,51 +118,66 @@ def _block_jacobi(data, diag_slot, dK, out):
             if not acc > 0.0:
                 return False
             L[j, j] = np.sqrt(acc)
+            rd[j] = 1.0 / L[j, j]
             for i in range(j + 1, 6):
                 acc = B[i, j]
                 for q in range(j):
                     acc -= L[i, q] * L[j, q]
-                L[i, j] = acc / L[j, j]
-        for r in range(6):  # Linv = L^-1 (lower triangular)
-            for c in range(6):
-                Linv[r, c] = 0.0
-        for c in range(6):
-            Linv[c, c] = 1.0 / L[c, c]
+                L[i, j] = acc * rd[j]
+        for c in range(6):  # Linv = L^-1, column by column
+            Linv[c, c] = rd[c]
             for r in range(c + 1, 6):
                 acc = 0.0
                 for q in range(c, r):
                     acc -= L[r, q] * Linv[q, c]
-                Linv[r, c] = acc / L[r, r]
-        for r in range(6):  # inverse = Linv^T Linv
-            for c in range(6):
-                acc = 0.0
-                for q in range(max(r, c), 6):
-                    acc += Linv[q, r] * Linv[q, c]
-                out[k, r, c] = acc
+                Linv[r, c] = acc * rd[r]
+        for r in range(6):
+            for c in range(r + 1):
+                out[k, r * (r + 1) // 2 + c] = Linv[r, c]
     return True
 
 
+@_inline
+def _apply_block_inverse(Li, k, e, u, omega, z, o, add):
+    """``z[o:o+6] (+)= omega L^-T L^-1 e`` for the packed inverse factor ``Li[k]`` (21,), through ``u`` (6,)."""
+    for a in range(6):
+        acc = 0.0
+        base = a * (a + 1) // 2
+        for b in range(a + 1):
+            acc += Li[k, base + b] * e[b]
+        u[a] = acc
+    for c in range(6):
+        acc = 0.0
+        for a in range(c, 6):
+            acc += Li[k, a * (a + 1) // 2 + c] * u[a]
+        if add:
+            z[o + c] += omega * acc
+        else:
+            z[o + c] = omega * acc
+
+
 @_jit
-def _smooth(Dinv, r, omega):
-    """``omega D^-1 r`` for the block diagonal ``D^-1`` (nf, 6, 6)."""
-    nf = Dinv.shape[0]
+def _smooth(Li, r, omega):
+    """``omega D^-1 r`` for the block diagonal ``D^-1`` given by its packed inverse factors (nf, 21)."""
+    nf = Li.shape[0]
     z = np.empty(6 * nf)
+    e = np.empty(6)
+    u = np.empty(6)
     for k in range(nf):
         o = 6 * k
         for a in range(6):
-            acc = 0.0
-            for b in range(6):
-                acc += Dinv[k, a, b] * r[o + b]
-            z[o + a] = omega * acc
+            e[a] = r[o + a]
+        _apply_block_inverse(Li, k, e, u, omega, z, o, False)
     return z
 
 
 @_jit
-def _post_smooth(Dinv, r, Az, dK, z, omega):
+def _post_smooth(Li, r, Az, dK, z, omega):
     """``z += omega D^-1 (r - A z - dK z)`` in place, cell by cell (the residual's vector never made), with
     ``dK`` (nf, 3, 3) on every cell's rotation part (none if empty)."""
-    nf = Dinv.shape[0]
+    nf = Li.shape[0]
     e = np.empty(6)
+    u = np.empty(6)
     for k in range(nf):
         o = 6 * k
         for a in range(6):
@@ -168,11 +185,7 @@ def _post_smooth(Dinv, r, Az, dK, z, omega):
         if dK.shape[0]:
             for a in range(3):
                 e[a] -= dK[k, a, 0] * z[o] + dK[k, a, 1] * z[o + 1] + dK[k, a, 2] * z[o + 2]
-        for a in range(6):
-            acc = 0.0
-            for b in range(6):
-                acc += Dinv[k, a, b] * e[b]
-            z[o + a] += omega * acc
+        _apply_block_inverse(Li, k, e, u, omega, z, o, True)
 
 
 @_jit
@@ -320,11 +333,13 @@ class TwoLevel:
     backend : str
         Factorisation back-end of the coarse matrix (:func:`primo.linalg.make_factorization`).
     single : bool
-        The coarse factor in single precision (a preconditioner needs no more), else double. The
-        smoother's products are in double precision on the model given to :meth:`update`
-        (:meth:`primo.linalg.PairMatrix.matvec` or :meth:`primo.linalg.BlockPattern.matvec`): a
-        single-precision copy cost its copy every Newton step, and MKL's single-precision block product
-        was no faster than its double one.
+        The coarse factor and the smoother's block inverses (each kept as its inverse Cholesky factor,
+        21 numbers) in single precision (a preconditioner needs no more; the cycle stays one fixed
+        symmetric operator), else double. The smoother's products are in double precision on the model
+        given to :meth:`update` (:meth:`primo.linalg.PairMatrix.matvec` or
+        :meth:`primo.linalg.BlockPattern.matvec`): a single-precision copy of the model cost its copy
+        every Newton step, and a single-precision model was no faster (its product is bound by its
+        arithmetic, not its bytes).
 
     Attributes
     ----------
@@ -351,7 +366,7 @@ class TwoLevel:
         ct_slot[cross] = np.where(fwd, offT, off)
         self._c_slot, self._ct_slot = c_slot, ct_slot
         self.fac = make_factorization(self.coarse, backend, single=single)
-        self._Dinv = np.empty((pattern.n, 6, 6))
+        self._Linv = np.empty((pattern.n, 21), np.float32 if single else np.float64)
         self._cells = np.arange(pattern.n)  # a PairMatrix's diagonal blocks are in cell order
         self._d = np.zeros((pattern.n, 3))
         _, self._rep = np.unique(self.agg, return_index=True)  # each aggregate's first cell
@@ -383,8 +398,8 @@ class TwoLevel:
         dK = np.zeros((0, 3, 3)) if dK is None else np.ascontiguousarray(dK, np.float64)
         self._dK = dK
         pm = isinstance(data, PairMatrix)
-        if not (_block_jacobi(data.D, self._cells, dK, self._Dinv) if pm else
-                _block_jacobi(data, p.diag_slot, dK, self._Dinv)):
+        if not (_block_jacobi(data.D, self._cells, dK, self._Linv) if pm else
+                _block_jacobi(data, p.diag_slot, dK, self._Linv)):
             raise np.linalg.LinAlgError("two-level preconditioner: a diagonal block is not positive definite")
         na = self.n_aggregates
         pc = np.stack([np.bincount(self.agg, weights=centres[:, k], minlength=na) for k in range(3)], 1) \
@@ -428,12 +443,12 @@ class TwoLevel:
     def apply(self, r: np.ndarray) -> np.ndarray:
         """The preconditioned residual ``z = B r`` (6 nf,) of the symmetric two-grid cycle."""
         mv, Az, w = self._mv, self._Az, SMOOTHER_DAMPING
-        z = _smooth(self._Dinv, r, w)
+        z = _smooth(self._Linv, r, w)
         rc = _restrict_residual(r, mv(z, Az), self._dK, z, self.agg, self._d, self.n_aggregates)
         if self._Q is None:
             xc = self.fac.solve(rc)
         else:  # the factor's frame: Dc Ac^-1 Dc^T with Dc = blockdiag(Q_I, Q_I)
             xc = rotate_pairs(self.fac.solve(rotate_pairs(rc, self._Q, False)), self._Q, True)
         _prolong_add(xc, self.agg, self._d, z)
-        _post_smooth(self._Dinv, r, mv(z, Az), self._dK, z, w)
+        _post_smooth(self._Linv, r, mv(z, Az), self._dK, z, w)
         return z

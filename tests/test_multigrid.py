@@ -296,3 +296,33 @@ def test_block_jacobi_eigenvalues_lie_below_two_so_the_damped_cycle_stays_defini
     B = np.column_stack([tl.apply(e) for e in np.eye(M.shape[0])])
     assert np.abs(B - B.T).max() <= 1e-9 * np.abs(B).max()
     assert np.linalg.eigvalsh(0.5 * (B + B.T)).min() > 0
+
+
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-12), (np.float32, 1e-6)])
+def test_block_jacobi_keeps_each_block_inverse_as_its_packed_inverse_cholesky_factor(dtype, tol):
+    rng = np.random.default_rng(3)
+    G = rng.standard_normal((40, 6, 6))
+    B = G @ G.transpose(0, 2, 1) + 0.1 * np.eye(6)
+    B[5] *= 1e6  # scale does not matter: the factor is relative to each block
+    H = rng.standard_normal((40, 3, 3))
+    dK = 0.1 * (H @ H.transpose(0, 2, 1))
+    slot = rng.permutation(40)
+    Li = np.empty((40, 21), dtype)
+    assert multigrid._block_jacobi(B, slot, dK, Li)
+    rows, cols = np.tril_indices(6)  # row by row, as the packing
+    for k in range(40):
+        L = np.zeros((6, 6))
+        L[rows, cols] = Li[k]
+        want = B[slot[k]].copy()
+        want[:3, :3] += dK[k]
+        want = np.linalg.inv(want)
+        assert np.abs(L.T @ L - want).max() <= tol * np.abs(want).max()
+    # and the smoothing steps apply omega L^-T L^-1 cell by cell
+    r = rng.standard_normal(240)
+    z = multigrid._smooth(Li, r, 0.6)
+    Dinv = [np.linalg.inv(B[slot[k]] + np.pad(dK[k], ((0, 3), (0, 3)))) for k in range(40)]
+    want = np.concatenate([0.6 * Dinv[k] @ r[6 * k:6 * k + 6] for k in range(40)])
+    assert np.abs(z - want).max() <= 10 * tol * np.abs(want).max()
+    # a block that is not positive definite is reported, not factorised
+    B[slot[7], 2, 2] = -1.0
+    assert not multigrid._block_jacobi(B, slot, dK, Li)
