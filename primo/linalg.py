@@ -31,6 +31,15 @@ try:
 except ImportError:  # the products fall back on SciPy's BSR
     numba = None
 
+#: numba's floating-point flags for the compiled matrix kernels (the products here, the two-level cycle's
+#: smoother and Galerkin matrix): ``a * b + c`` may become one fused multiply-add, rounded once instead of
+#: twice, and nothing else of fastmath (no reassociation, no assumption that values are finite), so results
+#: move by rounding only and stay the same bytes run to run on one machine. The pair product is 20 %
+#: faster with it (60 cells a side: 1.37 against 1.70 ms). Not on the energy's loops
+#: (:mod:`primo.assembly`): there the gradient made beside the geometric stiffness then differs in its last
+#: bits from the gradient alone.
+FMA = {"contract"}
+
 BACKENDS = ("pardiso", "cholmod", "cholespy", "splu")
 
 
@@ -171,7 +180,7 @@ def _sym_matvec6_py(data, indptr, indices, x, y):
         y[oi + 5] += a5
 
 
-_sym_matvec6 = _sym_matvec6_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False)(
+_sym_matvec6 = _sym_matvec6_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False, fastmath=FMA)(
     _sym_matvec6_py)
 
 
@@ -209,7 +218,7 @@ def _pair_matvec_py(D, Q, f, pi, pj, x, y):
         y[j + 5] += f * (ti2 - (p0 * wi1 - p1 * wi0))
 
 
-_pair_matvec = _pair_matvec_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False)(
+_pair_matvec = _pair_matvec_py if numba is None else numba.njit(cache=True, nogil=True, boundscheck=False, fastmath=FMA)(
     _pair_matvec_py)
 
 

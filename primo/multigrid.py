@@ -39,14 +39,14 @@ from scipy.sparse.csgraph import connected_components
 
 from .assembly import _set_block, relative_rotations, rotate_pairs
 from .cage import Cage
-from .linalg import BlockPattern, PairMatrix, make_factorization
+from .linalg import FMA, BlockPattern, PairMatrix, make_factorization
 
 try:
     import numba
 except ImportError as exc:  # a dependency; say so rather than fail in a solve
     raise ImportError("primo.multigrid needs numba (pip install 'numba>=0.68')") from exc
 
-_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False, fastmath=FMA)
 _inline = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")  # 6 x 6 helpers of the loops
 
 #: Damping of the block-Jacobi smoother. The cycle is symmetric positive definite while the smoother
