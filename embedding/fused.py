@@ -333,7 +333,6 @@ def fused_operator(
     """
     m = V.shape[0]
     n = sum(b[0].size for b in blocks)
-    nd = len(blocks)
     vdom = np.empty(m, dtype=np.int64)
     vloc = np.empty(m, dtype=np.int64)  # row of every vertex in its domain's K
     for d, (_, vidx, _, _, _) in enumerate(blocks):

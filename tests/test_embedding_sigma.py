@@ -73,7 +73,7 @@ def test_precompute_with_loo_reports_sigmas():
 
 # --- named rules: the spacing rule (default) and the paper's mean pairwise distance ---------------
 
-from embedding.baselines import geodesic_rbf_precompute, single_rbf_precompute  # noqa: E402
+from embedding.baselines import single_rbf_precompute  # noqa: E402
 from embedding.sigma import SIGMA_FACTOR, sigma_from_sq_distances  # noqa: E402
 
 

@@ -144,7 +144,7 @@ def test_displacement_mode_matches_an_independent_formula():
     V, F, W = capsule_model(18, n_bones=6)
     s = poisson_disk_centres(V, F, 150, seed=1)
     e = multi_domain_rbf_precompute(V, F, W, s.C, s.fid, s.B, smooth="displacements", smoothing_iterations=3, band=2)
-    sm, p = e.smoothing, e.partition
+    p = e.partition
     U = np.random.default_rng(5).normal(scale=0.1, size=s.C.shape)
     D = e.displacements(U)
     m = len(V)

@@ -167,7 +167,6 @@ def _cases() -> list[Case]:
     topo("degenerate-repeated-index", V0, Fz)
     topo("unreferenced-vertex", np.vstack([V0, [[9.0, 9.0, 9.0]]]), F0)
     topo("duplicate-vertex", np.vstack([V0, V0[:1]]), F0)
-    Vt = np.vstack([V0, V0[1:] * [-1, 1, 1] + [-0.5, 0, 0]])
     add("obj-quads", expect="error", fmt="obj", mesh=b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
     add("obj-only-vertices", expect="error", fmt="obj", mesh=b"v 0 0 0\nv 1 0 0\nv 1 1 0\n")
     add("obj-index-zero", expect="error", fmt="obj", mesh=obj_bytes(V0, F0) + b"f 0 1 2\n")
