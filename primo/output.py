@@ -385,11 +385,13 @@ def _move_to_absent(src: Path, dst: Path) -> None:
     if _rename2(src, dst, _RENAME_NOREPLACE):
         return
     os.mkdir(dst, 0o700)
+    made = _identity_or_none(dst)
     try:
         os.rename(src, dst)
     except BaseException:
         with contextlib.suppress(OSError):
-            os.rmdir(dst)  # only while it is still the empty folder just made
+            if _identity_or_none(dst) == made:  # still the empty folder just made, not one put in its place
+                os.rmdir(dst)
         raise
 
 
@@ -416,15 +418,15 @@ def _identity_or_none(path: Path) -> tuple[int, int] | None:
     return st.st_dev, st.st_ino
 
 
-def _remove(path: Path, identity: tuple[int, int] | None = None) -> bool:
-    """Remove a file, link or folder tree; what has already gone is fine. With ``identity`` (the
-    ``(device, inode)`` of what was checked), only if ``path`` is still that: something put in its place
-    since is left alone, and False returned."""
+def _remove(path: Path, identity: tuple[int, int]) -> bool:
+    """Remove a file, link or folder tree that is still what was checked, ``identity`` its ``(device,
+    inode)``; what has already gone is fine. Something put in its place since is left alone, and False
+    returned. A link is removed, never its target."""
     try:
         st = os.lstat(path)
     except FileNotFoundError:
         return True
-    if identity is not None and (st.st_dev, st.st_ino) != tuple(identity):
+    if (st.st_dev, st.st_ino) != tuple(identity):
         return False
     if stat.S_ISDIR(st.st_mode):
         return _remove_tree(path, (st.st_dev, st.st_ino))

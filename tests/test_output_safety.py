@@ -6,6 +6,7 @@ folder; strict JSON; ``--strict``; internal errors.
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -911,3 +912,41 @@ def test_a_leftover_replaced_while_it_is_checked_is_left_alone(tmp_path, monkeyp
     monkeypatch.undo()
     assert any(n.startswith("left alone") and "replaced" in n for n in notes), notes
     assert (old / "a").read_text() == "q"
+
+
+def test_without_renameat2_a_folder_put_in_place_of_the_one_just_made_is_not_removed(tmp_path, monkeypatch):
+    """The fallback move makes an empty folder at the destination first; when the rename then fails, only
+    that folder is removed again, not an (empty) folder another program put under the name meanwhile."""
+    import primo.output as output
+
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    (src / "sub").mkdir(parents=True)
+    real_rename, theirs = os.rename, []
+
+    def swap_then_fail(a, b, *args, **kw):
+        if Path(b) == dst:  # after the mkdir: another program's empty folder under the name, then a failure
+            real_rename(dst, tmp_path / "made")  # kept, so that its inode number is not reused
+            os.mkdir(dst)
+            theirs.append(output._identity_or_none(dst))
+            raise OSError(errno.EIO, "simulated", str(dst))
+        return real_rename(a, b, *args, **kw)
+
+    monkeypatch.setattr(output, "_rename2", lambda a, b, flags: False)
+    monkeypatch.setattr(output.os, "rename", swap_then_fail)
+    with pytest.raises(OSError, match="simulated"):
+        output._move_to_absent(src, dst)
+    monkeypatch.undo()
+    assert theirs and output._identity_or_none(dst) == theirs[0]  # theirs kept
+    assert (src / "sub").is_dir()
+    os.rmdir(tmp_path / "made")
+
+    def fail(a, b, *args, **kw):  # and with nobody else there, the folder made is removed again
+        raise OSError(errno.EIO, "simulated", str(b))
+
+    os.rmdir(dst)
+    monkeypatch.setattr(output, "_rename2", lambda a, b, flags: False)
+    monkeypatch.setattr(output.os, "rename", fail)
+    with pytest.raises(OSError, match="simulated"):
+        output._move_to_absent(src, dst)
+    monkeypatch.undo()
+    assert not dst.exists() and (src / "sub").is_dir()
