@@ -20,12 +20,12 @@ Cell motions use the convention ``T_i(x) = R_i (x - c_i) + c_i + t_i`` with
 """
 from __future__ import annotations
 
+import json
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -434,6 +434,8 @@ def _warn_merged(where: list, h: float, limit: int = 5) -> None:
 
 def ndimage_dilate(mask: np.ndarray) -> np.ndarray:
     """Grid cells with a true cell among their 26 neighbours or themselves."""
+    from scipy import ndimage  # 50 ms of imports that a run whose cage is cached does not pay
+
     return ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool))
 
 
@@ -589,6 +591,78 @@ def _warn_glued(cage: Cage, glued: list, limit: int = 5) -> None:
             f"cage cannot resolve at cell size {cage.h:.4g} ({how}); those parts move together: "
             f"{where}{' ...' if len(glued) > limit else ''}; use smaller cells{'' if sub else ' or split=True'}"),
             stacklevel=3)
+
+
+# ----------------------------------------------------------------------------- storing a cage
+
+def cage_arrays(cage: Cage) -> dict[str, np.ndarray]:
+    """The arrays that make up ``cage``, by name (e.g. to store it); :func:`cage_from_arrays` rebuilds it.
+
+    ``report`` is stored as the bytes of its JSON text (``uint8``).
+    """
+    a = {"h": np.array(float(cage.h)), "origin": np.asarray(cage.origin, np.float64),
+         "shape": np.asarray(cage.shape, np.int64), "ijk": cage.ijk, "centres": cage.centres, "faces": cage.faces,
+         "face_axis": cage.face_axis, "grid": cage.grid,
+         "report": np.frombuffer(json.dumps(cage.report).encode(), np.uint8)}
+    if cage.pieces is not None:
+        p = cage.pieces
+        a.update(pieces_sub=np.array(int(p.sub)), pieces_voxels=p.voxels, pieces_first=p.first,
+                 pieces_count=p.count, pieces_nearest=p.nearest, pieces_dropped=p.dropped)
+    if cage.piece_centres is not None:
+        a["piece_centres"] = cage.piece_centres
+    if cage.vertex_cells is not None:
+        a["vertex_cells"] = cage.vertex_cells
+    return a
+
+
+def cage_from_arrays(a: dict[str, np.ndarray]) -> Cage:
+    """The cage that :func:`cage_arrays` gave ``a`` for.
+
+    Raises
+    ------
+    ValueError
+        ``a`` cannot be a cage's arrays: names, types or shapes that do not fit together.
+    """
+    need = {"h", "origin", "shape", "ijk", "centres", "faces", "face_axis", "grid", "report"}
+    piece_keys = {"pieces_sub", "pieces_voxels", "pieces_first", "pieces_count", "pieces_nearest", "pieces_dropped"}
+    names = set(a)
+    if not need <= names or names - need - piece_keys - {"piece_centres", "vertex_cells"} or \
+            (names & piece_keys and not piece_keys <= names):
+        raise ValueError(f"not the arrays of a cage: {sorted(names)}")
+
+    def typed(name, dtype, shape):
+        x = a[name]
+        if x.dtype != dtype or x.ndim != len(shape) or any(s is not None and d != s for d, s in zip(x.shape, shape)):
+            raise ValueError(f"{name}: {x.dtype} {x.shape}, expected {np.dtype(dtype)} {shape}")
+        return x
+
+    h = float(typed("h", np.float64, ()))
+    shape = typed("shape", np.int64, (3,))
+    ijk = typed("ijk", np.int64, (None, 3))
+    n = len(ijk)
+    faces = typed("faces", np.int64, (None, 2))
+    grid = typed("grid", np.int32, tuple(int(s) for s in shape))
+    if not (np.isfinite(h) and h > 0) or (shape < 1).any() or (faces.size and (faces.min() < 0 or faces.max() >= n)) \
+            or grid.min(initial=-1) < -1 or grid.max(initial=-1) >= n or ((ijk < 0) | (ijk >= shape)).any():
+        raise ValueError("cell indices or sizes out of range")
+    pieces = None
+    if "pieces_sub" in a:
+        sub = int(typed("pieces_sub", np.int64, ()))
+        voxels = typed("pieces_voxels", np.int64, (None,))
+        pieces = SplitVoxels(sub=sub, voxels=voxels, first=typed("pieces_first", np.int64, (len(voxels),)),
+                             count=typed("pieces_count", np.int64, (len(voxels),)),
+                             nearest=typed("pieces_nearest", np.int32, (len(voxels), sub, sub, sub)),
+                             dropped=typed("pieces_dropped", np.int64, (None,)))
+    report = json.loads(bytes(typed("report", np.uint8, (None,))).decode())
+    if not isinstance(report, dict):
+        raise ValueError("report: not a JSON object")
+    report["glued"] = [(int(c), tuple(float(x) for x in p)) for c, p in report.get("glued", [])]
+    return Cage(h=h, origin=typed("origin", np.float64, (3,)), shape=shape, ijk=ijk,
+                centres=typed("centres", np.float64, (n, 3)), faces=faces,
+                face_axis=typed("face_axis", np.int64, (len(faces),)), grid=grid, pieces=pieces,
+                piece_centres=typed("piece_centres", np.float64, (n, 3)) if "piece_centres" in a else None,
+                vertex_cells=typed("vertex_cells", np.int64, (None,)) if "vertex_cells" in a else None,
+                report=report)
 
 
 # ----------------------------------------------------------------------------- point lookup

@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 
 @dataclass
@@ -147,6 +146,8 @@ def voxel_pieces(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float, sha
     budget : int
         Samples processed at once (memory bound).
     """
+    from scipy import ndimage  # 50 ms of imports that a run whose cage is cached does not pay
+
     s = int(sub)
     d = h / s
     nx, ny = int(shape[0]) * s, int(shape[1]) * s

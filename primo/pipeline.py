@@ -16,21 +16,24 @@ soft points after the drags'; they need no skeleton.
 """
 from __future__ import annotations
 
+import json
 import re
 import time
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from primo.animation import bone_poses, driving_bones
-from primo.cage import Cage, voxelize
+from primo.cage import Cage, CageWarning, cage_arrays, cage_from_arrays, voxelize
 from primo.deformers import RBFDeformer, TrilinearDeformer, deformer_precompute
 from primo.errors import InputError
 from primo.handles import (Drags, HandleSet, bone_handle_cells, bone_handle_motion, domain_weights, drags_precompute,
                            handles_precompute, soft_point_weights)
 from primo.limits import MAX_CELLS
 from primo.linalg import available_backends
+from primo.models.cache import array_digest, cached_arrays
 from primo.models.characters import bone_parents
 from primo.models.load import load_model
 from primo.models.model import Model
@@ -311,9 +314,8 @@ def _build_cage(scene: Scene, model: Model) -> Cage:
     else:
         key, value = "cells", str(c.cells)
     try:
-        if c.cell_size:
-            return voxelize(model.V, model.F, h=c.cell_size)
-        return voxelize(model.V, model.F, cells_per_axis=c.cells)
+        return _cached_cage(model.V, model.F, h=c.cell_size) if c.cell_size else \
+            _cached_cage(model.V, model.F, cells_per_axis=c.cells)
     except ValueError as exc:
         # The cage's own messages name its arguments (h, cells_per_axis, V, F) and
         # options a scene does not have; keep the reason only.
@@ -322,3 +324,32 @@ def _build_cage(scene: Scene, model: Model) -> Cage:
         advice = ("the cage must be one connected piece: if the mesh is in several parts, join them; "
                   "else use smaller cells" if "connected" in reason else "try other cells or cell_size")
         raise InputError(f"{scene.source or scene.path}: [cage] {key} = {value}: cannot build the cage ({reason}); {advice}") from None
+
+
+def _cached_cage(V: np.ndarray, F: np.ndarray, **size) -> Cage:
+    """``voxelize(V, F, **size)``, read from the disk cache when this mesh's cage was built before by
+    today's code (the cage is a fifth of the default scene's set-up); its warnings are said either way."""
+    said = []
+
+    def build() -> dict:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            cage = voxelize(V, F, **size)
+        for w in caught:
+            if issubclass(w.category, CageWarning):
+                said.append(str(w.message))
+            else:  # not the cage's to store: said now, as it came
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return {**cage_arrays(cage), "warnings": np.frombuffer(json.dumps(said).encode(), np.uint8)}
+
+    def check(a: dict) -> None:
+        cage_from_arrays({k: v for k, v in a.items() if k != "warnings"})
+        if "warnings" not in a or a["warnings"].dtype != np.uint8:
+            raise ValueError("warnings missing")
+
+    params = {"mesh": array_digest(V, F), **{k: float(v) for k, v in size.items()}}
+    a = cached_arrays("cage", params, ("primo/cage.py", "primo/pieces.py", "embedding/surface.py",
+                                      "embedding/_validate.py"), build, check, folder="cages")
+    for msg in json.loads(bytes(a.pop("warnings")).decode()):
+        warnings.warn(CageWarning(msg), stacklevel=4)
+    return cage_from_arrays(a)

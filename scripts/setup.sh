@@ -51,3 +51,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     .venv/bin/python -c "import primo, embedding, open3d, pymeshlab, nlopt, igl"
     touch "$stamp"
 fi
+
+# Bytecode for primo's own modules: pip compiles what it installs, but not an
+# editable install's sources, and Python writes none itself where
+# PYTHONDONTWRITEBYTECODE is set; compiling them every run costs 0.2 s of each
+# command's start-up. Only files whose source changed are compiled again.
+.venv/bin/python -m compileall -q primo embedding >/dev/null

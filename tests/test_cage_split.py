@@ -291,7 +291,7 @@ def test_bad_sub_is_a_clear_error():
 
 
 def test_pipeline_results_unchanged_without_close_parts(tmp_path, monkeypatch):
-    import primo.cage as pc
+    import primo.pipeline as pc
     from primo.pipeline import pipeline_precompute
     from primo.run import write_mesh
     from primo.scene import load_scene
@@ -317,12 +317,14 @@ rotations = [[0, 0, 0], [0, 0, 60]]
 [output]
 meshes = "none"
 """)
-    out = {}
+    out, used = {}, []
     orig = pc.voxelize
+    monkeypatch.setenv("PRIMO_CACHE", "0")  # both cages built here, not one read back for the other
     for split in (True, False):
-        monkeypatch.setattr(pc, "voxelize", lambda *a, split=split, **k: orig(*a, split=split, **k))
+        monkeypatch.setattr(pc, "voxelize", lambda *a, split=split, **k: used.append(split) or orig(*a, split=split, **k))
         pipe = pipeline_precompute(load_scene(tmp_path / "s.toml"))
         out[split] = (pipe.handle_cells, pipe.centre_cells, [pipe.frame(f).V for f in range(3)])
+    assert used == [True, False]
     assert np.array_equal(out[True][0], out[False][0]) and np.array_equal(out[True][1], out[False][1])
     assert all(np.array_equal(a, b) for a, b in zip(out[True][2], out[False][2]))
 
@@ -352,3 +354,73 @@ def test_a_sliver_across_a_voxel_boundary_does_not_glue():
     arm = np.where(V[:, 0] > 0.3, np.sign(V[:, 1]), 0)
     assert not np.intersect1d(c.vertex_cells[arm > 0], c.vertex_cells[arm < 0]).size
     assert ((side[c.vertex_cells] == arm) | (arm == 0) | (side[c.vertex_cells] == 0)).all()
+
+
+# ----------------------------------------------------------------------------- a cage stored and read back
+
+def assert_same_cage(a, b):
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "pieces":
+            assert (x is None) == (y is None)
+            if x is not None:
+                assert_same_cage(x, y)
+        elif isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype, f.name
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert x == y, f.name
+
+
+@pytest.mark.parametrize("split", [True, False])
+def test_a_cage_read_back_from_its_arrays_is_the_same_cage(split):
+    from primo.cage import cage_arrays, cage_from_arrays
+
+    V, F = u_tube(gap=0.012)
+    c = quiet_voxelize(V, F, cells_per_axis=24, split=split)
+    assert (c.pieces is not None) == split and (c.report["glued"] != []) == (not split)
+    a = {k: np.array(v) for k, v in cage_arrays(c).items()}  # copies: nothing shared with c
+    assert_same_cage(c, cage_from_arrays(a))
+    bad = dict(a, faces=a["faces"].astype(np.int32))
+    with pytest.raises(ValueError, match="faces: int32"):
+        cage_from_arrays(bad)
+    with pytest.raises(ValueError, match="out of range"):
+        cage_from_arrays(dict(a, faces=a["faces"] + c.n_cells))
+    with pytest.raises(ValueError, match="not the arrays of a cage"):
+        cage_from_arrays({k: v for k, v in a.items() if k != "grid"})
+
+
+def test_a_scene_cage_is_built_once_and_read_back_with_its_warnings(tmp_path, monkeypatch, capsys):
+    from primo import pipeline
+
+    monkeypatch.setenv("PRIMO_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("PRIMO_CACHE", raising=False)
+    V, F = u_tube(gap=1e-4)  # a gap the samples cannot resolve: the cage says so
+    with pytest.warns(CageWarning, match="cannot resolve") as said:
+        first = pipeline._cached_cage(V, F, cells_per_axis=24)
+    built = [str(w.message) for w in said if w.category is CageWarning]
+    entries = list((tmp_path / "cache" / "cages").glob("cage-*.npz"))
+    assert len(entries) == 1 and not list((tmp_path / "cache").glob("models/*"))
+    calls = []
+    monkeypatch.setattr(pipeline, "voxelize", lambda *a, **k: calls.append(k))
+    with pytest.warns(CageWarning, match="cannot resolve") as said:
+        second = pipeline._cached_cage(V, F, cells_per_axis=24)
+    assert not calls  # read back, not rebuilt
+    assert [str(w.message) for w in said if w.category is CageWarning] == built
+    assert_same_cage(first, second)
+    assert first.report["glued"] and isinstance(second.report["glued"][0][1], tuple)
+    # another size is another entry; a damaged entry is rebuilt, never used
+    monkeypatch.setattr(pipeline, "voxelize", voxelize)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CageWarning)
+        pipeline._cached_cage(V, F, cells_per_axis=20)
+        assert len(list((tmp_path / "cache" / "cages").glob("cage-*.npz"))) == 2
+        data = bytearray(entries[0].read_bytes())
+        data[-10] ^= 1
+        entries[0].write_bytes(bytes(data))
+        capsys.readouterr()
+        third = pipeline._cached_cage(V, F, cells_per_axis=24)
+    assert "is damaged" in capsys.readouterr().err
+    assert_same_cage(first, third)

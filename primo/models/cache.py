@@ -1,7 +1,7 @@
 """An on-disk cache of built models, so that a built-in character is built once per code version
 (and of other arrays as costly to recompute, e.g. the RBF centres a scene samples on its surface).
 
-An entry is one file ``<cache folder>/models/<key>.npz`` whose first line is the SHA-256
+An entry is one file ``<cache folder>/models/<key>.npz`` (``cages/`` for cages) whose first line is the SHA-256
 of the rest (an uncompressed ``.npz`` of the model's arrays and a JSON
 record). The key hashes the model's parameters, the source of the code that
 builds it (every ``primo/models/*.py`` and ``primo/data.py``), the versions
@@ -169,27 +169,30 @@ def cached_model(kind: str, params: dict, build: Callable[[], Model]) -> Model:
 
 
 def cached_arrays(kind: str, params: dict, sources: tuple[str, ...], build: Callable[[], dict],
-                  check: Callable[[dict], None]) -> dict:
+                  check: Callable[[dict], None], folder: str = "models") -> dict:
     """``build()``'s arrays (a dict of name to ndarray), from the disk cache when an intact entry exists.
 
     As :func:`cached_model`, for results that are not models (e.g. sampled RBF centres): ``sources``
     are the source files (relative to the repository's root) whose code decides the result besides the
     model code, and ``check(arrays)`` raises ``ValueError`` for arrays that cannot be the result (an
-    entry that fails it is rebuilt).
+    entry that fails it is rebuilt). ``folder`` is the subfolder of the cache folder that holds the
+    entries (each subfolder keeps its own :data:`MAX_ENTRIES`: many cheap entries, such as every
+    scene's cage, do not push out the models that take seconds to build).
     """
     def decode(data, key):
         arrays, _ = _decode_arrays(data, key)
         check(arrays)
         return {k: np.array(v) for k, v in arrays.items()}
 
-    return _cached(kind, params, tuple(sources), build, lambda a, key: _encode_arrays(a, {"key": key}), decode)
+    return _cached(kind, params, tuple(sources), build, lambda a, key: _encode_arrays(a, {"key": key}), decode,
+                   folder)
 
 
-def _cached(kind, params, sources, build, encode, decode):
+def _cached(kind, params, sources, build, encode, decode, sub="models"):
     root = cache_dir()
     if root is None:
         return build()
-    folder = root / "models"
+    folder = root / sub
     key = entry_key(kind, params, sources)
     path = folder / f"{key}.npz"
     try:
