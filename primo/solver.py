@@ -32,7 +32,8 @@ rotations leave large residuals); ``"gn"`` is plain Gauss-Newton. The exact
 Hessian can be indefinite near a saddle (a deformation about to snap to a lower
 branch): PCG then returns the negative-curvature direction it met (Newton-CG),
 the direct path shifts the matrix until it factorises (Levenberg-Marquardt).
-PCG's tolerance is a forcing term ``min(cg_tol, (|g| / |g0|)^FORCING_EXPONENT)``.
+PCG's tolerance is a forcing term ``min(cg_tol, (|g| / |g0|)^FORCING_EXPONENT)``, and it takes at most
+``cg_maxiter`` (:data:`NEWTON_CG_STEPS`) steps a Newton step.
 
 Stopping. A frame counts as converged only on a first-order criterion (:data:`STOP_REASONS`):
 the Newton decrement, ``lambda^2 = g^T H^-1 g`` of the step just computed, says that the quadratic
@@ -95,6 +96,19 @@ FORCING_EXPONENT = 0.5
 # them all: CG steps 14.4 -> 13.6 a frame, Newton iterations unchanged (4.9). Not with the two-level cycle, whose r.z can be far below
 # r^T H^-1 r: the arm raise at 40 cells then ended a frame 1.1e-4 above its 1e-12 reference (7e-5 without).
 NEXT_DECREMENT_FRACTION = 0.1
+# CG steps at most in a Newton step of a solve (``cg_maxiter``'s default). Where CG needs more, it is
+# mostly crossing a stretch where the exact Hessian is indefinite (it meets negative curvature after tens of
+# steps) or following a stale preconditioner: its iterate after six steps is already a descent direction, and
+# the next Newton step linearises again at a better point. Frame-interleaved against a cap of 50 (two
+# solvers or pipelines in one process, frame by frame): the elephant's p95 7-11 % lower and its mean 2-3 %,
+# the same Newton iterations; the arm raise at 40 and 60 cells a side 189 and 276 CG steps instead of 214 and
+# 312, its p90 lower, its median within 3.5 % either way. A cap of 4 costs Newton iterations, 8 and 10 gain
+# less (results/primo_bench/elephant.md). A truncated step never ends a solve: the stopping test needs CG
+# to have met its tolerance.
+NEWTON_CG_STEPS = 6
+# CG steps at most in the solves that are not Newton steps of a solve: the certificate of
+# :meth:`PrimoSolver.first_order_test` and the projected step beside a negative-curvature one.
+FULL_SOLVE_CG_STEPS = 50
 # Armijo's sufficient-decrease constant and the backtracking cap (halvings) of the line search.
 ARMIJO_C = 1e-4
 LINE_SEARCH_TRIALS = 30
@@ -246,7 +260,8 @@ class PrimoSolver:
     cg_tol : float
         Relative residual at which CG stops (inexact Newton).
     cg_maxiter : int
-        CG iteration cap per Gauss-Newton step.
+        CG steps at most in a Newton step (:data:`NEWTON_CG_STEPS`); a step whose CG ran out of
+        them does not end the solve.
     hessian : {"newton", "gn"}
         Exact Hessian (Gauss-Newton plus geometric stiffness) or Gauss-Newton (module doc).
     forcing : bool
@@ -284,7 +299,7 @@ class PrimoSolver:
     """
 
     def __init__(self, cage: Cage, handle_cells, soft_points: np.ndarray | None = None, soft_weight: float | np.ndarray = 1.0, *,
-                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = 50,
+                 linear: str = "pcg", backend: str = "auto", cg_tol: float = 0.3, cg_maxiter: int = NEWTON_CG_STEPS,
                  hessian: str = "newton", forcing: bool = True, probe: bool = False,
                  probe_iter: int = 4, projected: bool = False, soft_cells: np.ndarray | None = None,
                  precond: str = "auto", cg_budget: int = 2, refresh_cost: float | None = None, precond_single: bool = True,
@@ -360,6 +375,8 @@ class PrimoSolver:
             self._local = ClusterNewton(self.energy, self.free)
         self._eta, self._mu = self.cg_tol, 0.0
         self._dec_target, self._dec = 0.0, np.inf  # the stopping test's threshold on lambda^2 / 2, and lambda^2
+        self._full = False  # in a solve that is not a Newton step (:meth:`_full_solve`): more CG steps
+        self._truncated = False  # the last PCG ran out of steps before its tolerance
         self.time_precompute = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ pieces
@@ -514,7 +531,7 @@ class PrimoSolver:
             # the Newton decrement lambda^2 = g^T H^-1 g: the quadratic model loses half of it along the full
             # step. Direct solves give it exactly (-g.d); PCG gives -g.d plus its preconditioned residual r.z
             # (:meth:`_pcg`). Negative curvature certifies nothing.
-            small = (not neg) and slope < 0 and 0.5 * self._dec <= rel_tol * E
+            small = (not neg) and (not self._truncated) and slope < 0 and 0.5 * self._dec <= rel_tol * E
             tic = time.perf_counter()
             accepted, Rn, tn, En, gn, Kn = self._line_search(R, t, y, E, d, slope, neg, small, newton)
             if neg and newton and self.projected:
@@ -524,7 +541,7 @@ class PrimoSolver:
                 tl += time.perf_counter() - tic
                 tic = time.perf_counter()
                 self._dec_target = 0.0  # a full CG solve: this step does not decide convergence
-                dp, kp, _ = self._step(self._newton_matrix(R, _psd(Kf)), gf, R, None, t)
+                dp, kp, _ = self._full_solve(self._newton_matrix(R, _psd(Kf)), gf, R, None, t)
                 inner += kp
                 ts += time.perf_counter() - tic
                 tic = time.perf_counter()
@@ -645,7 +662,7 @@ class PrimoSolver:
         eta, self._eta = self._eta, CERTIFICATE_CG_TOL
         self._dec_target = 0.0  # the tight solve in full: its decrement is reported, not only tested
         try:
-            d, _, neg = self._step(self._newton_matrix(R, Kf) if self.linear != "frozen" else None, gf, R, Kf, t)
+            d, _, neg = self._full_solve(self._newton_matrix(R, Kf) if self.linear != "frozen" else None, gf, R, Kf, t)
         finally:
             self._eta = eta
         dec = 0.5 * self._dec / E
@@ -742,6 +759,14 @@ class PrimoSolver:
             return self.energy.value_and_gradient(R, t, y, geometric=True)
         E, g = self.energy.value_and_gradient(R, t, y)
         return E, g, None
+
+    def _full_solve(self, data, gf, R, Kf, t):
+        """:meth:`_step` with CG allowed :data:`FULL_SOLVE_CG_STEPS` (at least ``cg_maxiter``) steps."""
+        self._full = True
+        try:
+            return self._step(data, gf, R, Kf, t)
+        finally:
+            self._full = False
 
     def _step(self, data, gf, R, Kf, t):
         """Newton (or Gauss-Newton) direction: (d, CG steps, True if d follows negative curvature).
@@ -940,7 +965,8 @@ class PrimoSolver:
         bn = float(np.linalg.norm(b))
         k, neg, bx = 0, False, 0.0
         self._dec = np.inf
-        for k in range(1, self.cg_maxiter + 1):
+        self._truncated = False
+        for k in range(1, (max(self.cg_maxiter, FULL_SOLVE_CG_STEPS) if self._full else self.cg_maxiter) + 1):
             self._cg_waste += k > 1
             if pair:
                 data.matvec(p, Ap)
@@ -985,6 +1011,8 @@ class PrimoSolver:
                 break  # the next iteration's test will pass (NEXT_DECREMENT_FRACTION): this step is good enough
             p = z + (rz_new / rz) * p
             rz = rz_new
+        else:
+            self._truncated = True
         if not x.any():
             x = prec(b)
         if not np.isfinite(self._dec) and not neg:

@@ -475,3 +475,47 @@ def test_a_negative_curvature_step_of_the_wrong_sign_is_turned_downhill():
     r = s.solve(Rh, th, init=(R0, np.zeros((c.n_cells, 3))), rel_tol=1e-12, max_iter=60)
     assert flipped and r.converged and (np.diff(r.energies) <= 0).all()
     assert abs(r.energy - ref.energy) <= 1e-6 * ref.energy
+
+
+def test_a_newton_step_whose_cg_ran_out_of_steps_never_ends_the_solve():
+    # CG is cut at cg_maxiter steps a Newton step (primo.solver.NEWTON_CG_STEPS by default); its iterate is
+    # then a descent direction but its decrement estimate certifies nothing: the solve goes on
+    c = bar(8, 2, 2)
+    a, b_ = ends(c)
+    s = PrimoSolver(c, np.r_[a, b_], hessian="gn", precond="rest", cg_maxiter=1, precond_single=False)
+    R = rodrigues(np.random.default_rng(3).normal(size=(c.n_cells, 3)) * 0.4)
+    data = s._bsr(R)
+    b = np.random.default_rng(4).normal(size=6 * len(s.free))
+    s._eta, s._dec_target = 1e-14, 0.0
+    s._pcg(data, b, R[s.free])
+    assert s._truncated
+    s._eta = 1e-3
+    _, k, _ = s._full_solve(data, -b, R, None, np.zeros((c.n_cells, 3)))  # the certificate's: FULL_SOLVE_CG_STEPS
+    assert 1 < k < 50 and not s._truncated and not s._full
+    # a solve whose decrement estimate always says "converged": only a step whose CG met its tolerance may end it
+    Rh, th = motion(c, [a, b_], [np.eye(3), rodrigues(np.array([0, 0, 1.0]) * 1.2)], [None, c.centres[b_].mean(0)])
+    said = []
+    pcg = s._pcg
+
+    def optimistic(*args, **kw):
+        out = pcg(*args, **kw)
+        said.append(s._truncated)
+        s._dec = 0.0
+        return out
+
+    s._pcg = optimistic
+    r = s.solve(Rh, th, init=(R, np.zeros((c.n_cells, 3))), rel_tol=1e-8, max_iter=40)  # far from the rest factor
+    assert said[0] and r.iterations > 1  # the first step's CG ran out: it did not end the solve
+    assert r.stop_reason != "decrement" or not said[-1]
+
+
+def test_the_first_order_test_solves_in_full_whatever_the_newton_steps_cg_cap():
+    *_, s, a, b, axis, out = large_deformation("bend150", cg_maxiter=1)
+    s1 = large_deformation("bend150")[1]
+    r = out[2]
+    R = r.R.copy()
+    R[s.free] = rodrigues(np.random.default_rng(5).normal(size=(len(s.free), 3)) * 0.05) @ R[s.free]  # not converged
+    reason, dec = s.first_order_test(R, r.t, rel_tol=1e-8)
+    reason1, dec1 = s1.first_order_test(R, r.t, rel_tol=1e-8)
+    assert reason is None and 1e-6 < dec < np.inf
+    assert dec == pytest.approx(dec1, rel=1e-4)  # both CG solves run to the certificate's tolerance
