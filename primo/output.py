@@ -4,9 +4,9 @@ An output folder is written whole into a hidden temporary folder beside it
 (``.NAME.PID-TOKEN.tmp``) and published by one atomic exchange of names, so an
 interrupted run leaves the previous result as it was and nothing that looks
 complete. primo replaces only a folder it wrote itself: every published folder
-holds a marker, ``.primo-output.json``, naming the run and the entries it
-wrote. A folder without a marker (or holding entries the marker does not name)
-is refused unless the user passes ``--force``; files, devices, FIFOs and
+holds a marker, ``.primo-output.json``, naming the run and every path it
+wrote, inside its subfolders too. A folder without a marker (or holding a path
+the marker does not name) is refused unless the user passes ``--force``; files, devices, FIFOs and
 sockets are always refused; a symbolic link is refused unless ``--force``,
 which replaces the link (never its target).
 
@@ -30,7 +30,6 @@ import math
 import os
 import re
 import secrets
-import shutil
 import signal
 import stat
 import threading
@@ -105,15 +104,43 @@ def read_marker(folder: str | os.PathLike) -> dict | None:
     return m
 
 
+def written_tree(folder: str | os.PathLike) -> list[str]:
+    """Every path under ``folder`` (relative, ``/``-separated; links listed, never followed), its marker aside:
+    what a marker records so that a file added inside one of primo's subfolders is told from primo's own."""
+    folder = os.fspath(folder)
+    out = []
+    for root, dirs, files in os.walk(folder):  # os.walk does not descend into a link to a folder
+        rel = os.path.relpath(root, folder)
+        for n in dirs + files:
+            out.append(n if rel == "." else f"{rel}/{n}".replace(os.sep, "/"))
+    return sorted(set(out) - {MARKER})
+
+
 def foreign_entries(folder: str | os.PathLike) -> list[str]:
-    """Entries of an existing folder that primo did not write (empty: the folder may be replaced)."""
+    """Entries of an existing folder that primo did not write (empty: the folder may be replaced), inside its
+    subfolders too (``meshes/notes.txt``).
+
+    The marker's ``tree`` lists everything primo wrote. A marker of an older primo lists the top-level
+    entries only: below them, a file changed after the marker was written is not primo's.
+    """
     names = sorted(set(os.listdir(folder)) - {MARKER})
     if not names:
         return []
     m = read_marker(folder)
     if m is None:
         return names
-    return sorted(set(names) - {str(x) for x in m["entries"]})
+    ours = {str(x) for x in m["entries"]}
+    foreign = sorted(set(names) - ours)
+    tree = m.get("tree")
+    if tree is not None:
+        return foreign + sorted(set(written_tree(folder)) - {str(x) for x in tree} - set(names))
+    marked = os.lstat(os.path.join(folder, MARKER)).st_mtime_ns
+    for rel in written_tree(folder):
+        if "/" in rel:
+            st = os.lstat(os.path.join(folder, rel))
+            if not stat.S_ISDIR(st.st_mode) and st.st_mtime_ns > marked:
+                foreign.append(rel)
+    return foreign
 
 
 def _check_length(p: Path) -> None:
@@ -437,8 +464,9 @@ def _remove(path: Path, identity: tuple[int, int]) -> bool:
 
 def _remove_tree(path: Path, identity: tuple[int, int]) -> bool:
     """Remove the folder ``path`` if it is still the one of ``identity``: its entries through a handle on that
-    very folder (a folder swapped in under the name after the check is not emptied), then the folder itself,
-    which ``rmdir`` removes only while empty. False if the name holds another folder, or something else."""
+    very folder (a folder swapped in under the name after the check is not emptied; nothing on another file
+    system is touched, :func:`_empty_folder`), then the folder itself, which ``rmdir`` removes only while
+    empty. False if the name holds another folder or something else, or if something in it was left."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
     except FileNotFoundError:
@@ -451,17 +479,8 @@ def _remove_tree(path: Path, identity: tuple[int, int]) -> bool:
         st = os.fstat(fd)
         if (st.st_dev, st.st_ino) != tuple(identity):
             return False
-        ignore_gone = lambda f, p, e: None if issubclass(e[0], FileNotFoundError) else _raise(e)  # noqa: E731
-        for name in os.listdir(fd):
-            try:
-                is_dir = stat.S_ISDIR(os.lstat(name, dir_fd=fd).st_mode)
-            except FileNotFoundError:
-                continue
-            if is_dir:
-                shutil.rmtree(name, dir_fd=fd, onerror=ignore_gone)
-            else:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(name, dir_fd=fd)
+        if not _empty_folder(fd, st.st_dev):
+            return False
     finally:
         os.close(fd)
     now = _identity_or_none(path)
@@ -478,8 +497,50 @@ def _remove_tree(path: Path, identity: tuple[int, int]) -> bool:
     return True
 
 
-def _raise(exc_info):
-    raise exc_info[1]
+def _empty_folder(fd: int, dev: int) -> bool:
+    """Remove every entry of the open folder ``fd``, depth first, each through a handle on its own folder (no
+    link is followed: a link is removed, never its target). An entry on another file system than ``dev`` (a
+    mount point) is left with everything under it, as is a folder swapped in under a name after its check
+    (which ``shutil.rmtree`` does too, but not the former). True when the folder is empty now."""
+    whole = True
+    for name in os.listdir(fd):
+        try:
+            st = os.lstat(name, dir_fd=fd)
+        except FileNotFoundError:
+            continue
+        if st.st_dev != dev:  # another file system mounted here: not part of what primo wrote
+            whole = False
+            continue
+        if not stat.S_ISDIR(st.st_mode):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(name, dir_fd=fd)
+            continue
+        try:
+            sub = os.open(name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=fd)
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            if exc.errno in (errno.ELOOP, errno.ENOTDIR):  # a link or a file put there since: not this folder
+                whole = False
+                continue
+            raise
+        try:
+            sst = os.fstat(sub)
+            emptied = (sst.st_dev, sst.st_ino) == (st.st_dev, st.st_ino) and _empty_folder(sub, dev)
+        finally:
+            os.close(sub)
+        if not emptied:
+            whole = False
+            continue
+        try:
+            os.rmdir(name, dir_fd=fd)
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST, errno.EBUSY):
+                raise
+            whole = False
+    return whole
 
 
 # ----------------------------------------------------------------------- leftovers
@@ -574,7 +635,8 @@ def clean_leftovers(out: str | os.PathLike) -> list[str]:
                 said.append(f"left alone {p}: it holds entries primo did not write ({added[0]}); remove it yourself")
                 continue
         if not _remove(p, ident):
-            said.append(f"left alone {p}: it was replaced while primo checked it")
+            said.append(f"left alone {p}: it was replaced while primo checked it, or another file system is "
+                        "mounted in it")
             continue
         said.append(f"removed {n}, left by a killed run")
     return said
@@ -590,6 +652,7 @@ def _marker(tmp: Path, identity: dict | None) -> dict:
         "finished": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         **(_IDENTITY if identity is None else identity),
         "entries": sorted(set(os.listdir(tmp)) - {MARKER}),
+        "tree": written_tree(tmp),
     }
 
 
@@ -631,8 +694,9 @@ def _publish(tmp: Path, out: Path, force: bool) -> list[str]:
                                       ) from None
         try:  # published: failing to delete the previous result is worth a note, not a failure
             if not _remove(gone, checked):
-                notes.append(f"left alone {gone}: the previous result was replaced by something else while primo "
-                             "removed it; remove it yourself")
+                notes.append(f"left {gone} (the previous result, or what is left of it): something in it was not "
+                             "primo's to remove (put there while primo removed it, or another file system mounted "
+                             "in it); remove it yourself")
         except OSError as exc:
             notes.append(f"could not remove the previous result, moved to {gone}: {_reason(exc)}")
     return notes

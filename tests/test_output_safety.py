@@ -950,3 +950,56 @@ def test_without_renameat2_a_folder_put_in_place_of_the_one_just_made_is_not_rem
         output._move_to_absent(src, dst)
     monkeypatch.undo()
     assert not dst.exists() and (src / "sub").is_dir()
+
+
+def test_a_file_added_inside_a_subfolder_primo_wrote_is_kept(scene, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    assert "meshes/frame_0000.ply" in json.loads((out / MARKER).read_text())["tree"]
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0  # all primo's, subfolder included
+    (out / "meshes" / "mine.txt").write_text("my notes")
+    (out / "meshes" / "mine").mkdir()
+    capsys.readouterr()
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "meshes/mine")
+    assert (out / "meshes" / "mine.txt").read_text() == "my notes" and (out / "meshes" / "mine").is_dir()
+    assert beside(out) == []
+
+
+def test_a_marker_of_an_older_primo_tells_later_files_from_its_own(scene, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / MARKER).read_text())
+    del m["tree"]  # as an older primo wrote it: top-level entries only
+    atomic_write_json(out / MARKER, m)
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0  # written before its marker: primo's
+    m = json.loads((out / MARKER).read_text())
+    del m["tree"]
+    atomic_write_json(out / MARKER, m)
+    time.sleep(0.01)
+    (out / "meshes" / "mine.txt").write_text("my notes")  # after the marker: not primo's
+    capsys.readouterr()
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    one_line_error(capsys.readouterr().err, "meshes/mine.txt")
+    assert (out / "meshes" / "mine.txt").read_text() == "my notes"
+
+
+def test_removing_a_folder_never_enters_another_file_system_mounted_in_it(tmp_path):
+    from primo.output import _identity_or_none, _remove
+
+    gone = tmp_path / "gone"
+    (gone / "sub" / "mnt").mkdir(parents=True)
+    (gone / "sub" / "a.ply").write_bytes(b"a")
+    (gone / "b.ply").write_bytes(b"b")
+    mnt = gone / "sub" / "mnt"
+    r = subprocess.run(["mount", "-t", "tmpfs", "primo-test", str(mnt)], capture_output=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {r.stderr.decode(errors='replace').strip()}")
+    try:
+        (mnt / "theirs.txt").write_text("on another file system")
+        assert _remove(gone, _identity_or_none(gone)) is False  # not all of it was primo's to remove
+        assert (mnt / "theirs.txt").read_text() == "on another file system"
+        assert not (gone / "b.ply").exists() and not (gone / "sub" / "a.ply").exists()
+    finally:
+        subprocess.run(["umount", str(mnt)], check=True)
+    assert _remove(gone, _identity_or_none(gone)) is True and not gone.exists()
