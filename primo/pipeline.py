@@ -314,8 +314,7 @@ def _build_cage(scene: Scene, model: Model) -> Cage:
     else:
         key, value = "cells", str(c.cells)
     try:
-        return _cached_cage(model.V, model.F, h=c.cell_size) if c.cell_size else \
-            _cached_cage(model.V, model.F, cells_per_axis=c.cells)
+        return _cached_cage(model.V, model.F, **({"h": c.cell_size} if c.cell_size else {"cells_per_axis": c.cells}))
     except ValueError as exc:
         # The cage's own messages name its arguments (h, cells_per_axis, V, F) and
         # options a scene does not have; keep the reason only.
@@ -329,9 +328,8 @@ def _build_cage(scene: Scene, model: Model) -> Cage:
 def _cached_cage(V: np.ndarray, F: np.ndarray, **size) -> Cage:
     """``voxelize(V, F, **size)``, read from the disk cache when this mesh's cage was built before by
     today's code (the cage is a fifth of the default scene's set-up); its warnings are said either way."""
-    said = []
-
     def build() -> dict:
+        said = []
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             cage = voxelize(V, F, **size)

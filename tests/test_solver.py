@@ -422,19 +422,27 @@ def test_polar_extrapolation_matches_the_svd_projection():
 
 
 
+def stale_pcg_case(cg_maxiter):
+    """A bar's solver whose preconditioner is stale (the rest factor, every cell rotated by about 0.4 at
+    random), its Gauss-Newton matrix there and a right-hand side, CG set to a tolerance it cannot meet:
+    ``(c, fixed cells, moved cells, solver, R, data, b)``."""
+    c = bar(8, 2, 2)
+    a, b_ = ends(c)
+    # a double-precision factor: a single-precision one is linear and symmetric only to 1e-7
+    s = PrimoSolver(c, np.r_[a, b_], hessian="gn", precond="rest", cg_maxiter=cg_maxiter, precond_single=False)
+    R = rodrigues(np.random.default_rng(3).normal(size=(c.n_cells, 3)) * 0.4)
+    data = s._bsr(R)
+    b = np.random.default_rng(4).normal(size=6 * len(s.free))
+    s._eta, s._dec_target = 1e-14, 0.0
+    return c, a, b_, s, R, data, b
+
+
 def test_pcg_decrement_identity_and_estimate():
     # for a CG iterate x with residual r (b = -g), lambda^2 = b^T H^-1 b = b.x + r^T H^-1 r exactly (r is
     # orthogonal to x); the stopping test's estimate replaces r^T H^-1 r by r.z. Checked against a dense
     # solve, with a stale preconditioner (rest factor, cells rotated) and CG cut short after two steps
-    c = bar(8, 2, 2)
-    a, b_ = ends(c)
-    # a double-precision factor: a single-precision one is linear and symmetric only to 1e-7
-    s = PrimoSolver(c, np.r_[a, b_], hessian="gn", precond="rest", cg_maxiter=2, precond_single=False)
-    R = rodrigues(np.random.default_rng(3).normal(size=(c.n_cells, 3)) * 0.4)
-    data = s._bsr(R)
+    c, a, b_, s, R, data, b = stale_pcg_case(2)
     H = s.pattern.bsr(data).toarray()
-    b = np.random.default_rng(4).normal(size=H.shape[0])
-    s._eta, s._dec_target = 1e-14, 0.0
     x, k, neg = s._pcg(data, b, R[s.free])
     assert k == 2 and not neg
     r = b - H @ x
@@ -480,13 +488,7 @@ def test_a_negative_curvature_step_of_the_wrong_sign_is_turned_downhill():
 def test_a_newton_step_whose_cg_ran_out_of_steps_never_ends_the_solve():
     # CG is cut at cg_maxiter steps a Newton step (primo.solver.NEWTON_CG_STEPS by default); its iterate is
     # then a descent direction but its decrement estimate certifies nothing: the solve goes on
-    c = bar(8, 2, 2)
-    a, b_ = ends(c)
-    s = PrimoSolver(c, np.r_[a, b_], hessian="gn", precond="rest", cg_maxiter=1, precond_single=False)
-    R = rodrigues(np.random.default_rng(3).normal(size=(c.n_cells, 3)) * 0.4)
-    data = s._bsr(R)
-    b = np.random.default_rng(4).normal(size=6 * len(s.free))
-    s._eta, s._dec_target = 1e-14, 0.0
+    c, a, b_, s, R, data, b = stale_pcg_case(1)
     s._pcg(data, b, R[s.free])
     assert s._truncated
     s._eta = 1e-3
